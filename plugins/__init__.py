@@ -1,0 +1,1 @@
+"""pneumo's own plugins: valve models, friction models, backends, controllers and trajectories."""

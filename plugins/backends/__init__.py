@@ -1,0 +1,1 @@
+"""Backends: where the loop reads sensors and writes valve voltages."""

@@ -1,0 +1,3 @@
+from pneumo_cli.cli.app import main
+
+main()

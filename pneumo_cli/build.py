@@ -1,0 +1,195 @@
+"""Resolve a profile's plugin names and blocks into plugin instances.
+
+Each plugin validates its own block of the profile (a valve model's coefficients, a controller's
+gains and settings, a backend's settings) with its pydantic schema; errors name the profile file
+and the full key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from pydantic import BaseModel
+
+from pneumo_cli import registry
+from pneumo_cli.errors import PluginError, ProfileError
+from pneumo_cli.profiles.loader import dump, validate
+from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
+
+VALVE_KEYS = ("dead_zone", "max_flow", "max_voltage", "model")
+
+
+def _source(system: SystemProfile, source: str | None) -> str:
+    return source or f"{system.name}.yaml"
+
+
+def _load(kind: str, name: str, source: str, key: str):
+    try:
+        return registry.load(kind, name)
+    except PluginError as err:
+        raise ProfileError(source, key, str(err)) from None
+
+
+def valve_model_names(system: SystemProfile, override: str | None = None) -> list[str]:
+    return [override or valve.model or system.valves.model for valve in system.valves.as_list]
+
+
+def _valve_key(system: SystemProfile, index: int) -> str:
+    valve = system.valves.as_list[index]
+    return "valves.model" if valve.model is None else f"valves.v{index + 1}.model"
+
+
+def build_valves(system: SystemProfile, override: str | None = None, source: str | None = None) -> list:
+    """The four valve models, V1 (charge A), V2 (exhaust A), V3 (charge B), V4 (exhaust B)."""
+    source = _source(system, source)
+    models = []
+    for index, (valve, name) in enumerate(zip(system.valves.as_list, valve_model_names(system, override))):
+        key = "--valve-model" if override else _valve_key(system, index)
+        cls = _load("valve_models", name, source, key)
+        block = valve.model_blocks.get(name)
+        prefix = f"valves.v{index + 1}.{name}"
+        if block is None:
+            try:
+                params = cls.Params.model_validate({})
+            except Exception:
+                raise ProfileError(source, prefix, f"missing: the {name!r} valve model needs this block of parameters") from None
+        else:
+            params = validate(cls.Params, block, source, prefix)
+        models.append(cls(valve, params, system.gas, index in (0, 2)))
+    return models
+
+
+def build_friction(system: SystemProfile, source: str | None = None):
+    source = _source(system, source)
+    name = system.friction.model
+    cls = _load("friction_models", name, source, "friction.model")
+    params = validate(cls.Params, system.friction.model_blocks.get(name, {}), source, f"friction.{name}")
+    return cls(system.friction, params)
+
+
+def build_trajectory(profile: TrajectoryProfile, source: str):
+    cls = _load("trajectories", profile.kind, source, "kind")
+    params = validate(cls.Params, profile.params, source, "")
+    return cls(params)
+
+
+def backend_settings(system: SystemProfile, name: str | None = None, source: str | None = None):
+    source = _source(system, source)
+    name = name or system.backend.name
+    cls = _load("backends", name, source, "backend.name")
+    return cls, validate(cls.Settings, system.backend.blocks.get(name, {}), source, f"backend.{name}")
+
+
+def build_backend(system: SystemProfile, start_position: float | None, name: str | None = None, source: str | None = None):
+    cls, settings = backend_settings(system, name, source)
+    return cls(system, settings, start_position=start_position)
+
+
+@dataclass
+class ControllerChoice:
+    name: str
+    cls: Any
+    gain_set: str | None
+    gains: BaseModel
+    settings: BaseModel
+    gains_dump: dict = field(default_factory=dict)
+    settings_dump: dict = field(default_factory=dict)
+
+
+def choose_controller(
+    system: SystemProfile,
+    name: str | None = None,
+    gain_set: str | None = None,
+    gain_overrides: dict[str, Any] | None = None,
+    settings_overrides: dict[str, Any] | None = None,
+    source: str | None = None,
+) -> ControllerChoice:
+    """The controller class with its validated gains (a named set, then ``--gain`` overrides) and settings."""
+    source = _source(system, source)
+    name = name or system.controller
+    cls = _load("controllers", name, source, "--ctrl" if name != system.controller else "controller")
+    profile = system.controllers.get(name)
+    gains_data: dict[str, Any] = {}
+    chosen_set = None
+    if profile is not None and profile.gains:
+        chosen_set = gain_set or profile.gain_set
+        if chosen_set not in profile.gains:
+            raise ProfileError(
+                source, f"controllers.{name}.gains",
+                f"no gain set {chosen_set!r}; the profile has: {', '.join(sorted(profile.gains))}",
+            )
+        gains_data = dict(profile.gains[chosen_set])
+    elif gain_set:
+        raise ProfileError(source, f"controllers.{name}.gains", f"no gain sets, so --gains {gain_set} cannot be used")
+    gains_data.update(gain_overrides or {})
+    key = f"controllers.{name}.gains.{chosen_set}" if chosen_set else f"controllers.{name}.gains"
+    gains = validate(cls.Gains, gains_data, source, key)
+    settings_data = dict(profile.settings) if profile is not None else {}
+    settings_data.update(settings_overrides or {})
+    settings = validate(cls.Settings, settings_data, source, f"controllers.{name}.settings")
+    return ControllerChoice(name, cls, chosen_set, gains, settings, dump(gains), dump(settings))
+
+
+def build_controller(system: SystemProfile, choice: ControllerChoice, valve_override: str | None = None, source: str | None = None):
+    valves = build_valves(system, valve_override, source)
+    friction = build_friction(system, source)
+    return choice.cls(system, choice.gains, choice.settings, valves, friction, system.loop.period_s)
+
+
+def check_system(system: SystemProfile, source: str | None = None) -> None:
+    """Validate every plugin name and block a system profile holds (``pneumo profiles validate``)."""
+    source = _source(system, source)
+    known_valves = registry.names("valve_models")
+    for index, valve in enumerate(system.valves.as_list):
+        for key in valve.model_blocks:
+            if key not in known_valves:
+                raise ProfileError(
+                    source, f"valves.v{index + 1}.{key}",
+                    f"unknown key; expected {', '.join(VALVE_KEYS)}, or a valve model's block ({', '.join(known_valves)})",
+                )
+            cls = _load("valve_models", key, source, f"valves.v{index + 1}.{key}")
+            validate(cls.Params, valve.model_blocks[key], source, f"valves.v{index + 1}.{key}")
+    build_valves(system, None, source)
+    known_friction = registry.names("friction_models")
+    for key in system.friction.model_blocks:
+        if key not in known_friction:
+            raise ProfileError(source, f"friction.{key}", f"unknown key; expected a friction parameter or a friction model's block ({', '.join(known_friction)})")
+        cls = _load("friction_models", key, source, f"friction.{key}")
+        validate(cls.Params, system.friction.model_blocks[key], source, f"friction.{key}")
+    build_friction(system, source)
+    known_backends = registry.names("backends")
+    for key in system.backend.blocks:
+        if key not in known_backends:
+            raise ProfileError(source, f"backend.{key}", f"unknown key; expected name, or a backend's block ({', '.join(known_backends)})")
+    _load("backends", system.backend.name, source, "backend.name")
+    if system.backend.name in system.backend.blocks:
+        backend_settings(system, None, source)
+    for name, profile in system.controllers.items():
+        cls = _load("controllers", name, source, f"controllers.{name}")
+        for set_name, gains in profile.gains.items():
+            validate(cls.Gains, gains, source, f"controllers.{name}.gains.{set_name}")
+        validate(cls.Settings, profile.settings, source, f"controllers.{name}.settings")
+    _load("controllers", system.controller, source, "controller")
+
+
+def normalized(system: SystemProfile, source: str | None = None) -> dict[str, Any]:
+    """The resolved profile as YAML-ready data, plugin blocks in SI units: loads back to the same result."""
+    source = _source(system, source)
+    data = dump(system)
+    for index, valve in enumerate(system.valves.as_list):
+        for key, block in valve.model_blocks.items():
+            cls = _load("valve_models", key, source, f"valves.v{index + 1}.{key}")
+            data["valves"][f"v{index + 1}"][key] = dump(validate(cls.Params, block, source, f"valves.v{index + 1}.{key}"))
+    for key, block in system.friction.model_blocks.items():
+        cls = _load("friction_models", key, source, f"friction.{key}")
+        data["friction"][key] = dump(validate(cls.Params, block, source, f"friction.{key}"))
+    for key, block in system.backend.blocks.items():
+        cls = _load("backends", key, source, f"backend.{key}")
+        data["backend"][key] = dump(validate(cls.Settings, block, source, f"backend.{key}"))
+    for name, profile in system.controllers.items():
+        cls = _load("controllers", name, source, f"controllers.{name}")
+        entry = data["controllers"][name]
+        entry["gains"] = {s: dump(validate(cls.Gains, g, source, f"controllers.{name}.gains.{s}")) for s, g in profile.gains.items()}
+        entry["settings"] = dump(validate(cls.Settings, profile.settings, source, f"controllers.{name}.settings"))
+    return data

@@ -1,0 +1,37 @@
+"""The `pneumo` command."""
+
+from __future__ import annotations
+
+import typer
+
+from pneumo_cli import __version__
+from pneumo_cli.cli import log_cmd, plugins_cmd, profiles_cmd, running
+
+app = typer.Typer(
+    name="pneumo",
+    help="Model, simulate, identify, tune and run miniature servo-pneumatic actuators.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.command("sim")(running.sim)
+app.add_typer(profiles_cmd.app, name="profiles")
+app.add_typer(plugins_cmd.app, name="plugins")
+app.add_typer(log_cmd.app, name="log")
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"pneumo {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Model, simulate, identify, tune and run miniature servo-pneumatic actuators."""
+
+
+def main() -> None:
+    app(prog_name="pneumo")

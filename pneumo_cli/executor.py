@@ -1,0 +1,244 @@
+"""The fixed-step loop shared by ``pneumo sim`` and ``pneumo run``.
+
+One tick: read → estimate → control → clamp and guard → write → record, with the compute time
+(estimate + control) checked against the budget. The clock is injected: a virtual clock runs as
+fast as possible, a real-time clock paces ticks on ``next_tick += period`` (a late tick counts its
+missed cycles and skips ahead, so lateness never turns into drift).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from pneumo_cli.errors import SafetyStop
+from pneumo_cli.interfaces import ValveCommand
+from pneumo_cli.recorder import NAN, Recorder
+
+Timer = Callable[[], float]
+
+
+class VirtualClock:
+    """Simulated time: never waits, never late."""
+
+    realtime = False
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, k: int, period: float) -> float:
+        return 0.0
+
+
+class RealTimeClock:
+    """Sleep until shortly before the tick, then spin on ``perf_counter`` (the spin absorbs the
+    sleep's jitter). ``wait`` returns the lateness of tick ``k`` in seconds."""
+
+    realtime = True
+
+    def __init__(self, timer: Timer = time.perf_counter, sleep: Callable[[float], None] = time.sleep, spin_s: float = 0.0005):
+        self.timer = timer
+        self.sleep = sleep
+        self.spin = spin_s
+        self.origin = 0.0
+
+    def start(self) -> None:
+        self.origin = self.timer()
+
+    def wait(self, k: int, period: float) -> float:
+        target = self.origin + k * period
+        now = self.timer()
+        remaining = target - now
+        if remaining > self.spin:
+            self.sleep(remaining - self.spin)
+        while self.timer() < target:
+            pass
+        return self.timer() - target
+
+
+@dataclass
+class Budget:
+    """Per-tick compute budget and the overrun policy (warn, or abort after N in a row)."""
+
+    limit_s: float
+    policy: str = "warn"
+    max_consecutive: int = 10
+    overruns: int = 0
+    consecutive: int = 0
+    worst_streak: int = 0
+
+    def check(self, compute_s: float) -> bool:
+        """True when the policy says stop."""
+        if compute_s <= self.limit_s:
+            self.consecutive = 0
+            return False
+        self.overruns += 1
+        self.consecutive += 1
+        if self.consecutive > self.worst_streak:
+            self.worst_streak = self.consecutive
+        return self.policy == "abort" and self.consecutive >= self.max_consecutive
+
+
+@dataclass
+class Limits:
+    """Safety limits checked every tick on the estimate."""
+
+    y_min: float = -math.inf
+    y_max: float = math.inf
+    pressure_max: float = math.inf
+    umax: float = 5.0
+
+
+@dataclass
+class LoopResult:
+    ticks: int
+    stop_reason: str | None
+    overruns: int
+    missed_ticks: int
+    budget_s: float
+    recorder: Recorder
+    worst_overrun_streak: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def completed(self) -> bool:
+        return self.stop_reason is None
+
+
+def run_loop(
+    backend,
+    chain,
+    controller,
+    trajectory,
+    recorder: Recorder,
+    period: float,
+    n_ticks: int,
+    budget: Budget,
+    limits: Limits | None = None,
+    clock=None,
+    timer: Timer = time.perf_counter,
+    on_progress: Callable[[int], None] | None = None,
+    progress_every: int = 250,
+) -> LoopResult:
+    """Run ``n_ticks`` ticks. Any fault drives the backend to its safe state, keeps every tick
+    recorded so far and returns with ``stop_reason`` set; Ctrl-C does the same and re-raises."""
+    clock = clock or VirtualClock()
+    limits = limits or Limits()
+    out = ValveCommand()
+    umax = limits.umax
+    y_min, y_max, p_max = limits.y_min, limits.y_max, limits.pressure_max
+    isfinite = math.isfinite
+    append = recorder.append
+    at = trajectory.at
+    update = chain.update
+    step = controller.step
+    read = backend.read
+    write = backend.write
+    check = budget.check
+    stop_reason: str | None = None
+    missed = 0
+    k = 0
+    ticks = 0
+    clock.start()
+    try:
+        while k < n_ticks:
+            late = clock.wait(k, period)
+            if late > period:
+                skipped = int(late / period)
+                missed += skipped
+                k += skipped
+                if k >= n_ticks:
+                    break
+            t = k * period
+            t0 = timer()
+            try:
+                raw = read()
+            except Exception as exc:
+                stop_reason = f"backend read failed: {type(exc).__name__}: {exc}"
+                break
+            t1 = timer()
+            est = update(raw)
+            ref = at(t)
+            try:
+                cmd = step(t, ref, est)
+            except Exception as exc:
+                stop_reason = f"controller raised {type(exc).__name__}: {exc}"
+                _record(append, t, ref, est, raw, out, t1 - t0, timer() - t1, 0.0, late, nan_command=True)
+                ticks += 1
+                break
+            u1, u2, u3, u4 = cmd.u1, cmd.u2, cmd.u3, cmd.u4
+            if not (isfinite(u1) and isfinite(u2) and isfinite(u3) and isfinite(u4)):
+                stop_reason = "controller gave a non-finite valve command"
+            elif not (isfinite(est.y) and isfinite(est.v) and isfinite(est.a) and isfinite(est.pa) and isfinite(est.pb)):
+                stop_reason = "non-finite sensor estimate"
+            elif est.y < y_min or est.y > y_max:
+                stop_reason = f"position {est.y * 1e3:.3f} mm outside the stroke limits [{y_min * 1e3:.3f}, {y_max * 1e3:.3f}] mm"
+            elif est.pa > p_max or est.pb > p_max:
+                stop_reason = f"chamber pressure above the limit {p_max:g} Pa"
+            # Commands are always clamped to the valves' range.
+            out.u1 = 0.0 if u1 < 0.0 else umax if u1 > umax else u1
+            out.u2 = 0.0 if u2 < 0.0 else umax if u2 > umax else u2
+            out.u3 = 0.0 if u3 < 0.0 else umax if u3 > umax else u3
+            out.u4 = 0.0 if u4 < 0.0 else umax if u4 > umax else u4
+            t2 = timer()
+            if stop_reason is not None:
+                _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, 0.0, late, nan_command=True)
+                ticks += 1
+                break
+            try:
+                write(out)
+            except Exception as exc:
+                stop_reason = f"backend write failed: {type(exc).__name__}: {exc}"
+                _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, 0.0, late)
+                ticks += 1
+                break
+            t3 = timer()
+            _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, t3 - t2, late)
+            ticks += 1
+            k += 1
+            if check(t2 - t1):
+                stop_reason = f"{budget.consecutive} consecutive overruns of the {budget.limit_s * 1e6:.0f} us budget"
+                break
+            if on_progress is not None and k % progress_every == 0:
+                on_progress(k)
+    except KeyboardInterrupt:
+        _safe(backend)
+        recorder.flush()
+        raise
+    if stop_reason is not None:
+        _safe(backend)
+    recorder.flush()
+    return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak)
+
+
+def _safe(backend) -> None:
+    try:
+        backend.safe()
+    except Exception:  # the safe state is best effort once the backend itself has failed
+        pass
+
+
+def _record(append, t, ref, est, raw, out, read_s, compute_s, write_s, late_s, nan_command=False):
+    truth = raw.truth
+    if truth is not None:
+        ty, tv, tpa, tpb = truth.y, truth.v, truth.pa, truth.pb
+    else:
+        ty = tv = tpa = tpb = NAN
+    if nan_command:
+        u1 = u2 = u3 = u4 = NAN
+    else:
+        u1, u2, u3, u4 = out.u1, out.u2, out.u3, out.u4
+    append((
+        t, ref.y, ref.v, ref.a,
+        est.y, est.v, est.a, est.pa, est.pb,
+        u1, u2, u3, u4,
+        ty, tv, tpa, tpb,
+        read_s * 1e6, compute_s * 1e6, write_s * 1e6, late_s * 1e6,
+    ))
+
+
+def raise_if_stopped(result: LoopResult) -> None:
+    if result.stop_reason is not None:
+        raise SafetyStop(result.stop_reason, result.ticks)

@@ -1,0 +1,58 @@
+"""Physics shared by the plant and the controllers: geometry, gas constants, chamber dynamics.
+
+Equation numbers are the thesis's (chapter 3). All values are SI floats, copied out of the profile
+once so the 1 kHz loop never touches pydantic objects.
+"""
+
+from __future__ import annotations
+
+from pneumo_cli.profiles.schema import SystemProfile
+
+
+class PlantConstants:
+    """The numbers of 3.3.8–3.3.19 for one system."""
+
+    __slots__ = (
+        "area_a", "area_b", "area_rod", "stroke", "dead_a", "dead_b", "mass", "load_force",
+        "supply", "atmosphere", "temperature", "gas_constant", "kappa", "krt", "rt",
+    )
+
+    def __init__(self, system: SystemProfile):
+        cyl, gas = system.cylinder, system.gas
+        self.area_a = cyl.area_a_m2
+        self.area_b = cyl.area_b_m2
+        self.area_rod = cyl.area_rod_m2
+        self.stroke = cyl.stroke_m
+        self.dead_a = cyl.dead_volume_a_m3
+        self.dead_b = cyl.dead_volume_b_m3
+        self.mass = system.load.moving_mass_kg
+        self.load_force = system.load.load_force_N
+        self.supply = gas.supply_pressure_Pa
+        self.atmosphere = gas.atmospheric_pressure_Pa
+        self.temperature = gas.temperature_K
+        self.gas_constant = gas.gas_constant_J_per_kgK
+        self.kappa = gas.heat_capacity_ratio
+        self.rt = self.gas_constant * self.temperature
+        self.krt = self.kappa * self.rt
+
+    def volume_a(self, y: float) -> float:
+        """3.3.8"""
+        return self.area_a * y + self.dead_a
+
+    def volume_b(self, y: float) -> float:
+        """3.3.9"""
+        return self.area_b * (self.stroke - y) + self.dead_b
+
+    def external_force(self, pa: float, pb: float) -> float:
+        """F_ext of 3.5.1 / 4.3.17: every force on the piston but friction (3.3.18–3.3.19)."""
+        return pa * self.area_a - pb * self.area_b - self.atmosphere * self.area_rod - self.load_force
+
+    def mid_range_pressures(self, force: float) -> tuple[float, float]:
+        """P_a, P_b on the mid-range line 4.3.19 that give the driving force F_p = ``force`` (4.3.20–4.3.21)."""
+        total = self.area_a + self.area_b
+        sum_p = self.supply + self.atmosphere
+        return (self.area_b * sum_p + force) / total, (self.area_a * sum_p - force) / total
+
+    def balanced_pressures(self) -> tuple[float, float]:
+        """Mid-range pressures with zero net force (F_ext = 0): the DESIGN's initial state."""
+        return self.mid_range_pressures(self.atmosphere * self.area_rod + self.load_force)

@@ -1,0 +1,203 @@
+"""The plant: chamber pressures (3.3.10–3.3.13), motion (3.3.18–3.3.19), friction, end stops.
+
+Integrated with a fixed sub-step inside each loop period, the valve command held (zero-order hold).
+Friction stick/slip follows DESIGN: the sliding direction is a mode held through a sub-step (never
+``sign(v)`` inside an integration step); after each sub-step a velocity that reaches zero or reverses
+sticks if |F_ext| ≤ Fs and reverses otherwise; a sliding piston slower than the stick velocity with
+|F_ext| ≤ Fs sticks. End stops at 0 and L are inelastic and hold while F_ext pushes into them.
+A dynamic friction model (LuGre) carries its bristle state instead of a mode.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from pneumo_cli.interfaces import FrictionModel, ValveModel
+from pneumo_cli.physics import PlantConstants
+
+INTEGRATORS = ("rk4", "rk2", "euler")
+
+STUCK = 0
+
+
+class Plant:
+    """State: position ``y`` (m), velocity ``v`` (m/s), pressures ``pa``, ``pb`` (Pa, absolute),
+    friction mode (0 stuck, ±1 sliding direction) or bristle deflection ``z`` (m)."""
+
+    def __init__(
+        self,
+        constants: PlantConstants,
+        valves: Sequence[ValveModel],
+        friction: FrictionModel,
+        substep_s: float = 1e-4,
+        integrator: str = "rk4",
+    ):
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+        if substep_s <= 0:
+            raise ValueError("substep must be positive")
+        self.constants = constants
+        self.valves = list(valves)
+        self.friction = friction
+        self.substep = substep_s
+        self.integrator = integrator
+        self.dynamic = bool(getattr(friction, "dynamic", False))
+        self.breakaway = friction.breakaway_force
+        self.stick_velocity = getattr(friction, "stick_velocity", 1e-6)
+        self._rates = self._make_rates()
+        self.y = self.v = self.z = 0.0
+        self.pa = self.pb = constants.atmosphere
+        self.mode = STUCK
+        self.accel = 0.0
+        self.flows = (0.0, 0.0, 0.0, 0.0)
+        self.time = 0.0
+
+    def reset(self, y: float, pa: float, pb: float, v: float = 0.0) -> None:
+        c = self.constants
+        self.y = min(max(y, 0.0), c.stroke)
+        self.v = v
+        self.pa = pa
+        self.pb = pb
+        self.z = 0.0
+        if self.dynamic:
+            self.mode = 1  # free: LuGre itself sticks through its bristle state
+        else:
+            self.mode = STUCK if v == 0.0 else (1 if v > 0 else -1)
+        self.time = 0.0
+        self.accel = 0.0
+
+    def external_force(self) -> float:
+        return self.constants.external_force(self.pa, self.pb)
+
+    def _make_rates(self):
+        c = self.constants
+        area_a, area_b, area_rod = c.area_a, c.area_b, c.area_rod
+        stroke, dead_a, dead_b = c.stroke, c.dead_a, c.dead_b
+        krt, kappa = c.krt, c.kappa
+        p0_rod = c.atmosphere * area_rod
+        load = c.load_force
+        inv_mass = 1.0 / c.mass
+        f1, f2, f3, f4 = (valve.flow for valve in self.valves)
+        friction = self.friction
+        if self.dynamic:
+            bristle_rate = friction.bristle_rate
+            bristle_force = friction.force
+
+            def rates(y, v, pa, pb, z, mode, u1, u2, u3, u4):
+                va = area_a * y + dead_a
+                vb = area_b * (stroke - y) + dead_b
+                dpa = (krt * (f1(u1, pa) - f2(u2, pa)) - kappa * pa * area_a * v) / va  # 3.3.10
+                dpb = (krt * (f3(u3, pb) - f4(u4, pb)) + kappa * pb * area_b * v) / vb  # 3.3.11
+                if mode == STUCK:  # held against an end stop: the bristles do not move either
+                    return 0.0, 0.0, dpa, dpb, 0.0
+                dz = bristle_rate(z, v)
+                force = pa * area_a - pb * area_b - p0_rod - load - bristle_force(z, dz, v)
+                return v, force * inv_mass, dpa, dpb, dz  # 3.3.18
+
+        else:
+            sliding_force = friction.sliding_force
+
+            def rates(y, v, pa, pb, z, mode, u1, u2, u3, u4):
+                va = area_a * y + dead_a
+                vb = area_b * (stroke - y) + dead_b
+                dpa = (krt * (f1(u1, pa) - f2(u2, pa)) - kappa * pa * area_a * v) / va  # 3.3.10
+                dpb = (krt * (f3(u3, pb) - f4(u4, pb)) + kappa * pb * area_b * v) / vb  # 3.3.11
+                if mode == STUCK:
+                    return 0.0, 0.0, dpa, dpb, 0.0
+                force = pa * area_a - pb * area_b - p0_rod - load - sliding_force(v, mode)
+                return v, force * inv_mass, dpa, dpb, 0.0  # 3.3.18
+
+        return rates
+
+    def advance(self, u1: float, u2: float, u3: float, u4: float, duration: float) -> None:
+        """Integrate over ``duration`` seconds with the valve voltages held."""
+        steps = max(1, int(round(duration / self.substep)))
+        h = duration / steps
+        rates = self._rates
+        c = self.constants
+        stroke = c.stroke
+        area_a, area_b = c.area_a, c.area_b
+        dead_a, dead_b, kappa = c.dead_a, c.dead_b, c.kappa
+        offset = c.atmosphere * c.area_rod + c.load_force
+        breakaway = self.breakaway
+        stick_velocity = self.stick_velocity
+        dynamic = self.dynamic
+        integrator = self.integrator
+        y, v, pa, pb, z, mode = self.y, self.v, self.pa, self.pb, self.z, self.mode
+        for _ in range(steps):
+            if mode == STUCK:
+                f_ext = pa * area_a - pb * area_b - offset
+                if dynamic:  # only the end stops pin a dynamic-friction piston; it leaves when pulled away
+                    if (y <= 0.0 and f_ext > 0.0) or (y >= stroke and f_ext < 0.0) or 0.0 < y < stroke:
+                        mode = 1
+                elif f_ext > breakaway and y < stroke:
+                    mode = 1
+                elif f_ext < -breakaway and y > 0.0:
+                    mode = -1
+            if integrator == "rk4":
+                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+                h2 = 0.5 * h
+                k2 = rates(y + h2 * k1[0], v + h2 * k1[1], pa + h2 * k1[2], pb + h2 * k1[3], z + h2 * k1[4], mode, u1, u2, u3, u4)
+                k3 = rates(y + h2 * k2[0], v + h2 * k2[1], pa + h2 * k2[2], pb + h2 * k2[3], z + h2 * k2[4], mode, u1, u2, u3, u4)
+                k4 = rates(y + h * k3[0], v + h * k3[1], pa + h * k3[2], pb + h * k3[3], z + h * k3[4], mode, u1, u2, u3, u4)
+                h6 = h / 6.0
+                y += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+                v += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+                pa += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+                pb += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+                z += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            elif integrator == "rk2":
+                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+                k2 = rates(y + h * k1[0], v + h * k1[1], pa + h * k1[2], pb + h * k1[3], z + h * k1[4], mode, u1, u2, u3, u4)
+                h2 = 0.5 * h
+                y += h2 * (k1[0] + k2[0])
+                v += h2 * (k1[1] + k2[1])
+                pa += h2 * (k1[2] + k2[2])
+                pb += h2 * (k1[3] + k2[3])
+                z += h2 * (k1[4] + k2[4])
+            else:  # semi-implicit Euler: velocity first, position from the new velocity
+                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+                v += h * k1[1]
+                y += h * (v if (dynamic or mode != STUCK) else 0.0)
+                pa += h * k1[2]
+                pb += h * k1[3]
+                z += h * k1[4]
+            # End stops: inelastic. The overshoot of the last sub-step is taken back adiabatically
+            # (P·V^K kept), so the stop conserves what the closed chambers conserve.
+            if y < 0.0 or y > stroke:
+                clamped = 0.0 if y < 0.0 else stroke
+                pa *= ((area_a * y + dead_a) / (area_a * clamped + dead_a)) ** kappa
+                pb *= ((area_b * (stroke - y) + dead_b) / (area_b * (stroke - clamped) + dead_b)) ** kappa
+                y = clamped
+            if y <= 0.0:
+                if v < 0.0:
+                    v = 0.0
+                    mode = STUCK
+            elif y >= stroke:
+                if v > 0.0:
+                    v = 0.0
+                    mode = STUCK
+            if not dynamic and mode != STUCK:
+                reversed_ = v * mode <= 0.0
+                if reversed_ or -stick_velocity < v < stick_velocity:
+                    f_ext = pa * area_a - pb * area_b - offset
+                    if -breakaway <= f_ext <= breakaway:
+                        mode = STUCK
+                        v = 0.0
+                    elif reversed_:
+                        mode = 1 if f_ext > 0.0 else -1
+                        v = 0.0
+        self.y, self.v, self.pa, self.pb, self.z, self.mode = y, v, pa, pb, z, mode
+        self.time += duration
+        k = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+        self.accel = k[1]
+        valves = self.valves
+        self.flows = (valves[0].flow(u1, pa), valves[1].flow(u2, pa), valves[2].flow(u3, pb), valves[3].flow(u4, pb))
+
+    def state(self) -> tuple[float, float, float, float]:
+        return self.y, self.v, self.pa, self.pb
+
+
+def isfinite_state(plant: Plant) -> bool:
+    return all(math.isfinite(x) for x in (plant.y, plant.v, plant.pa, plant.pb, plant.z))

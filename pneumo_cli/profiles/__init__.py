@@ -1,0 +1,1 @@
+"""Profiles: YAML files that describe a system, its controllers' gains and the trajectories."""

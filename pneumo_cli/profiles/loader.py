@@ -1,0 +1,152 @@
+"""Find, read, override and validate profiles. Every failure is a one-line :class:`ProfileError`."""
+
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+from typing import Any, Iterable, TypeVar
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from pneumo_cli.errors import ProfileError
+from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
+
+M = TypeVar("M", bound=BaseModel)
+
+SYSTEMS = "systems"
+TRAJECTORIES = "trajectories"
+
+
+def shipped_dir(kind: str):
+    return resources.files("pneumo_profiles") / kind
+
+
+def shipped_names(kind: str) -> list[str]:
+    return sorted(p.name[: -len(".yaml")] for p in shipped_dir(kind).iterdir() if p.name.endswith(".yaml"))
+
+
+def _looks_like_path(ref: str) -> bool:
+    return ref.endswith((".yaml", ".yml")) or "/" in ref or "\\" in ref
+
+
+def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
+    """The raw mapping of a profile given by shipped name or by path, and its display name."""
+    if _looks_like_path(ref) or Path(ref).is_file():
+        path = Path(ref)
+        source = str(path)
+        if not path.is_file():
+            raise ProfileError(source, "", "no such file")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ProfileError(source, "", f"cannot read: {exc}") from exc
+    else:
+        resource = shipped_dir(kind) / f"{ref}.yaml"
+        source = f"{ref}.yaml"
+        if not resource.is_file():
+            known = ", ".join(shipped_names(kind))
+            raise ProfileError(ref, "", f"unknown {kind[:-1]} profile; shipped: {known}; or give a path to a .yaml file")
+        text = resource.read_text(encoding="utf-8")
+    return parse_yaml(text, source), source
+
+
+def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ProfileError(source, "", f"malformed YAML: {where}{problem}") from exc
+    if data is None:
+        raise ProfileError(source, "", "the file is empty; expected a mapping of keys")
+    if not isinstance(data, dict):
+        raise ProfileError(source, "", f"expected a mapping of keys at the top level, got {type(data).__name__}")
+    return data
+
+
+def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
+    """``key.path=value`` → (key path, YAML-typed value)."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ProfileError(option, text, "expected KEY=VALUE, e.g. load.orientation=vertical")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(data: dict[str, Any], assignments: Iterable[tuple[str, Any]], source: str) -> dict[str, Any]:
+    """A copy of ``data`` with each dotted key set; intermediate mappings are created."""
+    result = copy.deepcopy(data)
+    for key, value in assignments:
+        node = result
+        parts = key.split(".")
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = node[part] = {}
+            if not isinstance(child, dict):
+                raise ProfileError(source, ".".join(parts[: i + 1]), f"--set {key}: is a {type(child).__name__}, not a mapping")
+            node = child
+        node[parts[-1]] = value
+    return result
+
+
+def format_validation_error(exc: ValidationError) -> tuple[str, str]:
+    """(dotted key, message) of the first error, worded for a profile author."""
+    err = exc.errors(include_url=False)[0]
+    loc = ".".join(str(part) for part in err["loc"])
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return loc, "unknown key (check its spelling; unknown keys are not ignored)"
+    if kind == "missing":
+        return loc, "missing; this key is required"
+    message = err["msg"]
+    for prefix in ("Value error, ", "Assertion failed, "):
+        if message.startswith(prefix):
+            message = message[len(prefix):]
+    value = err.get("input")
+    if kind not in ("value_error",) and not isinstance(value, (dict, list)):
+        message = f"{message}, got {value!r}"
+    return loc, message
+
+
+def validate(model: type[M], data: Any, source: str, prefix: str = "") -> M:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        loc, message = format_validation_error(exc)
+        key = ".".join(part for part in (prefix, loc) if part)
+        raise ProfileError(source, key, message) from None
+
+
+def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[SystemProfile, str]:
+    """A validated system profile (plugin blocks not yet checked: see :mod:`pneumo_cli.build`)."""
+    data, source = read_yaml(ref, SYSTEMS)
+    overrides = list(overrides)
+    if overrides:
+        data = apply_overrides(data, overrides, source)
+    return validate(SystemProfile, data, source), source
+
+
+def load_trajectory(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[TrajectoryProfile, str]:
+    data, source = read_yaml(ref, TRAJECTORIES)
+    data.setdefault("name", Path(ref).stem if _looks_like_path(ref) else ref)
+    overrides = list(overrides)
+    if overrides:
+        data = apply_overrides(data, overrides, source)
+    return validate(TrajectoryProfile, data, source), source
+
+
+def dump(model: BaseModel) -> dict[str, Any]:
+    """The profile as plain YAML-ready data (SI numbers), which loads back to an equal profile."""
+    return model.model_dump(by_alias=True, mode="json", exclude_none=True)
+
+
+def to_yaml(data: dict[str, Any]) -> str:
+    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)

@@ -1,0 +1,215 @@
+"""Running a profile end to end: the library function behind ``pneumo sim`` and ``pneumo run``.
+
+Everything that can fail on bad input (profiles, plugins, gains) is resolved before the run folder
+is created, so a bad command leaves nothing half-written behind.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from pneumo_cli import build
+from pneumo_cli.errors import PneumoError, ProfileError
+from pneumo_cli.executor import Budget, Limits, LoopResult, RealTimeClock, VirtualClock, run_loop
+from pneumo_cli.metrics import timing_metrics, tracking_metrics
+from pneumo_cli.profiles import loader
+from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
+from pneumo_cli.recorder import Recorder
+from pneumo_cli.signals import SensorChain
+
+OPEN_LOOP = "open-loop"
+
+
+@dataclass
+class RunRequest:
+    """What a user asks for; every field has the meaning of the CLI option of the same name."""
+
+    profile: str = "3sd-t"
+    ctrl: str | None = None
+    traj: str | None = None
+    gains: str | None = None
+    gain: list[tuple[str, Any]] = field(default_factory=list)
+    set: list[tuple[str, Any]] = field(default_factory=list)
+    duration: float | None = None
+    out: Path | None = None
+    sensors: str | None = None
+    valve_model: str | None = None
+    plots: bool = True
+    realtime: bool = False
+    backend: str | None = None
+    open_loop_default: bool = True
+
+
+@dataclass
+class Prepared:
+    system: SystemProfile
+    source: str
+    trajectory_profile: TrajectoryProfile
+    trajectory_source: str
+    trajectory: Any
+    choice: build.ControllerChoice
+    controller: Any
+    backend: Any
+    chain: SensorChain
+    duration_s: float
+    resolved: dict
+
+
+@dataclass
+class RunOutcome:
+    folder: Path
+    metrics: dict
+    result: LoopResult
+    prepared: Prepared
+
+    @property
+    def ok(self) -> bool:
+        return self.result.stop_reason is None
+
+
+def _split_overrides(assignments):
+    system, trajectory = [], []
+    for key, value in assignments:
+        if key.startswith("trajectory."):
+            trajectory.append((key[len("trajectory."):], value))
+        else:
+            system.append((key, value))
+    return system, trajectory
+
+
+def prepare(request: RunRequest) -> Prepared:
+    """Load, override, validate and build everything a run needs; creates no file."""
+    system_sets, trajectory_sets = _split_overrides(request.set)
+    if request.sensors:
+        system_sets.append(("sensors.mode", request.sensors))
+    if request.valve_model:
+        system_sets.append(("valves.model", request.valve_model))
+    if request.backend:
+        system_sets.append(("backend.name", request.backend))
+    system, source = loader.load_system(request.profile, system_sets)
+    build.check_system(system, source)
+    ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
+    choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
+    traj_ref = request.traj or system.trajectory
+    trajectory_profile, trajectory_source = loader.load_trajectory(traj_ref, trajectory_sets)
+    trajectory = build.build_trajectory(trajectory_profile, trajectory_source)
+    duration = request.duration if request.duration is not None else trajectory.duration_s
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
+    controller = build.build_controller(system, choice, None, source)
+    backend = build.build_backend(system, trajectory.at(0.0).y, None, source)
+    if system.sensors.mode == "ideal" and getattr(backend, "realtime_clock", True):
+        raise ProfileError(source, "sensors.mode", "'ideal' needs a simulator backend (it reads the true state)")
+    chain = SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz)
+    resolved = {
+        "system": build.normalized(system, source),
+        "trajectory": {**loader.dump(trajectory_profile)},
+        "run": {
+            "controller": choice.name,
+            "gain_set": choice.gain_set,
+            "gains": choice.gains_dump,
+            "settings": choice.settings_dump,
+            "duration": duration,
+            "realtime": request.realtime,
+        },
+    }
+    return Prepared(system, source, trajectory_profile, trajectory_source, trajectory, choice, controller, backend, chain, duration, resolved)
+
+
+def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = root / f"{stamp}-{prepared.system.name}-{prepared.choice.name}-{prepared.trajectory_profile.name}"
+    folder, n = base, 1
+    while folder.exists():
+        n += 1
+        folder = base.with_name(f"{base.name}-{n}")
+    return folder
+
+
+def execute(
+    prepared: Prepared,
+    out: Path | None = None,
+    realtime: bool = False,
+    plots: bool = True,
+    on_progress: Callable[[int], None] | None = None,
+) -> RunOutcome:
+    """Run a prepared setup and write its run folder (profile, tick log, metrics, plots)."""
+    system = prepared.system
+    loop = system.loop
+    period = loop.period_s
+    folder = Path(out) if out is not None else default_folder(prepared)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
+    (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
+    n_ticks = int(round(prepared.duration_s / period))
+    recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
+    budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
+    stroke = system.cylinder.stroke_m
+    limits = Limits(
+        y_min=-loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
+        y_max=stroke + loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
+        pressure_max=loop.pressure_limit_Pa or math.inf,
+        umax=min(v.max_voltage_V for v in system.valves.as_list),
+    )
+    backend = prepared.backend
+    prepared.controller.reset()
+    prepared.chain.reset()
+    backend.open()
+    try:
+        clock = RealTimeClock() if realtime else VirtualClock()
+        result = run_loop(
+            backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
+            period, n_ticks, budget, limits, clock, on_progress=on_progress,
+        )
+    finally:
+        recorder.close()
+        backend.close()
+    log = recorder.as_arrays()
+    metrics = summarize(prepared, result, log)
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    from pneumo_cli import export
+
+    export.write_mat(folder / "log.mat", log)
+    if plots and result.ticks > 1:
+        from pneumo_cli import plots as plotting
+
+        plotting.plot_run(log, folder, title=f"{system.name} · {prepared.choice.name} · {prepared.trajectory_profile.name}")
+    return RunOutcome(folder, metrics, result, prepared)
+
+
+def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
+    trajectory = prepared.trajectory
+    if prepared.choice.name == OPEN_LOOP:
+        tracking = {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+    else:
+        tracking = tracking_metrics(log, trajectory.rise_end_s, trajectory.ends_at_rest)
+    metrics = {
+        **tracking,
+        "ticks": result.ticks,
+        "overruns": result.overruns,
+        **timing_metrics(log),
+        "missed_ticks": result.missed_ticks,
+        "budget_us": result.budget_s * 1e6,
+        "stop_reason": result.stop_reason,
+        "profile": prepared.system.name,
+        "controller": prepared.choice.name,
+        "gain_set": prepared.choice.gain_set,
+        "trajectory": prepared.trajectory_profile.name,
+        "sensors": prepared.system.sensors.mode,
+        "valve_model": prepared.system.valves.model,
+        "duration_s": prepared.duration_s,
+    }
+    return metrics
+
+
+def simulate(request: RunRequest, on_progress: Callable[[int], None] | None = None) -> RunOutcome:
+    """``pneumo sim`` as a function: prepare, then run on a virtual clock."""
+    prepared = prepare(request)
+    return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress)

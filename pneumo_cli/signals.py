@@ -1,0 +1,162 @@
+"""From raw volts to an estimate: calibration (3.2.1, 3.2.2) → low-pass (3.2.3) → observer (4.2.3).
+
+Every class here is stepped once per tick with Python floats; filter coefficients are designed
+once with scipy and copied out as floats.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pneumo_cli.interfaces import Estimate, RawSample
+from pneumo_cli.profiles.schema import SensorsProfile
+
+
+class Calibration:
+    """Linear sensor calibrations and their inverses (used by simulators to produce volts)."""
+
+    __slots__ = ("pa_gain", "pa_offset", "pb_gain", "pb_offset", "y_gain", "y_offset")
+
+    def __init__(self, sensors: SensorsProfile, atmosphere_Pa: float):
+        self.pa_gain = sensors.pressure_a.gain_Pa_per_V
+        self.pa_offset = sensors.pressure_a.offset_Pa + atmosphere_Pa  # 3.2.1 gives gauge pressure
+        self.pb_gain = sensors.pressure_b.gain_Pa_per_V
+        self.pb_offset = sensors.pressure_b.offset_Pa + atmosphere_Pa
+        self.y_gain = sensors.position.gain_m_per_V
+        self.y_offset = sensors.position.offset_m
+
+    def pressure_a(self, volts: float) -> float:
+        return self.pa_gain * volts + self.pa_offset
+
+    def pressure_b(self, volts: float) -> float:
+        return self.pb_gain * volts + self.pb_offset
+
+    def position(self, volts: float) -> float:
+        return self.y_gain * volts + self.y_offset
+
+    def volts_pressure_a(self, pa: float) -> float:
+        return (pa - self.pa_offset) / self.pa_gain
+
+    def volts_pressure_b(self, pb: float) -> float:
+        return (pb - self.pb_offset) / self.pb_gain
+
+    def volts_position(self, y: float) -> float:
+        return (y - self.y_offset) / self.y_gain
+
+
+class VelocityObserver:
+    """v̂ = z + Kv·x, ż = −Kv·v̂ (4.2.3): a differentiator behind a first-order low-pass of 1/Kv.
+
+    Discretised exactly for a held input: z[k+1] = α·z[k] − (1 − α)·Kv·x[k], α = exp(−Kv·dt).
+    """
+
+    __slots__ = ("gain", "alpha", "z")
+
+    def __init__(self, gain_per_s: float, dt: float):
+        self.gain = gain_per_s
+        self.alpha = math.exp(-gain_per_s * dt)
+        self.z = 0.0
+
+    def reset(self, x: float) -> None:
+        """Start at rest at ``x`` (zero derivative)."""
+        self.z = -self.gain * x
+
+    def update(self, x: float) -> float:
+        gain = self.gain
+        derivative = self.z + gain * x
+        self.z = self.alpha * self.z - (1.0 - self.alpha) * gain * x
+        return derivative
+
+
+class StreamingSos:
+    """A digital filter in second-order sections, stepped one sample at a time (direct form II transposed)."""
+
+    __slots__ = ("sections", "state", "_zi_unit")
+
+    def __init__(self, sos):
+        from scipy import signal
+
+        self.sections = [tuple(float(c) for c in row) for row in sos]
+        zi = signal.sosfilt_zi(sos)
+        self._zi_unit = [(float(a), float(b)) for a, b in zi]
+        self.state = [[0.0, 0.0] for _ in self.sections]
+
+    @classmethod
+    def butterworth_lowpass(cls, order: int, cutoff_Hz: float, rate_Hz: float) -> "StreamingSos":
+        from scipy import signal
+
+        if not 0.0 < cutoff_Hz < 0.5 * rate_Hz:
+            raise ValueError(f"low-pass cut-off {cutoff_Hz:g} Hz must lie below half the loop rate ({0.5 * rate_Hz:g} Hz)")
+        return cls(signal.butter(order, cutoff_Hz, btype="low", fs=rate_Hz, output="sos"))
+
+    def reset(self, x: float) -> None:
+        """Steady state for a constant input ``x``."""
+        for state, (a, b) in zip(self.state, self._zi_unit):
+            state[0] = a * x
+            state[1] = b * x
+
+    def update(self, x: float) -> float:
+        for (b0, b1, b2, _a0, a1, a2), state in zip(self.sections, self.state):
+            y = b0 * x + state[0]
+            state[0] = b1 * x - a1 * y + state[1]
+            state[1] = b2 * x - a2 * y
+            x = y
+        return x
+
+
+class SensorChain:
+    """Raw sample → :class:`Estimate`, in one of three modes.
+
+    - ``ideal``: the backend's true state (simulators only);
+    - ``observer``: calibrated position and pressures, velocity and acceleration from the observer
+      4.2.3 applied twice (the thesis's simulations);
+    - ``full``: calibration, 4th-order Butterworth low-pass on each channel, then the observer.
+    """
+
+    def __init__(self, sensors: SensorsProfile, atmosphere_Pa: float, rate_Hz: float):
+        self.mode = sensors.mode
+        self.calibration = Calibration(sensors, atmosphere_Pa)
+        dt = 1.0 / rate_Hz
+        self.velocity = VelocityObserver(sensors.observer_gain_per_s, dt)
+        self.acceleration = VelocityObserver(sensors.observer_gain_per_s, dt)
+        self.filters = None
+        if self.mode == "full":
+            lp = sensors.lowpass
+            self.filters = [StreamingSos.butterworth_lowpass(lp.order, lp.cutoff_Hz, rate_Hz) for _ in range(3)]
+        self.estimate = Estimate()
+        self._started = False
+
+    def reset(self) -> None:
+        self._started = False
+
+    def _start(self, y: float, pa: float, pb: float) -> None:
+        self.velocity.reset(y)
+        self.acceleration.reset(0.0)
+        if self.filters is not None:
+            for f, x in zip(self.filters, (y, pa, pb)):
+                f.reset(x)
+        self._started = True
+
+    def update(self, raw: RawSample) -> Estimate:
+        """**real-time**"""
+        est = self.estimate
+        if self.mode == "ideal":
+            truth = raw.truth
+            if truth is None:
+                raise ValueError("sensors.mode 'ideal' needs a backend that knows the true state (a simulator)")
+            est.y, est.v, est.a, est.pa, est.pb = truth.y, truth.v, truth.a, truth.pa, truth.pb
+            return est
+        cal = self.calibration
+        y = cal.y_gain * raw.y_V + cal.y_offset
+        pa = cal.pa_gain * raw.pa_V + cal.pa_offset
+        pb = cal.pb_gain * raw.pb_V + cal.pb_offset
+        if not self._started:
+            self._start(y, pa, pb)
+        filters = self.filters
+        if filters is not None:
+            y = filters[0].update(y)
+            pa = filters[1].update(pa)
+            pb = filters[2].update(pb)
+        v = self.velocity.update(y)
+        est.y, est.v, est.a, est.pa, est.pb = y, v, self.acceleration.update(v), pa, pb
+        return est

@@ -1,0 +1,173 @@
+"""Quantities with units, parsed into SI floats.
+
+A profile may write ``9.525 mm``, ``0.65 MPa``, ``5.52e-6 m^3``, ``5.68 N*s/m`` or a bare number
+(taken as SI). Each field declares the dimension it expects; a unit of another dimension is an
+error that names both.
+
+A small table is enough here: profiles use a few dozen units, and parsing must not cost the
+start-up time of a general units library on every command.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+# Dimension vectors: exponents of (m, kg, s, K, V).
+Dim = tuple[int, int, int, int, int]
+
+DIMENSIONLESS: Dim = (0, 0, 0, 0, 0)
+LENGTH: Dim = (1, 0, 0, 0, 0)
+AREA: Dim = (2, 0, 0, 0, 0)
+VOLUME: Dim = (3, 0, 0, 0, 0)
+MASS: Dim = (0, 1, 0, 0, 0)
+TIME: Dim = (0, 0, 1, 0, 0)
+FREQUENCY: Dim = (0, 0, -1, 0, 0)
+TEMPERATURE: Dim = (0, 0, 0, 1, 0)
+VOLTAGE: Dim = (0, 0, 0, 0, 1)
+VELOCITY: Dim = (1, 0, -1, 0, 0)
+ACCELERATION: Dim = (1, 0, -2, 0, 0)
+FORCE: Dim = (1, 1, -2, 0, 0)
+PRESSURE: Dim = (-1, 1, -2, 0, 0)
+MASS_FLOW: Dim = (0, 1, -1, 0, 0)
+DAMPING: Dim = (0, 1, -1, 0, 0)  # N*s/m == kg/s
+STIFFNESS: Dim = (0, 1, -2, 0, 0)  # N/m
+SPECIFIC_GAS_CONSTANT: Dim = (2, 0, -2, -1, 0)  # J/(kg*K)
+PRESSURE_PER_VOLT: Dim = (-1, 1, -2, 0, -1)
+LENGTH_PER_VOLT: Dim = (1, 0, 0, 0, -1)
+SONIC_CONDUCTANCE: Dim = (4, -1, 1, 0, 0)  # m^3/(s*Pa)
+
+_DIM_NAMES = {
+    DIMENSIONLESS: "dimensionless",
+    LENGTH: "length (m)",
+    AREA: "area (m^2)",
+    VOLUME: "volume (m^3)",
+    MASS: "mass (kg)",
+    TIME: "time (s)",
+    FREQUENCY: "frequency (Hz)",
+    TEMPERATURE: "temperature (K)",
+    VOLTAGE: "voltage (V)",
+    VELOCITY: "velocity (m/s)",
+    ACCELERATION: "acceleration (m/s^2)",
+    FORCE: "force (N)",
+    PRESSURE: "pressure (Pa)",
+    MASS_FLOW: "mass flow (kg/s)",
+    STIFFNESS: "stiffness (N/m)",
+    SPECIFIC_GAS_CONSTANT: "specific gas constant (J/(kg*K))",
+    PRESSURE_PER_VOLT: "pressure per volt (Pa/V)",
+    LENGTH_PER_VOLT: "length per volt (m/V)",
+    SONIC_CONDUCTANCE: "sonic conductance (m^3/(s*Pa))",
+}
+
+_PREFIXES = {"G": 1e9, "M": 1e6, "k": 1e3, "c": 1e-2, "m": 1e-3, "u": 1e-6, "µ": 1e-6, "n": 1e-9, "d": 1e-1}
+
+# Base symbols: (scale to SI, dimension). Prefixes apply to the symbols in _PREFIXABLE.
+_BASE: dict[str, tuple[float, Dim]] = {
+    "m": (1.0, LENGTH),
+    "g": (1e-3, MASS),
+    "s": (1.0, TIME),
+    "K": (1.0, TEMPERATURE),
+    "V": (1.0, VOLTAGE),
+    "N": (1.0, FORCE),
+    "Pa": (1.0, PRESSURE),
+    "bar": (1e5, PRESSURE),
+    "Hz": (1.0, FREQUENCY),
+    "J": (1.0, (2, 1, -2, 0, 0)),
+    "W": (1.0, (2, 1, -3, 0, 0)),
+    "L": (1e-3, VOLUME),
+    "l": (1e-3, VOLUME),
+    "min": (60.0, TIME),
+    "h": (3600.0, TIME),
+    "rad": (1.0, DIMENSIONLESS),
+    "deg": (math.pi / 180.0, DIMENSIONLESS),
+    "percent": (0.01, DIMENSIONLESS),
+    "%": (0.01, DIMENSIONLESS),
+    "1": (1.0, DIMENSIONLESS),
+}
+_PREFIXABLE = {"m", "g", "s", "V", "N", "Pa", "Hz", "J", "W", "L", "l", "bar"}
+
+_NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
+_FACTOR = re.compile(r"^([A-Za-zµ%]+|1)(?:\^?([-+]?\d+))?$")
+
+
+class UnitError(ValueError):
+    """A quantity could not be parsed, or has the wrong dimension."""
+
+
+def dimension_name(dim: Dim) -> str:
+    return _DIM_NAMES.get(dim, "units of dimension m^%d kg^%d s^%d K^%d V^%d" % dim)
+
+
+def _symbol(symbol: str) -> tuple[float, Dim]:
+    if symbol in _BASE:
+        return _BASE[symbol]
+    for prefix, scale in _PREFIXES.items():
+        rest = symbol[len(prefix):]
+        if symbol.startswith(prefix) and rest in _PREFIXABLE:
+            base_scale, dim = _BASE[rest]
+            return scale * base_scale, dim
+    raise UnitError(f"unknown unit {symbol!r}")
+
+
+def parse_unit(text: str) -> tuple[float, Dim]:
+    """Parse a unit expression such as ``N*s/m``, ``m^3``, ``J/(kg*K)`` into (scale, dimension)."""
+    text = text.strip().replace("·", "*").replace(" ", "*")
+    if not text:
+        return 1.0, DIMENSIONLESS
+    scale = 1.0
+    dim = [0, 0, 0, 0, 0]
+    # One level of parentheses after '/' is enough for the units profiles use: J/(kg*K).
+    sign = 1
+    tokens = re.split(r"([*/()])", text)
+    group_sign: int | None = None
+    pending_divide = False
+    for token in tokens:
+        if token in ("", "*"):
+            continue
+        if token == "/":
+            pending_divide = True
+            continue
+        if token == "(":
+            group_sign = -1 if pending_divide else 1
+            pending_divide = False
+            continue
+        if token == ")":
+            group_sign = None
+            continue
+        match = _FACTOR.match(token)
+        if not match:
+            raise UnitError(f"cannot read unit {text!r}")
+        factor_scale, factor_dim = _symbol(match.group(1))
+        power = int(match.group(2)) if match.group(2) else 1
+        sign = group_sign if group_sign is not None else (-1 if pending_divide else 1)
+        pending_divide = False
+        scale *= factor_scale ** (sign * power)
+        for i in range(5):
+            dim[i] += factor_dim[i] * sign * power
+    return scale, tuple(dim)  # type: ignore[return-value]
+
+
+def parse_quantity(value: object, expected: Dim) -> float:
+    """Return ``value`` in SI units; bare numbers are taken as SI already."""
+    if isinstance(value, bool):
+        raise UnitError(f"expected a {dimension_name(expected)} quantity, got a boolean")
+    if isinstance(value, (int, float)):
+        number = float(value)
+    elif isinstance(value, str):
+        match = _NUMBER.match(value)
+        if not match:
+            raise UnitError(f"expected a number with a unit of {dimension_name(expected)}, got {value!r}")
+        number = float(match.group(1))
+        unit_text = match.group(2)
+        if unit_text:
+            scale, dim = parse_unit(unit_text)
+            if dim != expected:
+                raise UnitError(
+                    f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}"
+                )
+            number *= scale
+    else:
+        raise UnitError(f"expected a {dimension_name(expected)} quantity, got {type(value).__name__}")
+    if not math.isfinite(number):
+        raise UnitError(f"expected a finite number, got {value!r}")
+    return number

@@ -1,0 +1,1 @@
+"""The shipped profiles (YAML). Installed as the package ``pneumo_profiles``."""
