@@ -145,12 +145,13 @@ def run_loop(
     try:
         while k < n_ticks:
             late = clock.wait(k, period)
-            if late > period:
-                skipped = int(late / period)
-                missed += skipped
+            if late >= period:
+                # Tick k's successors are already due: count them missed and skip ahead to the
+                # next tick still in the future (ros2_control's policy), never drift.
+                skipped = math.ceil(late / period)
+                missed += min(skipped, n_ticks - k)
                 k += skipped
-                if k >= n_ticks:
-                    break
+                continue
             t = k * period
             t0 = timer()
             try:

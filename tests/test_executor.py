@@ -1,0 +1,236 @@
+"""The fixed-step loop on fake clocks: accounting, budget, overruns, guards and the safe state."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pneumo_cli.executor import Budget, Limits, RealTimeClock, VirtualClock, run_loop
+from pneumo_cli.interfaces import Estimate, RawSample, Reference, ValveCommand
+from pneumo_cli.recorder import Recorder, read_csv
+
+PERIOD = 1e-3
+
+
+class FakeTimer:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+class FakeBackend:
+    def __init__(self, timer=None, fail_read_at=None, fail_write_at=None):
+        self.writes: list[tuple] = []
+        self.safe_calls = 0
+        self.reads = 0
+        self.fail_read_at = fail_read_at
+        self.fail_write_at = fail_write_at
+        self.raw = RawSample(0.0, 0.0, 0.0, Estimate())
+
+    def read(self):
+        if self.reads == self.fail_read_at:
+            raise OSError("DAQ unplugged")
+        self.reads += 1
+        return self.raw
+
+    def write(self, command):
+        if len(self.writes) == self.fail_write_at:
+            raise OSError("write timeout")
+        self.writes.append(command.as_tuple())
+
+    def safe(self):
+        self.safe_calls += 1
+
+
+class Chain:
+    def __init__(self, nan_at=None):
+        self.estimate = Estimate(0.01, 0.0, 0.0, 3e5, 3e5)
+        self.calls = 0
+        self.nan_at = nan_at
+
+    def update(self, raw):
+        self.calls += 1
+        if self.calls - 1 == self.nan_at:
+            self.estimate.y = math.nan
+        return self.estimate
+
+
+class Traj:
+    def at(self, t):
+        return Reference(0.01)
+
+
+class Ctrl:
+    """Returns a fixed command; can burn fake time or raise at a given tick."""
+
+    def __init__(self, command=(1.0, 0.0, 0.0, 1.0), timer=None, cost_s=0.0, raise_at=None, slow_ticks=()):
+        self.command = ValveCommand(*command)
+        self.timer = timer
+        self.cost = cost_s
+        self.raise_at = raise_at
+        self.slow = set(slow_ticks)
+        self.k = 0
+
+    def reset(self):
+        pass
+
+    def step(self, t, ref, est):
+        k = self.k
+        self.k += 1
+        if k == self.raise_at:
+            raise ZeroDivisionError("gain / 0")
+        if self.timer is not None and (not self.slow or k in self.slow):
+            self.timer.now += self.cost
+        return self.command
+
+
+def loop(backend, chain, ctrl, n=100, budget=None, timer=None, clock=None, recorder=None, limits=None):
+    recorder = recorder or Recorder()
+    budget = budget or Budget(0.5 * PERIOD)
+    return run_loop(backend, chain, ctrl, Traj(), recorder, PERIOD, n, budget, limits, clock or VirtualClock(), timer or FakeTimer())
+
+
+def test_runs_every_tick_and_records_each():
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(), n=250)
+    assert result.completed and result.ticks == 250
+    assert len(backend.writes) == 250 and backend.safe_calls == 0
+    log = result.recorder.as_arrays()
+    assert log["t"][-1] == pytest.approx(0.249)
+    assert log["u1"][0] == 1.0
+
+
+def test_commands_are_clamped_to_the_valve_range():
+    backend = FakeBackend()
+    loop(backend, Chain(), Ctrl(command=(7.0, -2.0, 5.0, math.pi)), n=3)
+    assert backend.writes[0] == (5.0, 0.0, 5.0, math.pi)
+
+
+def test_overruns_are_counted_and_warn_policy_keeps_going():
+    timer = FakeTimer()
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.8e-3, slow_ticks=range(10, 20)), n=100, timer=timer,
+                  budget=Budget(0.5e-3, "warn", 3))
+    assert result.completed and result.overruns == 10 and result.worst_overrun_streak == 10
+    assert len(backend.writes) == 100
+
+
+def test_abort_policy_stops_after_n_consecutive_overruns_in_the_safe_state():
+    timer = FakeTimer()
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.8e-3, slow_ticks=range(30, 100)), n=100, timer=timer,
+                  budget=Budget(0.5e-3, "abort", 5))
+    assert result.stop_reason.startswith("5 consecutive overruns")
+    assert backend.safe_calls == 1
+    assert result.ticks == 35 and result.recorder.count == 35
+    assert len(backend.writes) == 35  # the fifth overrun's command was written, then the safe state
+
+
+def test_nan_estimate_drives_the_safe_state_within_the_tick():
+    backend = FakeBackend()
+    result = loop(backend, Chain(nan_at=40), Ctrl(), n=100)
+    assert result.stop_reason == "non-finite sensor estimate"
+    assert backend.safe_calls == 1 and len(backend.writes) == 40  # nothing written after the fault
+    log = result.recorder.as_arrays()
+    assert len(log["t"]) == 41 and math.isnan(log["y"][-1]) and math.isnan(log["u1"][-1])
+
+
+def test_non_finite_command_is_refused():
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(command=(math.nan, 0, 0, 0)), n=10)
+    assert result.stop_reason == "controller gave a non-finite valve command"
+    assert backend.writes == [] and backend.safe_calls == 1
+
+
+def test_controller_exception_drives_the_safe_state():
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(raise_at=12), n=100)
+    assert result.stop_reason == "controller raised ZeroDivisionError: gain / 0"
+    assert backend.safe_calls == 1 and len(backend.writes) == 12 and result.recorder.count == 13
+
+
+@pytest.mark.parametrize("where", ["read", "write"])
+def test_backend_failure_drives_the_safe_state(where):
+    backend = FakeBackend(fail_read_at=20 if where == "read" else None, fail_write_at=20 if where == "write" else None)
+    result = loop(backend, Chain(), Ctrl(), n=100)
+    assert result.stop_reason.startswith(f"backend {where} failed: OSError")
+    assert backend.safe_calls == 1 and len(backend.writes) == 20
+
+
+def test_stroke_and_pressure_limits():
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(), n=10, limits=Limits(y_min=0.0, y_max=0.005))
+    assert "outside the stroke limits" in result.stop_reason and backend.safe_calls == 1
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(), n=10, limits=Limits(pressure_max=2e5))
+    assert "pressure above the limit" in result.stop_reason
+
+
+def test_ctrl_c_drives_the_safe_state_flushes_and_reraises(tmp_path):
+    class Interrupting(Ctrl):
+        def step(self, t, ref, est):
+            if self.k == 57:
+                raise KeyboardInterrupt
+            return super().step(t, ref, est)
+
+    backend = FakeBackend()
+    recorder = Recorder(tmp_path / "log.csv", flush_every=100)
+    with pytest.raises(KeyboardInterrupt):
+        loop(backend, Chain(), Interrupting(), n=1000, recorder=recorder)
+    assert backend.safe_calls == 1
+    recorder.close()
+    assert len(read_csv(tmp_path / "log.csv")["t"]) == 57
+
+
+class FakeWall:
+    """A wall clock for RealTimeClock: sleeping and spinning advance it; ticks may be made late."""
+
+    def __init__(self):
+        self.now = 100.0
+        self.sleeps = []
+
+    def timer(self):
+        self.now += 1e-7  # every read of the clock costs a little
+        return self.now
+
+    def sleep(self, seconds):
+        self.sleeps.append(seconds)
+        self.now += seconds
+
+
+def test_realtime_clock_paces_on_the_schedule_and_counts_missed_ticks():
+    wall = FakeWall()
+    clock = RealTimeClock(timer=wall.timer, sleep=wall.sleep)
+
+    class Stall(Ctrl):
+        def step(self, t, ref, est):
+            if self.k == 10:
+                wall.now += 3.5 * PERIOD  # one tick stalls for 3.5 periods
+            return super().step(t, ref, est)
+
+    backend = FakeBackend()
+    result = run_loop(backend, Chain(), Stall(), Traj(), Recorder(), PERIOD, 100, Budget(0.5 * PERIOD), None, clock, wall.timer)
+    assert result.missed_ticks == 3
+    assert result.ticks == 97  # the loop skipped ahead rather than drift
+    log = result.recorder.as_arrays()
+    assert log["t"][11] == pytest.approx(14 * PERIOD)  # back on the original schedule
+    assert wall.now - 100.0 == pytest.approx(100 * PERIOD, abs=2 * PERIOD)  # no accumulated drift
+    assert max(log["late_us"][12:]) < 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, 400), slow=st.sets(st.integers(0, 399), max_size=60))
+def test_accounting_property(n, slow):
+    """ticks + missed == n, overruns == number of slow ticks actually run, writes == ticks."""
+    timer = FakeTimer()
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.9e-3, slow_ticks=slow) if slow else Ctrl(), n=n, timer=timer,
+                  budget=Budget(0.5e-3, "warn", 3))
+    assert result.ticks == n and result.missed_ticks == 0
+    assert result.overruns == len([k for k in slow if k < n])
+    assert len(backend.writes) == n == result.recorder.count

@@ -1,0 +1,121 @@
+"""Plugin discovery through real entry-point metadata, and the installed example package."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from pneumo_cli import registry
+from pneumo_cli.errors import PluginError
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture
+def fake_dist(tmp_path, monkeypatch):
+    """A folder on sys.path holding a dist-info with entry points and the modules they name."""
+
+    def make(entry_points: str, modules: dict[str, str]):
+        info = tmp_path / "fakeplug-1.2.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fakeplug\nVersion: 1.2\n")
+        (info / "entry_points.txt").write_text(textwrap.dedent(entry_points))
+        for name, source in modules.items():
+            (tmp_path / f"{name}.py").write_text(textwrap.dedent(source))
+        monkeypatch.syspath_prepend(str(tmp_path))
+        registry.clear_cache()
+        return tmp_path
+
+    yield make
+    registry.clear_cache()
+    for name in ("fake_good", "fake_broken", "fake_old"):
+        sys.modules.pop(name, None)
+
+
+GOOD = '''
+    from pydantic import BaseModel
+    class Hold:
+        """Hold still."""
+        api_version = 1
+        class Gains(BaseModel): pass
+        class Settings(BaseModel): pass
+        def __init__(self, *a): pass
+        def reset(self): pass
+        def step(self, t, r, e): pass
+'''
+
+
+def test_builtin_plugins_are_registered_by_entry_points():
+    for kind, expected in {
+        "controllers": {"open-loop", "pva", "inverse-dynamics", "backstepping"},
+        "valve_models": {"bipolynomial", "sectional", "nozzle", "iso6358", "ideal"},
+        "friction_models": {"stribeck", "lugre"},
+        "backends": {"sim"},
+        "trajectories": {"step", "ramp", "sine"},
+    }.items():
+        found = {p.name: p for p in registry.find(kind)}
+        assert expected <= set(found), kind
+        for name in expected:
+            assert found[name].distribution == "pneumo"
+            registry.load(kind, name)
+
+
+def test_discovers_a_third_party_plugin(fake_dist):
+    fake_dist("[pneumo.controllers]\nhold = fake_good:Hold\n", {"fake_good": GOOD})
+    info = registry.info("controllers", "hold")
+    assert info.distribution == "fakeplug" and info.version == "1.2"
+    assert registry.load("controllers", "hold").__name__ == "Hold"
+
+
+def test_broken_plugin_is_reported_with_dist_and_name(fake_dist):
+    fake_dist("[pneumo.controllers]\nbroken = fake_broken:Nope\n", {"fake_broken": "raise RuntimeError('boom')\n"})
+    cls, error = registry.try_load("controllers", "broken")
+    assert cls is None
+    assert error.startswith("fakeplug[broken]: cannot load fake_broken:Nope: RuntimeError: boom")
+
+
+def test_plugin_for_another_interface_version_is_refused(fake_dist):
+    fake_dist("[pneumo.controllers]\nold = fake_old:Hold\n", {"fake_old": GOOD.replace("api_version = 1", "api_version = 0")})
+    with pytest.raises(PluginError, match=r"fakeplug\[old\]: built for pneumo.controllers interface version 0"):
+        registry.load("controllers", "old")
+
+
+def test_plugin_missing_a_method_is_refused(fake_dist):
+    fake_dist("[pneumo.controllers]\nhalf = fake_good:Hold\n", {"fake_good": GOOD.replace("def step(self, t, r, e): pass", "")})
+    with pytest.raises(PluginError, match=r"missing method step\(\)"):
+        registry.load("controllers", "half")
+
+
+def test_unknown_name_lists_the_known_ones():
+    with pytest.raises(PluginError, match=r"unknown controller 'nope'; known: .*backstepping"):
+        registry.load("controllers", "nope")
+
+
+def test_example_plugin_package_installs_lists_and_runs(tmp_path):
+    """Install examples/pneumo-example-plugin into a private target and use it from the CLI."""
+    target = tmp_path / "site"
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target),
+         str(ROOT / "examples" / "pneumo-example-plugin")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert install.returncode == 0, install.stderr
+    env = {**__import__("os").environ, "PYTHONPATH": str(target), "COLUMNS": "250"}
+    listed = subprocess.run([sys.executable, "-m", "pneumo_cli", "plugins", "list"], capture_output=True, text=True, env=env, timeout=120)
+    assert listed.returncode == 0, listed.stderr
+    assert "example-pd" in listed.stdout and "pneumo-example-plugin" in listed.stdout
+    ran = subprocess.run(
+        [sys.executable, "-m", "pneumo_cli", "sim", "--ctrl", "example-pd", "--traj",
+         str(ROOT / "examples" / "pneumo-example-plugin" / "trapezoid.yaml"), "--no-plots", "--json", "--out", str(tmp_path / "run")],
+        capture_output=True, text=True, env=env, timeout=120,
+    )
+    assert ran.returncode == 0, ran.stderr
+    import json
+
+    metrics = json.loads(ran.stdout)
+    assert metrics["controller"] == "example-pd" and metrics["ticks"] == 2000
+    assert metrics["sse_mm"] is not None and metrics["sse_mm"] < 1.0
