@@ -1,0 +1,117 @@
+"""The nozzle (orifice) formula for the valve mass flow, thesis eq. 3.4.1.
+
+The thesis prints the unchoked branch with a stray inner square root; this is the standard
+isentropic nozzle formula, which is continuous with the choked branch at the critical ratio
+``r_c = (2/(K+1))^(K/(K-1))``::
+
+    m = A(u)·Pu·√( 2K/(R·T·(K−1)) · [r^(2/K) − r^((K+1)/K)] )    r = Pd/Pu > r_c  (unchoked)
+    m = A(u)·Pu·√( K/(R·T) · (2/(K+1))^((K+1)/(K−1)) )           r ≤ r_c         (choked)
+
+Charging: Pu = Ps, Pd = P; exhausting: Pu = P, Pd = P0; no flow when Pu ≤ Pd. The orifice
+area opens as ``A(u) = area_max·((u − dz)/(umax − dz))^exponent`` above the dead zone dz and
+saturates at the maximum voltage umax. Capped at max_flow. The flow is A(u) times a function of
+the pressures, so the back-solve is closed-form.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+from pydantic import Field
+
+from pneumo_cli import units
+from pneumo_cli.profiles.quantities import MassFlow, Number, quantity
+from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+
+Area = quantity(units.AREA)
+
+
+class NozzleValve:
+    """Isentropic nozzle formula for the valve flow, thesis eq. 3.4.1 (standard form).
+
+    m = A(u)·Pu·ψ(Pd/Pu): choked below the critical pressure ratio (2/(K+1))^(K/(K-1)), the
+    subsonic branch above it; charging from Pu = Ps into Pd = P, exhausting from Pu = P into
+    Pd = P0. A(u) = area_max·((u − dz)/(umax − dz))^exponent above the dead zone dz; no flow when
+    Pu ≤ Pd; capped at max_flow (the block's, else the valve's). Back-solve in closed form.
+    """
+
+    api_version: ClassVar[int] = 1
+
+    class Params(Strict):
+        area_max_m2: Area = Field(alias="area_max", gt=0, description="equivalent orifice area at the maximum voltage")
+        exponent: Number = Field(1.0, alias="exponent", gt=0, le=10, description="shape of A(u); 1 is linear")
+        max_flow_kg_per_s: MassFlow | None = Field(
+            None, alias="max_flow", gt=0, description="cap on the flow; defaults to the valve's max_flow"
+        )
+
+    def __init__(self, valve: ValveProfile, params: "NozzleValve.Params", gas: GasProfile, charging: bool):
+        self.charging = bool(charging)
+        self.dead_zone = float(valve.dead_zone_V)
+        self.max_voltage = float(valve.max_voltage_V)
+        self._span = self.max_voltage - self.dead_zone
+        self._inv_span = 1.0 / self._span
+        cap = params.max_flow_kg_per_s
+        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
+        self._ps = float(gas.supply_pressure_Pa)
+        self._p0 = float(gas.atmospheric_pressure_Pa)
+        self.area_max = float(params.area_max_m2)
+        self._exponent = float(params.exponent)
+        self._linear = self._exponent == 1.0
+        self._inv_exponent = 1.0 / self._exponent
+        k = float(gas.heat_capacity_ratio)
+        rt = float(gas.gas_constant_J_per_kgK) * float(gas.temperature_K)
+        self._inv_k = 1.0 / k
+        self.critical_ratio = (2.0 / (k + 1.0)) ** (k / (k - 1.0))
+        self._choked = math.sqrt(k / rt * (2.0 / (k + 1.0)) ** ((k + 1.0) / (k - 1.0)))
+        self._subsonic = 2.0 * k / (rt * (k - 1.0))
+
+    def pressure_factor(self, p: float) -> float:
+        """Pu·ψ(Pd/Pu) (kg/(s·m²)): the flow per unit orifice area at chamber pressure ``p``."""
+        if self.charging:
+            pu = self._ps
+            pd = p
+        else:
+            pu = p
+            pd = self._p0
+        if pu <= pd:
+            return 0.0
+        r = pd / pu
+        if r <= self.critical_ratio:
+            return pu * self._choked
+        y = r**self._inv_k  # r^(1/K): r^(2/K) = y², r^((K+1)/K) = r·y, and y ≥ r
+        return pu * math.sqrt(self._subsonic * y * (y - r))
+
+    def flow(self, u: float, p: float) -> float:
+        """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
+        if u <= self.dead_zone:
+            return 0.0
+        g = self.pressure_factor(p)
+        if g <= 0.0:
+            return 0.0
+        if u >= self.max_voltage:
+            x = 1.0
+        else:
+            x = (u - self.dead_zone) * self._inv_span
+            if not self._linear:
+                x = x**self._exponent
+        m = self.area_max * x * g
+        cap = self.max_flow
+        return cap if m > cap else m
+
+    def voltage_for(self, flow: float, p: float) -> float:
+        """Voltage (V) giving mass flow ``flow`` (kg/s) at chamber pressure ``p`` (Pa)."""
+        dz = self.dead_zone
+        if flow <= 0.0:
+            return dz
+        g = self.pressure_factor(p)
+        if g <= 0.0:
+            return dz  # no flow possible: charging at P ≥ Ps, exhausting at P ≤ P0
+        if flow >= self.max_flow:
+            return self.max_voltage
+        x = flow / (self.area_max * g)
+        if x >= 1.0:
+            return self.max_voltage
+        if not self._linear:
+            x = x**self._inv_exponent
+        return dz + self._span * x
