@@ -47,7 +47,8 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
         source = f"{ref}.yaml"
         if not resource.is_file():
             known = ", ".join(shipped_names(kind))
-            raise ProfileError(ref, "", f"unknown {kind[:-1]} profile; shipped: {known}; or give a path to a .yaml file")
+            noun = {SYSTEMS: "system", TRAJECTORIES: "trajectory"}[kind]
+            raise ProfileError(ref, "", f"unknown {noun} profile; shipped: {known}; or give a path to a .yaml file")
         text = resource.read_text(encoding="utf-8")
     return parse_yaml(text, source), source
 
