@@ -32,6 +32,23 @@ class VirtualClock:
         return 0.0
 
 
+class BackendClock:
+    """The backend paces the loop (a DAQ's hardware sample clock: its ``read`` blocks until the
+    next sample), so the loop itself never waits."""
+
+    realtime = True
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, k: int, period: float) -> float:
+        return 0.0
+
+
+class Terminated(BaseException):
+    """Raised in the loop's thread by the SIGTERM handler of ``pneumo run``."""
+
+
 class RealTimeClock:
     """Sleep until shortly before the tick, then spin on ``perf_counter`` (the spin absorbs the
     sleep's jitter). ``wait`` returns the lateness of tick ``k`` in seconds."""
@@ -100,6 +117,8 @@ class LoopResult:
     budget_s: float
     recorder: Recorder
     worst_overrun_streak: int = 0
+    interrupted: str | None = None
+    safe_at_tick: int | None = None
     extra: dict = field(default_factory=dict)
 
     @property
@@ -122,8 +141,9 @@ def run_loop(
     on_progress: Callable[[int], None] | None = None,
     progress_every: int = 250,
 ) -> LoopResult:
-    """Run ``n_ticks`` ticks. Any fault drives the backend to its safe state, keeps every tick
-    recorded so far and returns with ``stop_reason`` set; Ctrl-C does the same and re-raises."""
+    """Run ``n_ticks`` ticks. Any fault, Ctrl-C (KeyboardInterrupt) or SIGTERM (:class:`Terminated`)
+    drives the backend to its safe state, keeps every tick recorded so far and returns with
+    ``stop_reason`` set (and ``interrupted`` = "SIGINT" or "SIGTERM" for the two signals)."""
     clock = clock or VirtualClock()
     limits = limits or Limits()
     out = ValveCommand()
@@ -141,6 +161,7 @@ def run_loop(
     missed = 0
     k = 0
     ticks = 0
+    interrupted = None
     clock.start()
     try:
         while k < n_ticks:
@@ -160,7 +181,11 @@ def run_loop(
                 stop_reason = f"backend read failed: {type(exc).__name__}: {exc}"
                 break
             t1 = timer()
-            est = update(raw)
+            try:
+                est = update(raw)
+            except Exception as exc:
+                stop_reason = f"sensor chain failed: {type(exc).__name__}: {exc}"
+                break
             ref = at(t)
             try:
                 cmd = step(t, ref, est)
@@ -205,13 +230,16 @@ def run_loop(
             if on_progress is not None and k % progress_every == 0:
                 on_progress(k)
     except KeyboardInterrupt:
-        _safe(backend)
-        recorder.flush()
-        raise
+        interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
+    except Terminated:
+        interrupted, stop_reason = "SIGTERM", "terminated (SIGTERM)"
+    safe_at_tick = None
     if stop_reason is not None:
         _safe(backend)
+        safe_at_tick = ticks
     recorder.flush()
-    return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak)
+    return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,
+                      interrupted, safe_at_tick)
 
 
 def _safe(backend) -> None:

@@ -37,6 +37,8 @@ class Recorder:
         self.path = path
         self.flush_every = max(1, flush_every)
         self._written = 0
+        self._pending: list = []
+        self._row_format = ",".join(["%r"] * len(COLUMNS)) + "\n"
         self._file: IO[str] | None = None
         self.count = 0
         if path is not None:
@@ -49,19 +51,21 @@ class Recorder:
         for column, value in zip(self._cols, row):
             column.append(value)
         self.count += 1
-        if self._file is not None and self.count - self._written >= self.flush_every:
-            self.flush()
+        if self._file is not None:
+            # Formatting one row per tick keeps the periodic flush down to one write call.
+            self._pending.append(self._row_format % row)
+            if len(self._pending) >= self.flush_every:
+                self.flush()
 
     def flush(self) -> None:
         if self._file is None:
             return
-        start, stop = self._written, self.count
-        if stop > start:
-            cols = self._cols
-            lines = [",".join(repr(col[i]) for col in cols) for i in range(start, stop)]
-            self._file.write("\n".join(lines) + "\n")
+        pending = self._pending
+        if pending:
+            self._file.write("".join(pending))
             self._file.flush()
-            self._written = stop
+            self._written += len(pending)
+            pending.clear()
 
     def close(self) -> None:
         if self._file is not None:

@@ -6,16 +6,20 @@ is created, so a bad command leaves nothing half-written behind.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
+import signal
+import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from pneumo_cli import build
 from pneumo_cli.errors import PneumoError, ProfileError
-from pneumo_cli.executor import Budget, Limits, LoopResult, RealTimeClock, VirtualClock, run_loop
+from pneumo_cli.executor import BackendClock, Budget, Limits, LoopResult, RealTimeClock, Terminated, VirtualClock, run_loop
 from pneumo_cli.metrics import timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
@@ -103,8 +107,8 @@ def prepare(request: RunRequest) -> Prepared:
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
     controller = build.build_controller(system, choice, None, source)
     backend = build.build_backend(system, trajectory.at(0.0).y, None, source)
-    if system.sensors.mode == "ideal" and getattr(backend, "realtime_clock", True):
-        raise ProfileError(source, "sensors.mode", "'ideal' needs a simulator backend (it reads the true state)")
+    if system.sensors.mode == "ideal" and not getattr(backend, "provides_truth", False):
+        raise ProfileError(source, "sensors.mode", f"'ideal' needs a backend that knows the true state (a simulator), not {system.backend.name!r}")
     chain = SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz)
     resolved = {
         "system": build.normalized(system, source),
@@ -131,14 +135,41 @@ def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
     return folder
 
 
+@contextlib.contextmanager
+def _realtime_process():
+    """For a paced run: SIGTERM stops the loop like Ctrl-C does (safe state, log kept), and a
+    short GIL switch interval keeps helper threads (the live view) from delaying a tick."""
+    previous_interval = sys.getswitchinterval()
+    previous_handler = None
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        def on_sigterm(signum, frame):
+            raise Terminated()
+
+        previous_handler = signal.signal(signal.SIGTERM, on_sigterm)
+    sys.setswitchinterval(2e-4)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(previous_interval)
+        if in_main:
+            signal.signal(signal.SIGTERM, previous_handler)
+
+
 def execute(
     prepared: Prepared,
     out: Path | None = None,
     realtime: bool = False,
     plots: bool = True,
     on_progress: Callable[[int], None] | None = None,
+    monitor: Callable[..., Any] | None = None,
 ) -> RunOutcome:
-    """Run a prepared setup and write its run folder (profile, tick log, metrics, plots)."""
+    """Run a prepared setup and write its run folder (profile, tick log, metrics, plots).
+
+    ``realtime`` paces the loop at the profile's rate (the backend's hardware clock when it has
+    one, else sleep-then-spin on perf_counter). ``monitor(recorder, budget, n_ticks)`` may return a
+    context manager that watches the run from another thread (the live view).
+    """
     system = prepared.system
     loop = system.loop
     period = loop.period_s
@@ -161,13 +192,18 @@ def execute(
     backend = prepared.backend
     prepared.controller.reset()
     prepared.chain.reset()
+    if realtime:
+        clock = BackendClock() if getattr(backend, "realtime_clock", False) else RealTimeClock()
+    else:
+        clock = VirtualClock()
+    watcher = monitor(recorder, budget, n_ticks) if monitor is not None else contextlib.nullcontext()
     backend.open()
     try:
-        clock = RealTimeClock() if realtime else VirtualClock()
-        result = run_loop(
-            backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
-            period, n_ticks, budget, limits, clock, on_progress=on_progress,
-        )
+        with (_realtime_process() if realtime else contextlib.nullcontext()), watcher:
+            result = run_loop(
+                backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
+                period, n_ticks, budget, limits, clock, on_progress=on_progress,
+            )
     finally:
         recorder.close()
         backend.close()
@@ -196,8 +232,14 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
         "overruns": result.overruns,
         **timing_metrics(log),
         "missed_ticks": result.missed_ticks,
+        "overrun_rate": (result.overruns + result.missed_ticks) / max(1, result.ticks + result.missed_ticks),
+        "safe_state": None if result.safe_at_tick is None else {
+            "tick": result.safe_at_tick, "mode": prepared.system.loop.safe_state,
+        },
         "budget_us": result.budget_s * 1e6,
         "stop_reason": result.stop_reason,
+        "interrupted": result.interrupted,
+        "realtime": prepared.resolved["run"]["realtime"],
         "profile": prepared.system.name,
         "controller": prepared.choice.name,
         "gain_set": prepared.choice.gain_set,

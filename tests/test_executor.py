@@ -171,7 +171,7 @@ def test_stroke_and_pressure_limits():
     assert "pressure above the limit" in result.stop_reason
 
 
-def test_ctrl_c_drives_the_safe_state_flushes_and_reraises(tmp_path):
+def test_ctrl_c_drives_the_safe_state_and_keeps_every_tick(tmp_path):
     class Interrupting(Ctrl):
         def step(self, t, ref, est):
             if self.k == 57:
@@ -180,8 +180,8 @@ def test_ctrl_c_drives_the_safe_state_flushes_and_reraises(tmp_path):
 
     backend = FakeBackend()
     recorder = Recorder(tmp_path / "log.csv", flush_every=100)
-    with pytest.raises(KeyboardInterrupt):
-        loop(backend, Chain(), Interrupting(), n=1000, recorder=recorder)
+    result = loop(backend, Chain(), Interrupting(), n=1000, recorder=recorder)
+    assert result.interrupted == "SIGINT" and result.stop_reason == "interrupted (Ctrl-C)"
     assert backend.safe_calls == 1
     recorder.close()
     assert len(read_csv(tmp_path / "log.csv")["t"]) == 57

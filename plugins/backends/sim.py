@@ -26,6 +26,7 @@ class SimBackend:
 
     api_version = 1
     realtime_clock = False
+    provides_truth = True
 
     class Settings(Strict):
         substep_s: Time = Field(1e-4, alias="substep", gt=0, le=1e-3)

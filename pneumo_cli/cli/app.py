@@ -15,6 +15,7 @@ app = typer.Typer(
     add_completion=False,
 )
 app.command("sim")(running.sim)
+app.command("run")(running.run)
 app.add_typer(profiles_cmd.app, name="profiles")
 app.add_typer(plugins_cmd.app, name="plugins")
 app.add_typer(log_cmd.app, name="log")

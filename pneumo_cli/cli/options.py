@@ -25,3 +25,4 @@ PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG pl
 
 def assignments(values: list[str] | None, option: str) -> list[tuple[str, object]]:
     return [parse_assignment(v, option) for v in (values or [])]
+BackendOpt = Annotated[Optional[str], typer.Option("--backend", "-b", help="Backend plugin (default: the profile's backend.name, e.g. sim or nidaqmx).")]

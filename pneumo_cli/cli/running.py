@@ -23,6 +23,11 @@ def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, 
 
 def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False) -> RunOutcome:
     prepared = prepare(request)
+    if realtime:
+        from pneumo_cli.cli.live import live_view
+
+        monitor = None if as_json else live_view(err_console)
+        return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor)
     period = prepared.system.loop.period_s
     total = int(round(prepared.duration_s / period))
     show = not as_json and prepared.duration_s > 1.0 and err_console.is_terminal
@@ -60,21 +65,55 @@ def print_summary(outcome: RunOutcome) -> None:
     table.add_row("compute median / p99 / max", f"{_fmt(t['median'], '', 3)} / {_fmt(t['p99'], '', 3)} / {_fmt(t['max'], '', 3)} µs")
     table.add_row("budget", f"{m['budget_us']:.0f} µs")
     table.add_row("overruns", str(m["overruns"]))
-    if m.get("missed_ticks"):
+    if m.get("realtime"):
         table.add_row("missed ticks", str(m["missed_ticks"]))
+        table.add_row("overrun rate", f"{100 * m['overrun_rate']:.2f} %")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
     table.add_row("run folder", str(outcome.folder))
     console.print(table)
 
 
-def finish(outcome: RunOutcome, as_json: bool) -> None:
+EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def histogram(values, unit: str = "µs", bins: int = 8, width: int = 30) -> str:
+    """A text histogram of per-tick times."""
+    import numpy as np
+
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return "(no samples)"
+    top = max(float(np.percentile(values, 99.9)), 1e-9)
+    edges = np.linspace(0.0, top, bins + 1)
+    counts, _ = np.histogram(np.clip(values, 0.0, top), bins=edges)
+    peak = max(int(counts.max()), 1)
+    rows = []
+    for lo, hi, n in zip(edges[:-1], edges[1:], counts):
+        rows.append(f"{lo:8.1f}–{hi:<8.1f}{unit} {'█' * int(round(width * n / peak)):<{width}} {n}")
+    return "\n".join(rows)
+
+
+def print_timing(outcome: RunOutcome) -> None:
+    log = outcome.result.recorder.columns
+    console.print("[bold]compute time per tick[/] (estimate + control)")
+    console.print(histogram(log["compute_us"]))
+    console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
+    console.print(histogram(log["late_us"]))
+
+
+def finish(outcome: RunOutcome, as_json: bool, timing: bool = False) -> None:
     if as_json:
         print(json.dumps(outcome.metrics))
     else:
         print_summary(outcome)
-    if outcome.result.stop_reason is not None:
-        fail(f"safe stop after {outcome.result.ticks} ticks: {outcome.result.stop_reason} (log kept in {outcome.folder})")
+        if timing:
+            print_timing(outcome)
+    result = outcome.result
+    if result.stop_reason is not None:
+        fail(f"safe stop after {result.ticks} ticks: {result.stop_reason} (log kept in {outcome.folder})",
+             EXIT_CODES.get(result.interrupted or "", 1))
 
 
 @handled
@@ -100,3 +139,31 @@ def sim(
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots)
     finish(run_with_progress(request, as_json), as_json)
+
+
+@handled
+def run(
+    profile: opt.ProfileOpt = "3sd-t",
+    ctrl: opt.CtrlOpt = None,
+    traj: opt.TrajOpt = None,
+    gains: opt.GainsOpt = None,
+    gain: opt.GainOpt = None,
+    set_: opt.SetOpt = None,
+    duration: opt.DurationOpt = None,
+    out: opt.OutOpt = None,
+    as_json: opt.JsonOpt = False,
+    sensors: opt.SensorsOpt = None,
+    valve_model: opt.ValveModelOpt = None,
+    plots: opt.PlotsOpt = True,
+    backend: opt.BackendOpt = None,
+) -> None:
+    """Run the loop in real time at the profile's rate: on hardware (e.g. --backend nidaqmx) or,
+    on the sim backend, as a hardware-in-the-loop rehearsal.
+
+    The controller defaults to the profile's (backstepping for 3sd-t), the duration to the
+    trajectory's. Ctrl-C or SIGTERM drive the valves to the safe state and keep every tick logged
+    (exit 130 / 143); any fault does the same with exit 1.
+    """
+    request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
+                                   realtime=True, backend=backend, open_loop_default=False)
+    finish(run_with_progress(request, as_json, realtime=True), as_json, timing=True)

@@ -1,0 +1,99 @@
+"""`pneumo run` as a lab user meets it: real-time pacing on the sim backend, signals, kill -9."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pneumo_cli.recorder import read_csv
+from pneumo_cli.session import RunRequest, execute, prepare
+
+RATE = 1000.0
+
+
+def start_run(tmp_path: Path, duration: float = 6.0, *extra: str) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pneumo_cli", "run", "--profile", "3sd-t", "--ctrl", "backstepping",
+         "--traj", "sine-1hz", "--duration", str(duration), "--out", str(out), "--no-plots", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    return proc, out
+
+
+def wait_for_ticks(log: Path, seconds: float, timeout: float = 60.0) -> None:
+    """Wait until the run has logged ``seconds`` of ticks."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if log.is_file():
+            data = read_csv(log)
+            if len(data["t"]) and data["t"][-1] >= seconds:
+                return
+        time.sleep(0.02)
+    raise AssertionError("the run did not get going")
+
+
+def test_run_paces_in_real_time_on_the_sim_backend(tmp_path):
+    request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=1.0, realtime=True,
+                         plots=False, out=tmp_path / "rt", open_loop_default=False)
+    prepared = prepare(request)
+    start = time.perf_counter()
+    outcome = execute(prepared, request.out, realtime=True, plots=False)
+    wall = time.perf_counter() - start
+    m = outcome.metrics
+    assert m["realtime"] is True and m["stop_reason"] is None
+    assert m["ticks"] + m["missed_ticks"] == 1000
+    assert wall >= 0.99  # paced, not as fast as possible (no upper bound: the machine is shared)
+    log = read_csv(tmp_path / "rt" / "log.csv")
+    assert len(log["t"]) == m["ticks"]
+    assert set(log) >= {"read_us", "compute_us", "write_us", "late_us"}
+
+
+@pytest.mark.parametrize("sig,code,reason", [(signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "terminated (SIGTERM)")])
+def test_signal_drives_the_safe_state_and_keeps_every_tick(tmp_path, sig, code, reason):
+    proc, out = start_run(tmp_path)
+    wait_for_ticks(out / "log.csv", 0.5)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and reason in lines[0] and "Traceback" not in stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stop_reason"] == reason
+    assert metrics["safe_state"] == {"tick": metrics["ticks"], "mode": "vent"}
+    log = read_csv(out / "log.csv")
+    assert len(log["t"]) == metrics["ticks"], "a stop other than kill -9 loses no tick"
+    assert 0.5 <= log["t"][-1] < 6.0
+
+
+def test_kill_9_leaves_a_readable_log_that_ends_near_the_kill(tmp_path):
+    proc, out = start_run(tmp_path)
+    log = out / "log.csv"
+    wait_for_ticks(log, 0.3)
+    # Watch the file grow, then kill; the run's clock at the kill is estimated from the last
+    # growth seen (the loop is paced, so run time advances with wall time).
+    last_seen_t, last_seen_wall = None, None
+    kill_at = time.monotonic() + 0.8
+    size = -1
+    while time.monotonic() < kill_at:
+        current = log.stat().st_size
+        if current != size:
+            size = current
+            data = read_csv(log)
+            last_seen_t, last_seen_wall = data["t"][-1], time.monotonic()
+        time.sleep(0.002)
+    kill_wall = time.monotonic()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    data = read_csv(log)  # readable: a header and whole rows (a cut last line is dropped)
+    header = log.read_text().splitlines()[0].split(",")
+    assert header[0] == "t" and len(data["t"]) > 0
+    run_time_at_kill = last_seen_t + (kill_wall - last_seen_wall)
+    assert run_time_at_kill - data["t"][-1] <= 0.1 + 0.03  # at most one flush interval lost (+ polling slack)
