@@ -35,6 +35,7 @@ class SolveIvpPlant(Plant):
         mode = self.mode
         offset = c.atmosphere * c.area_rod + c.load_force
         fs = self.breakaway
+        q1, q2, q3, q4 = (flow_at(u) for flow_at, u in zip(self._flow_at, (u1, u2, u3, u4)))
         while t < t_end - 1e-12:
             if not self.dynamic and mode == STUCK:
                 f_ext = state[2] * c.area_a - state[3] * c.area_b - offset
@@ -44,7 +45,7 @@ class SolveIvpPlant(Plant):
                     mode = -1
 
             def fun(_t, x, mode=mode):
-                return rates(x[0], x[1], x[2], x[3], x[4], mode, u1, u2, u3, u4)
+                return rates(x[0], x[1], x[2], x[3], x[4], mode, q1, q2, q3, q4)
 
             def hit_low(_t, x):
                 return x[0]
@@ -75,7 +76,7 @@ class SolveIvpPlant(Plant):
         self.y, self.v, self.pa, self.pb, self.z = state
         self.mode = mode
         self.time += duration
-        k = rates(*state, mode, u1, u2, u3, u4)
+        k = rates(*state, mode, q1, q2, q3, q4)
         self.accel = k[1]
         valves = self.valves
         self.flows = (valves[0].flow(u1, self.pa), valves[1].flow(u2, self.pa), valves[2].flow(u3, self.pb), valves[3].flow(u4, self.pb))
@@ -83,7 +84,7 @@ class SolveIvpPlant(Plant):
 
 def run(args, baseline: bool, folder: str):
     request = RunRequest(profile="3sd-t", ctrl=args.ctrl, traj=args.traj, duration=args.duration, plots=False, out=folder,
-                         set=[("backend.sim.substep", args.substep)], gains=args.gains)
+                         set=[("backend.sim.substep", args.substep), ("backend.sim.integrator", args.integrator)], gains=args.gains)
     prepared = prepare(request)
     if baseline:
         plant = prepared.backend.plant
@@ -102,6 +103,7 @@ def main() -> None:
     parser.add_argument("--gains", default="simulation")
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--substep", type=float, default=1e-4)
+    parser.add_argument("--integrator", default="rk2", choices=["rk4", "rk2", "euler"])
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     fixed, ivp = [], []
@@ -111,8 +113,9 @@ def main() -> None:
         fixed.append(wall_f)
         ivp.append(wall_b)
     tf, tb = statistics.median(fixed), statistics.median(ivp)
-    print(f"{args.ctrl} on {args.traj}, {args.duration:g} s simulated, sub-step {args.substep * 1e3:g} ms, median of {args.repeat}")
-    print(f"  fixed-step RK4 : {args.duration / tf:7.2f} simulated s per wall s   RMSE {m_f['rmse_mm']:.5f} mm")
+    print(f"{args.ctrl} on {args.traj}, {args.duration:g} s simulated, sub-step {args.substep * 1e3:g} ms "
+          f"({args.integrator}), median of {args.repeat}")
+    print(f"  fixed-step     : {args.duration / tf:7.2f} simulated s per wall s   RMSE {m_f['rmse_mm']:.5f} mm")
     print(f"  solve_ivp RK45 : {args.duration / tb:7.2f} simulated s per wall s   RMSE {m_b['rmse_mm']:.5f} mm")
     rel = abs(m_f["rmse_mm"] - m_b["rmse_mm"]) / m_b["rmse_mm"]
     print(f"  speed ratio fixed/solve_ivp: {tb / tf:.1f}x   RMSE difference {100 * rel:.2f} %")

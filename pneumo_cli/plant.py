@@ -11,6 +11,7 @@ A dynamic friction model (LuGre) carries its bristle state instead of a mode.
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Sequence
 
 from pneumo_cli.interfaces import FrictionModel, ValveModel
@@ -46,6 +47,7 @@ class Plant:
         self.breakaway = friction.breakaway_force
         self.stick_velocity = getattr(friction, "stick_velocity", 1e-6)
         self._rates = self._make_rates()
+        self._flow_at = [_flow_at(valve) for valve in self.valves]
         self.y = self.v = self.z = 0.0
         self.pa = self.pb = constants.atmosphere
         self.mode = STUCK
@@ -78,17 +80,18 @@ class Plant:
         p0_rod = c.atmosphere * area_rod
         load = c.load_force
         inv_mass = 1.0 / c.mass
-        f1, f2, f3, f4 = (valve.flow for valve in self.valves)
         friction = self.friction
         if self.dynamic:
             bristle_rate = friction.bristle_rate
             bristle_force = friction.force
 
-            def rates(y, v, pa, pb, z, mode, u1, u2, u3, u4):
+            def rates(y, v, pa, pb, z, mode, q1, q2, q3, q4):
                 va = area_a * y + dead_a
                 vb = area_b * (stroke - y) + dead_b
-                dpa = (krt * (f1(u1, pa) - f2(u2, pa)) - kappa * pa * area_a * v) / va  # 3.3.10
-                dpb = (krt * (f3(u3, pb) - f4(u4, pb)) + kappa * pb * area_b * v) / vb  # 3.3.11
+                ma = (q1(pa) if q1 else 0.0) - (q2(pa) if q2 else 0.0)  # 3.3.12 (None: valve shut)
+                mb = (q3(pb) if q3 else 0.0) - (q4(pb) if q4 else 0.0)  # 3.3.13
+                dpa = (krt * ma - kappa * pa * area_a * v) / va  # 3.3.10
+                dpb = (krt * mb + kappa * pb * area_b * v) / vb  # 3.3.11
                 if mode == STUCK:  # held against an end stop: the bristles do not move either
                     return 0.0, 0.0, dpa, dpb, 0.0
                 dz = bristle_rate(z, v)
@@ -98,11 +101,13 @@ class Plant:
         else:
             sliding_force = friction.sliding_force
 
-            def rates(y, v, pa, pb, z, mode, u1, u2, u3, u4):
+            def rates(y, v, pa, pb, z, mode, q1, q2, q3, q4):
                 va = area_a * y + dead_a
                 vb = area_b * (stroke - y) + dead_b
-                dpa = (krt * (f1(u1, pa) - f2(u2, pa)) - kappa * pa * area_a * v) / va  # 3.3.10
-                dpb = (krt * (f3(u3, pb) - f4(u4, pb)) + kappa * pb * area_b * v) / vb  # 3.3.11
+                ma = (q1(pa) if q1 else 0.0) - (q2(pa) if q2 else 0.0)  # 3.3.12 (None: valve shut)
+                mb = (q3(pb) if q3 else 0.0) - (q4(pb) if q4 else 0.0)  # 3.3.13
+                dpa = (krt * ma - kappa * pa * area_a * v) / va  # 3.3.10
+                dpb = (krt * mb + kappa * pb * area_b * v) / vb  # 3.3.11
                 if mode == STUCK:
                     return 0.0, 0.0, dpa, dpb, 0.0
                 force = pa * area_a - pb * area_b - p0_rod - load - sliding_force(v, mode)
@@ -125,6 +130,8 @@ class Plant:
         dynamic = self.dynamic
         integrator = self.integrator
         y, v, pa, pb, z, mode = self.y, self.v, self.pa, self.pb, self.z, self.mode
+        # Each valve's flow as a function of its chamber pressure, at the held voltage.
+        q1, q2, q3, q4 = (flow_at(u) for flow_at, u in zip(self._flow_at, (u1, u2, u3, u4)))
         for _ in range(steps):
             if mode == STUCK:
                 f_ext = pa * area_a - pb * area_b - offset
@@ -136,11 +143,11 @@ class Plant:
                 elif f_ext < -breakaway and y > 0.0:
                     mode = -1
             if integrator == "rk4":
-                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
                 h2 = 0.5 * h
-                k2 = rates(y + h2 * k1[0], v + h2 * k1[1], pa + h2 * k1[2], pb + h2 * k1[3], z + h2 * k1[4], mode, u1, u2, u3, u4)
-                k3 = rates(y + h2 * k2[0], v + h2 * k2[1], pa + h2 * k2[2], pb + h2 * k2[3], z + h2 * k2[4], mode, u1, u2, u3, u4)
-                k4 = rates(y + h * k3[0], v + h * k3[1], pa + h * k3[2], pb + h * k3[3], z + h * k3[4], mode, u1, u2, u3, u4)
+                k2 = rates(y + h2 * k1[0], v + h2 * k1[1], pa + h2 * k1[2], pb + h2 * k1[3], z + h2 * k1[4], mode, q1, q2, q3, q4)
+                k3 = rates(y + h2 * k2[0], v + h2 * k2[1], pa + h2 * k2[2], pb + h2 * k2[3], z + h2 * k2[4], mode, q1, q2, q3, q4)
+                k4 = rates(y + h * k3[0], v + h * k3[1], pa + h * k3[2], pb + h * k3[3], z + h * k3[4], mode, q1, q2, q3, q4)
                 h6 = h / 6.0
                 y += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
                 v += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -148,8 +155,8 @@ class Plant:
                 pb += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
                 z += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
             elif integrator == "rk2":
-                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
-                k2 = rates(y + h * k1[0], v + h * k1[1], pa + h * k1[2], pb + h * k1[3], z + h * k1[4], mode, u1, u2, u3, u4)
+                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+                k2 = rates(y + h * k1[0], v + h * k1[1], pa + h * k1[2], pb + h * k1[3], z + h * k1[4], mode, q1, q2, q3, q4)
                 h2 = 0.5 * h
                 y += h2 * (k1[0] + k2[0])
                 v += h2 * (k1[1] + k2[1])
@@ -157,7 +164,7 @@ class Plant:
                 pb += h2 * (k1[3] + k2[3])
                 z += h2 * (k1[4] + k2[4])
             else:  # semi-implicit Euler: velocity first, position from the new velocity
-                k1 = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
                 v += h * k1[1]
                 y += h * (v if (dynamic or mode != STUCK) else 0.0)
                 pa += h * k1[2]
@@ -190,13 +197,23 @@ class Plant:
                         v = 0.0
         self.y, self.v, self.pa, self.pb, self.z, self.mode = y, v, pa, pb, z, mode
         self.time += duration
-        k = rates(y, v, pa, pb, z, mode, u1, u2, u3, u4)
+        k = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
         self.accel = k[1]
         valves = self.valves
         self.flows = (valves[0].flow(u1, pa), valves[1].flow(u2, pa), valves[2].flow(u3, pb), valves[3].flow(u4, pb))
 
     def state(self) -> tuple[float, float, float, float]:
         return self.y, self.v, self.pa, self.pb
+
+
+def _flow_at(valve):
+    """``u -> (p -> flow)``: the valve's own specialisation if it has one (which may answer
+    ``None`` for a shut valve), else a partial of ``flow``."""
+    specialised = getattr(valve, "flow_at", None)
+    if callable(specialised):
+        return specialised
+    flow = valve.flow
+    return lambda u: partial(flow, u)
 
 
 def isfinite_state(plant: Plant) -> bool:

@@ -171,3 +171,16 @@ def test_vertical_orientation_adds_the_weight(make_plant, system):
     pa, pb = plant.constants.balanced_pressures()
     assert plant.constants.external_force(pa, pb) == pytest.approx(0.0, abs=1e-9)
     assert math.isclose(plant.constants.supply - pa, pb - plant.constants.atmosphere, rel_tol=1e-12)
+
+
+def test_the_plants_per_tick_valve_functions_equal_the_valve_models(make_plant):
+    """The integrator uses ``flow_at(u)`` (the fit collapsed at the held voltage): it must be the
+    same function as ``flow(u, p)``, with ``None`` only where the valve passes nothing."""
+    plant = make_plant()
+    for valve in plant.valves:
+        for u in np.linspace(0.0, 5.5, 56):
+            q = valve.flow_at(float(u))
+            for p in np.linspace(0.09e6, 0.7e6, 62):
+                expected = valve.flow(float(u), float(p))
+                got = 0.0 if q is None else q(float(p))
+                assert got == pytest.approx(expected, rel=1e-9, abs=1e-15)

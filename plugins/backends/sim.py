@@ -30,7 +30,7 @@ class SimBackend:
 
     class Settings(Strict):
         substep_s: Time = Field(1e-4, alias="substep", gt=0, le=1e-3)
-        integrator: Literal["rk4", "rk2", "euler"] = Field("rk4", alias="integrator")
+        integrator: Literal["rk4", "rk2", "euler"] = Field("rk2", alias="integrator")
         valve_model: str | None = Field(None, alias="valve_model", description="the plant's valve model, if not valves.model")
 
     def __init__(self, system: SystemProfile, settings: Settings, start_position: float | None = None):

@@ -109,6 +109,31 @@ class BipolynomialValve:
         cap = self.max_flow
         return cap if m > cap else m
 
+    def flow_at(self, u: float):
+        """``p -> flow(u, p)`` with ``u`` held: the fit collapsed to a quadratic in P once, for the
+        plant's integrator (which evaluates it a few dozen times per tick at one voltage).
+        ``None`` when the valve is shut at this voltage (no flow at any pressure)."""
+        if u <= self.dead_zone:
+            return None
+        if u > self.max_voltage:
+            u = self.max_voltage
+        a, b, c, d, e, f, g, h, i = self._a, self._b, self._c, self._d, self._e, self._f, self._g, self._h, self._i
+        m0, m1, m2 = a + (d + g * u) * u, b + (e + h * u) * u, c + (f + i * u) * u  # m(P) at this u
+        s0, s1, s2 = d + 2.0 * g * u, e + 2.0 * h * u, f + 2.0 * i * u  # dm/du(P) at this u
+        cap, limit, charging = self.max_flow, (self._ps if self.charging else self._p0), self.charging
+
+        def flow(p: float) -> float:
+            if (p >= limit) if charging else (p <= limit):
+                return 0.0
+            if s0 + (s1 + s2 * p) * p < -1e-12 * abs(d + (e + f * p) * p):
+                return 0.0
+            m = m0 + (m1 + m2 * p) * p
+            if m <= 0.0:
+                return 0.0
+            return cap if m > cap else m
+
+        return flow
+
     def voltage_for(self, flow: float, p: float) -> float:
         """Voltage (V) giving mass flow ``flow`` (kg/s) at chamber pressure ``p`` (Pa), eq. 3.4.13."""
         dz = self.dead_zone

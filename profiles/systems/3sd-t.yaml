@@ -127,7 +127,7 @@ backend:
   name: sim
   sim:
     substep: 0.1 ms
-    integrator: rk4
+    integrator: rk2                # Heun; 0.1 ms converged for Stribeck and LuGre (README)
 
 controllers:
   open-loop:                      # section 3.6 validation signals

@@ -1,0 +1,106 @@
+"""`pneumo report thesis`: rerun the thesis's simulation tables and compare with its numbers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich import box
+from rich.table import Table
+
+from pneumo_cli import report as reporting
+from pneumo_cli.cli import options as opt
+from pneumo_cli.cli.context import console, err_console, fail, handled
+
+app = typer.Typer(help="Reproduce the thesis's result tables.", no_args_is_help=True)
+
+TableOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2; repeatable (default: both)."),
+]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=reporting.MAX_WORKERS, help="Worker processes (at most 2).")]
+
+
+SHORT = {reporting.ID: "ID", reporting.BS: "BS"}
+
+
+def _num(x, digits: int = 4) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def _print(report: reporting.Report) -> None:
+    titles = {
+        "4.4.1": "Table 4.4.1 · RMSE in mm · simulation gains · real (bipolynomial) valves",
+        "5.4.2": "Table 5.4.2 · RMSE in mm · retuned gains · 7.5 mm sine · ideal vs real valves",
+    }
+    notes: list[str] = []
+    for name in reporting.TABLES:
+        rows = [r for r in report.cases if r.case.table == name]
+        if not rows:
+            continue
+        table = Table(title=titles[name], title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+        table.add_column("ctrl", no_wrap=True)
+        table.add_column("case", no_wrap=True)
+        table.add_column("ours", justify="right", no_wrap=True)
+        table.add_column("thesis", justify="right", no_wrap=True)
+        table.add_column("ratio", justify="right", no_wrap=True)
+        table.add_column("status", no_wrap=True)
+        for r in rows:
+            ratio = "—" if r.ratio is None else f"{r.ratio:.3g}"
+            ratio = f"[bold yellow]{ratio}![/]" if r.flagged else f"{ratio} "
+            if r.status == "ok":
+                status = "ok"
+            else:
+                notes.append(f"({len(notes) + 1}) {SHORT.get(r.case.controller)} {r.case.label}: {r.reason}")
+                status = f"[red]{r.status}[/] ({len(notes)})"
+            table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, _num(r.rmse_mm),
+                          f"{r.case.thesis_rmse_mm:.4f}", ratio, status)
+        console.print(table)
+    console.print("ID = inverse-dynamics (4.3), BS = backstepping (4.4)")
+    for note in notes:
+        console.print(note, markup=False)
+    flagged = sum(1 for r in report.cases if r.flagged)
+    console.print(f"'!' = ours and the thesis's differ by more than x{report.flag_factor:g}: {flagged} of {len(report.cases)} cases")
+    console.print(f"status: {report.criterion}")
+    console.print(f"sensors={report.sensors}; run folders and report.json in {report.folder}")
+
+
+@app.command("thesis")
+@handled
+def thesis(
+    out: opt.OutOpt = None,
+    as_json: opt.JsonOpt = False,
+    profile: opt.ProfileOpt = "3sd-t",
+    table: TableOpt = None,
+    workers: WorkersOpt = reporting.MAX_WORKERS,
+) -> None:
+    """Tables 4.4.1 and 5.4.2: our RMSE next to the thesis's, sensors=observer.
+
+    Table 4.4.1: inverse-dynamics and backstepping, simulation gains, on step-20mm, ramp-5mms,
+    sine-1hz and sine-2hz. Table 5.4.2: retuned gains on a 7.5 mm sine at 1–4 Hz, ideal and real
+    (bipolynomial) valves. Cases run in parallel (at most 2 processes); every case whose RMSE
+    differs from the thesis's by more than a factor 1.5 is flagged, and every run gets a status
+    (ok, or oscillating/diverged by the stated criterion). Writes one run folder per case and
+    report.json under --out (default runs/report-<timestamp>).
+    """
+    tables = table or list(reporting.TABLES)
+    try:
+        reporting.cases(tables)
+    except ValueError as exc:
+        fail(f"--table: {exc}")
+    folder = Path(out) if out is not None else reporting.default_folder()
+
+    def progress(res: reporting.CaseResult) -> None:
+        if not as_json:
+            err_console.print(f"  {res.case.key}: RMSE {_num(res.rmse_mm)} mm ({res.status}, {res.seconds:.1f} s)")
+
+    report = reporting.thesis_report(folder, tables, profile, workers, on_result=progress)
+    if as_json:
+        print(json.dumps(report.as_dict()))
+    else:
+        _print(report)
+    errors = [r for r in report.cases if r.error]
+    if errors:
+        fail(f"{len(errors)} case(s) could not run, e.g. {errors[0].case.key}: {errors[0].error}")

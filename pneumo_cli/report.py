@@ -1,0 +1,303 @@
+"""Reproduce the thesis's simulation tables and compare our RMSE with the published numbers.
+
+* Table 4.4.1 — RMSE of the two nonlinear controllers (inverse dynamics, backstepping) on the four
+  trajectories of Table 4.3.1 (step-20mm, ramp-5mms, sine-1hz, sine-2hz) with the ``simulation``
+  gains (4.3.2, 4.4.2) and the identified (bipolynomial) valves.
+* Table 5.4.2 — the ``retuned`` gains of Table 5.4.1 on a 7.5 mm sine at 1, 2, 3 and 4 Hz (the
+  sine-1hz trajectory with ``trajectory.frequency`` overridden), with ideal valves (the desired
+  chamber flow delivered without limit, 5.4) and with the real (bipolynomial) valve models.
+
+Every run uses ``sensors=observer`` (exact position and pressures, velocity and acceleration from
+the observer 4.2.3; the DESIGN's reading of the thesis's simulations). The cases run in parallel in
+at most two worker processes; each leaves its own run folder under the report folder.
+
+Each case gets a ratio ours/thesis and is *flagged* when the two differ by more than a factor
+:data:`FLAG_FACTOR`. Each run also gets a *status* by a stated criterion (:func:`classify`), so that
+an unstable run reads "oscillating/diverged" and not just as a big number.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import datetime as _dt
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable
+
+#: A case is flagged when ours/thesis (or thesis/ours) exceeds this.
+FLAG_FACTOR = 1.5
+#: Status criterion: after the initial rise, a maximum |error| above this fraction of the
+#: reference's amplitude (half its peak-to-peak range over the run) means the loop lost the motion.
+DIVERGED_FRACTION = 0.25
+#: Status criterion: the piston within this distance of an end stop (m) after the rise, while the
+#: reference stays further inside, means it hit the stop.
+END_STOP_MARGIN_M = 0.05e-3
+MAX_WORKERS = 2
+
+ID, BS = "inverse-dynamics", "backstepping"
+
+#: Table 4.4.1, RMSE [mm], simulation gains, real valves.
+TABLE_4_4_1: dict[tuple[str, str], float] = {
+    (ID, "step-20mm"): 0.0074, (ID, "ramp-5mms"): 0.0242, (ID, "sine-1hz"): 0.0324, (ID, "sine-2hz"): 0.0640,
+    (BS, "step-20mm"): 0.0079, (BS, "ramp-5mms"): 0.0244, (BS, "sine-1hz"): 0.0343, (BS, "sine-2hz"): 0.0664,
+}
+TRAJECTORIES_4_4_1 = ("step-20mm", "ramp-5mms", "sine-1hz", "sine-2hz")
+
+#: Table 5.4.2, RMSE [mm], retuned gains, 7.5 mm sine: (controller, valves, frequency Hz) → RMSE.
+TABLE_5_4_2: dict[tuple[str, str, int], float] = {
+    (ID, "ideal", 1): 0.0230, (ID, "ideal", 2): 0.0809, (ID, "ideal", 3): 0.1715, (ID, "ideal", 4): 0.2846,
+    (ID, "real", 1): 0.0252, (ID, "real", 2): 13.5043, (ID, "real", 3): 14.2260, (ID, "real", 4): 17.4753,
+    (BS, "ideal", 1): 0.0203, (BS, "ideal", 2): 0.0737, (BS, "ideal", 3): 0.1573, (BS, "ideal", 4): 0.2643,
+    (BS, "real", 1): 15.6954, (BS, "real", 2): 16.0479, (BS, "real", 3): 16.8710, (BS, "real", 4): 22.4924,
+}
+FREQUENCIES_5_4_2 = (1, 2, 3, 4)
+#: The valve models behind the table's two columns.
+VALVE_MODELS = {"ideal": "ideal", "real": "bipolynomial"}
+
+TABLES = ("4.4.1", "5.4.2")
+
+
+@dataclass
+class Case:
+    """One simulation of one table cell."""
+
+    table: str
+    controller: str
+    trajectory: str
+    gains: str
+    valves: str                 # "real" or "ideal"
+    frequency_Hz: float | None  # the sine's frequency override (Table 5.4.2)
+    thesis_rmse_mm: float
+
+    @property
+    def key(self) -> str:
+        freq = f"-{self.frequency_Hz:g}hz" if self.frequency_Hz is not None else ""
+        return f"t{self.table.replace('.', '')}-{self.controller}-{self.trajectory}{freq}-{self.valves}"
+
+    @property
+    def label(self) -> str:
+        if self.frequency_Hz is not None:
+            return f"{self.frequency_Hz:g} Hz {self.valves}"
+        return self.trajectory
+
+
+@dataclass
+class CaseResult:
+    case: Case
+    folder: str
+    rmse_mm: float | None
+    max_error_mm: float | None
+    sse_mm: float | None
+    ratio: float | None
+    flagged: bool
+    status: str
+    reason: str
+    stop_reason: str | None
+    seconds: float
+    error: str | None = None
+
+    def as_dict(self) -> dict:
+        data = asdict(self)
+        data["case"] = {**asdict(self.case), "key": self.case.key}
+        return data
+
+
+@dataclass
+class Report:
+    folder: str
+    profile: str
+    sensors: str
+    cases: list[CaseResult] = field(default_factory=list)
+    flag_factor: float = FLAG_FACTOR
+    criterion: str = ""
+
+    def as_dict(self) -> dict:
+        return {
+            "folder": self.folder,
+            "profile": self.profile,
+            "sensors": self.sensors,
+            "flag_factor": self.flag_factor,
+            "status_criterion": self.criterion,
+            "cases": [c.as_dict() for c in self.cases],
+        }
+
+
+CRITERION = (
+    f"'oscillating/diverged' when the run ended in a safe stop, or after the initial rise the "
+    f"maximum |error| exceeds {DIVERGED_FRACTION:.0%} of the reference's amplitude (half its "
+    f"peak-to-peak range), or the piston reached an end stop (within {END_STOP_MARGIN_M * 1e3:g} mm) "
+    f"that the reference stays clear of; else 'ok'"
+)
+
+
+def cases(tables: Iterable[str] = TABLES) -> list[Case]:
+    """The cases of the chosen tables, in the thesis's row order."""
+    out: list[Case] = []
+    tables = list(tables)
+    unknown = [t for t in tables if t not in TABLES]
+    if unknown:
+        raise ValueError(f"unknown table {', '.join(unknown)}; expected {', '.join(TABLES)}")
+    if "4.4.1" in tables:
+        for ctrl in (ID, BS):
+            for traj in TRAJECTORIES_4_4_1:
+                out.append(Case("4.4.1", ctrl, traj, "simulation", "real", None, TABLE_4_4_1[(ctrl, traj)]))
+    if "5.4.2" in tables:
+        for ctrl in (ID, BS):
+            for valves in ("ideal", "real"):
+                for f in FREQUENCIES_5_4_2:
+                    out.append(Case("5.4.2", ctrl, "sine-1hz", "retuned", valves, float(f), TABLE_5_4_2[(ctrl, valves, f)]))
+    return out
+
+
+def ratio(ours: float | None, thesis: float) -> float | None:
+    if ours is None or not math.isfinite(ours) or thesis <= 0:
+        return None
+    return ours / thesis
+
+
+def is_flagged(r: float | None, factor: float = FLAG_FACTOR) -> bool:
+    """More than ``factor`` apart either way (a missing number is flagged too)."""
+    return r is None or r > factor or r < 1.0 / factor
+
+
+def classify(log: dict, rise_end_s: float, stroke_m: float, stop_reason: str | None) -> tuple[str, str]:
+    """(status, reason) of a run by the criterion :data:`CRITERION`."""
+    import numpy as np
+
+    if stop_reason:
+        return "oscillating/diverged", f"safe stop: {stop_reason}"
+    t = log["t"]
+    y_ref = log["y_ref"]
+    y = log["y_true"] if log["y_true"].size and np.all(np.isfinite(log["y_true"])) else log["y"]
+    if not t.size:
+        return "oscillating/diverged", "no ticks"
+    if not np.all(np.isfinite(y)):
+        return "oscillating/diverged", "non-finite position"
+    amplitude = 0.5 * float(np.ptp(y_ref))
+    after = t >= rise_end_s
+    if not after.any():
+        return "ok", "run ends before the rise does"
+    err = np.abs(y_ref[after] - y[after])
+    worst = float(err.max())
+    if amplitude > 0 and worst > DIVERGED_FRACTION * amplitude:
+        return "oscillating/diverged", (
+            f"max |e| after the rise {worst * 1e3:.3g} mm > {DIVERGED_FRACTION:.0%} of the amplitude {amplitude * 1e3:.3g} mm"
+        )
+    ya, ra = y[after], y_ref[after]
+    low = (ya <= END_STOP_MARGIN_M) & (ra > 2 * END_STOP_MARGIN_M)
+    high = (ya >= stroke_m - END_STOP_MARGIN_M) & (ra < stroke_m - 2 * END_STOP_MARGIN_M)
+    if low.any() or high.any():
+        return "oscillating/diverged", "the piston hit an end stop the reference stays clear of"
+    return "ok", f"max |e| after the rise {worst * 1e3:.3g} mm"
+
+
+def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "observer") -> CaseResult:
+    """Simulate one case into ``root/<case key>`` (top level, so a worker process can run it)."""
+    import time
+
+    from pneumo_cli.session import RunRequest, simulate
+
+    folder = Path(root) / case.key
+    sets: list[tuple[str, object]] = []
+    if case.frequency_Hz is not None:
+        sets.append(("trajectory.frequency", f"{case.frequency_Hz:g} Hz"))
+    request = RunRequest(
+        profile=profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains, set=sets,
+        out=folder, sensors=sensors, valve_model=VALVE_MODELS[case.valves], plots=False,
+    )
+    start = time.perf_counter()
+    try:
+        outcome = simulate(request)
+    except Exception as exc:  # one bad case must not sink the table
+        return CaseResult(case, str(folder), None, None, None, None, True, "error", str(exc), None,
+                          time.perf_counter() - start, f"{type(exc).__name__}: {exc}")
+    m = outcome.metrics
+    log = outcome.result.recorder.as_arrays()
+    status, reason = classify(
+        log, outcome.prepared.trajectory.rise_end_s, outcome.prepared.system.cylinder.stroke_m, m["stop_reason"]
+    )
+    r = ratio(m["rmse_mm"], case.thesis_rmse_mm)
+    return CaseResult(
+        case, str(folder), m["rmse_mm"], m["max_error_mm"], m["sse_mm"], r, is_flagged(r), status, reason,
+        m["stop_reason"], time.perf_counter() - start,
+    )
+
+
+def default_folder(root: Path = Path("runs")) -> Path:
+    return root / f"report-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+def thesis_report(
+    out: Path | None = None,
+    tables: Iterable[str] = TABLES,
+    profile: str = "3sd-t",
+    workers: int = MAX_WORKERS,
+    on_result: Callable[[CaseResult], None] | None = None,
+) -> Report:
+    """Run the cases of ``tables`` (at most :data:`MAX_WORKERS` processes) and compare with the thesis.
+
+    Writes ``report.json`` into the report folder next to the cases' run folders.
+    """
+    folder = Path(out) if out is not None else default_folder()
+    folder.mkdir(parents=True, exist_ok=True)
+    todo = cases(tables)
+    workers = max(1, min(int(workers), MAX_WORKERS))
+    results: dict[str, CaseResult] = {}
+    if workers == 1:
+        for case in todo:
+            res = run_case(case, str(folder), profile)
+            results[case.key] = res
+            if on_result:
+                on_result(res)
+    else:
+        with futures.ProcessPoolExecutor(max_workers=workers) as pool:
+            pending = {pool.submit(run_case, case, str(folder), profile): case for case in todo}
+            for fut in futures.as_completed(pending):
+                case = pending[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # a worker died
+                    res = CaseResult(case, str(folder / case.key), None, None, None, None, True, "error",
+                                     str(exc), None, 0.0, f"{type(exc).__name__}: {exc}")
+                results[case.key] = res
+                if on_result:
+                    on_result(res)
+    report = Report(str(folder), profile, "observer", [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
+    (folder / "report.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n", encoding="utf-8")
+    return report
+
+
+def _num(x: float | None, digits: int = 4) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def format_text(report: Report) -> str:
+    """The tables side by side as plain text (ours, thesis, ratio, flag, status)."""
+    lines = [
+        f"profile {report.profile}, sensors={report.sensors}; RMSE in mm over every sample of the run; "
+        f"'!' = ours and the thesis's differ by more than x{report.flag_factor:g}",
+        f"status: {report.criterion}",
+    ]
+    for table in TABLES:
+        rows = [r for r in report.cases if r.case.table == table]
+        if not rows:
+            continue
+        title = {
+            "4.4.1": "Table 4.4.1 - simulation gains, real (bipolynomial) valves",
+            "5.4.2": "Table 5.4.2 - retuned gains, 7.5 mm sine, ideal vs real valves",
+        }[table]
+        lines += ["", title,
+                  f"{'controller':18s} {'case':24s} {'ours':>9s} {'thesis':>9s} {'ratio':>7s}  {'':1s} status"]
+        for r in rows:
+            flag = "!" if r.flagged else " "
+            ratio_text = "—" if r.ratio is None else f"{r.ratio:.2f}"
+            status = r.status if r.status == "ok" else f"{r.status} ({r.reason})"
+            lines.append(
+                f"{r.case.controller:18s} {r.case.label:24s} {_num(r.rmse_mm):>9s} {r.case.thesis_rmse_mm:9.4f} "
+                f"{ratio_text:>7s}  {flag} {status}"
+            )
+    flagged = sum(1 for r in report.cases if r.flagged)
+    lines += ["", f"{flagged} of {len(report.cases)} cases flagged; run folders and report.json in {report.folder}"]
+    return "\n".join(lines)
