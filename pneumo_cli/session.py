@@ -97,12 +97,19 @@ def prepare(request: RunRequest) -> Prepared:
         system_sets.append(("backend.name", request.backend))
     system, source = loader.load_system(request.profile, system_sets)
     build.check_system(system, source)
-    ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
-    choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
-    traj_ref = request.traj or system.trajectory
+    # A run folder's profile.yaml repeats that run: its controller, gains, trajectory and duration
+    # are the defaults, each still overridable on the command line.
+    previous = loader.run_settings(request.profile) or {}
+    ctrl = request.ctrl or previous.get("controller") or (OPEN_LOOP if request.open_loop_default else system.controller)
+    gain_overrides = dict(request.gain)
+    if previous and ctrl == previous.get("controller") and not request.gains:
+        gain_overrides = {**previous.get("gains", {}), **gain_overrides}
+    gain_set = request.gains or (previous.get("gain_set") if ctrl == previous.get("controller") else None)
+    choice = build.choose_controller(system, ctrl, gain_set, gain_overrides, None, source)
+    traj_ref = request.traj or (request.profile if previous else system.trajectory)
     trajectory_profile, trajectory_source = loader.load_trajectory(traj_ref, trajectory_sets)
     trajectory = build.build_trajectory(trajectory_profile, trajectory_source)
-    duration = request.duration if request.duration is not None else trajectory.duration_s
+    duration = request.duration if request.duration is not None else previous.get("duration", trajectory.duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
     controller = build.build_controller(system, choice, None, source)

@@ -126,9 +126,31 @@ def validate(model: type[M], data: Any, source: str, prefix: str = "") -> M:
         raise ProfileError(source, key, message) from None
 
 
+def is_run_file(data: dict[str, Any]) -> bool:
+    """A run folder's ``profile.yaml``: the system, the trajectory and the run's own settings."""
+    return isinstance(data.get("system"), dict) and isinstance(data.get("run"), dict)
+
+
+def run_settings(ref: str) -> dict[str, Any] | None:
+    """The ``run`` block when ``ref`` is a run folder's profile.yaml (or the folder), else None."""
+    if not (_looks_like_path(ref) or Path(ref).is_file() or Path(ref).is_dir()):
+        return None
+    ref = _run_file(ref)
+    data, _ = read_yaml(ref, SYSTEMS)
+    return data["run"] if is_run_file(data) else None
+
+
+def _run_file(ref: str) -> str:
+    path = Path(ref)
+    return str(path / "profile.yaml") if path.is_dir() else ref
+
+
 def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[SystemProfile, str]:
-    """A validated system profile (plugin blocks not yet checked: see :mod:`pneumo_cli.build`)."""
-    data, source = read_yaml(ref, SYSTEMS)
+    """A validated system profile (plugin blocks not yet checked: see :mod:`pneumo_cli.build`).
+    A run folder (or its profile.yaml) gives the system it ran."""
+    data, source = read_yaml(_run_file(ref), SYSTEMS)
+    if is_run_file(data):
+        data = data["system"]
     overrides = list(overrides)
     if overrides:
         data = apply_overrides(data, overrides, source)
@@ -136,7 +158,9 @@ def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[Sy
 
 
 def load_trajectory(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[TrajectoryProfile, str]:
-    data, source = read_yaml(ref, TRAJECTORIES)
+    data, source = read_yaml(_run_file(ref), TRAJECTORIES)
+    if is_run_file(data) and isinstance(data.get("trajectory"), dict):
+        data = data["trajectory"]
     data.setdefault("name", Path(ref).stem if _looks_like_path(ref) else ref)
     overrides = list(overrides)
     if overrides:
