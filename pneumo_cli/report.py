@@ -292,7 +292,7 @@ def format_text(report: Report) -> str:
                   f"{'controller':18s} {'case':24s} {'ours':>9s} {'thesis':>9s} {'ratio':>7s}  {'':1s} status"]
         for r in rows:
             flag = "!" if r.flagged else " "
-            ratio_text = "—" if r.ratio is None else f"{r.ratio:.2f}"
+            ratio_text = "—" if r.ratio is None else f"{r.ratio:.3g}"
             status = r.status if r.status == "ok" else f"{r.status} ({r.reason})"
             lines.append(
                 f"{r.case.controller:18s} {r.case.label:24s} {_num(r.rmse_mm):>9s} {r.case.thesis_rmse_mm:9.4f} "

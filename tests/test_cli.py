@@ -14,7 +14,7 @@ from pneumo_cli import registry
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("PNEUMO_UPDATE_GOLDEN") == "1"
-ENV = {**os.environ, "COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1"}
+ENV = {**os.environ, "COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1", "PYTHONIOENCODING": "utf-8", "LANG": "C.UTF-8"}
 
 COMMANDS = [
     [], ["sim"], ["run"], ["profiles"], ["profiles", "list"], ["profiles", "show"], ["profiles", "validate"],
