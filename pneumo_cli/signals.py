@@ -45,27 +45,34 @@ class Calibration:
 
 
 class VelocityObserver:
-    """v̂ = z + Kv·x, ż = −Kv·v̂ (4.2.3): a differentiator behind a first-order low-pass of 1/Kv.
+    """v̂ = z + Kv·x, ż = −Kv·v̂ (4.2.3): v̂/x = s/(s/Kv + 1) (4.2.4), a differentiator behind a
+    first-order low-pass of time constant 1/Kv.
 
-    Discretised exactly for a held input: z[k+1] = α·z[k] − (1 − α)·Kv·x[k], α = exp(−Kv·dt).
+    Discretised as the thesis describes it (4.3.2: "a 31 Hz low-pass filter on the backward
+    differenced result"): the backward difference (x[k] − x[k−1])/dt through the exact discrete
+    first-order lag, v̂[k] = α·v̂[k−1] + (1 − α)·Δx/dt with α = exp(−Kv·dt). Unlike a zero-order-hold
+    discretisation of 4.2.3 it has unit gain on a ramp.
     """
 
-    __slots__ = ("gain", "alpha", "z")
+    __slots__ = ("gain", "alpha", "inv_dt", "previous", "value")
 
     def __init__(self, gain_per_s: float, dt: float):
         self.gain = gain_per_s
         self.alpha = math.exp(-gain_per_s * dt)
-        self.z = 0.0
+        self.inv_dt = 1.0 / dt
+        self.previous = 0.0
+        self.value = 0.0
 
     def reset(self, x: float) -> None:
         """Start at rest at ``x`` (zero derivative)."""
-        self.z = -self.gain * x
+        self.previous = x
+        self.value = 0.0
 
     def update(self, x: float) -> float:
-        gain = self.gain
-        derivative = self.z + gain * x
-        self.z = self.alpha * self.z - (1.0 - self.alpha) * gain * x
-        return derivative
+        value = self.alpha * self.value + (1.0 - self.alpha) * (x - self.previous) * self.inv_dt
+        self.previous = x
+        self.value = value
+        return value
 
 
 class StreamingSos:

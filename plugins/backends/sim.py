@@ -140,7 +140,7 @@ class _SensorNoise:
         gauss = self.rng.gauss
         lsb = self.lsb
         for i, x in enumerate((y_V, pa_V, pb_V)):
-            self.phase[i] += self.step[i] + gauss(0.0, 0.05)
+            self.phase[i] += self.step[i]  # a steady tone: its level after the low-pass is then exact
             x += self.tone_V[i] * math.sin(self.phase[i]) + gauss(0.0, self.white_V[i])
             if lsb:
                 x = round(x / lsb) * lsb

@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import log_cmd, plugins_cmd, profiles_cmd, running
+from pneumo_cli.cli import log_cmd, plugins_cmd, profiles_cmd, report_cmd, running
 
 app = typer.Typer(
     name="pneumo",
@@ -19,6 +19,7 @@ app.command("run")(running.run)
 app.add_typer(profiles_cmd.app, name="profiles")
 app.add_typer(plugins_cmd.app, name="plugins")
 app.add_typer(log_cmd.app, name="log")
+app.add_typer(report_cmd.app, name="report")
 
 
 def _version(value: bool) -> None:

@@ -15,8 +15,8 @@ class PdController:
 
     class Gains(BaseModel):
         model_config = ConfigDict(extra="forbid")
-        kp: float = Field(400.0, gt=0, description="V/m")
-        kd: float = Field(10.0, ge=0, description="V·s/m")
+        kp: float = Field(350.0, gt=0, description="V/m")
+        kd: float = Field(15.0, ge=0, description="V·s/m")
         offset: float = Field(2.5, ge=0, le=5, description="dead-zone offset, V")
 
     class Settings(BaseModel):
