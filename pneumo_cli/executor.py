@@ -264,6 +264,7 @@ def _record(append, t, ref, est, raw, out, read_s, compute_s, write_s, late_s, n
         est.y, est.v, est.a, est.pa, est.pb,
         u1, u2, u3, u4,
         ty, tv, tpa, tpb,
+        raw.y_V, raw.pa_V, raw.pb_V,
         read_s * 1e6, compute_s * 1e6, write_s * 1e6, late_s * 1e6,
     ))
 

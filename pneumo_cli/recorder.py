@@ -12,6 +12,7 @@ COLUMNS = (
     "y", "v", "a", "pa", "pb",
     "u1", "u2", "u3", "u4",
     "y_true", "v_true", "pa_true", "pb_true",
+    "y_V", "pa_V", "pb_V",
     "read_us", "compute_us", "write_us", "late_us",
 )
 UNITS = (
@@ -19,6 +20,7 @@ UNITS = (
     "m", "m/s", "m/s^2", "Pa", "Pa",
     "V", "V", "V", "V",
     "m", "m/s", "Pa", "Pa",
+    "V", "V", "V",
     "us", "us", "us", "us",
 )
 NAN = math.nan

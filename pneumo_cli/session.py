@@ -181,13 +181,7 @@ def execute(
     loop = system.loop
     period = loop.period_s
     folder = Path(out) if out is not None else default_folder(prepared)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
-    (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
     n_ticks = int(round(prepared.duration_s / period))
-    recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
     budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
     stroke = system.cylinder.stroke_m
     limits = Limits(
@@ -203,16 +197,25 @@ def execute(
         clock = BackendClock() if getattr(backend, "realtime_clock", False) else RealTimeClock()
     else:
         clock = VirtualClock()
-    watcher = monitor(recorder, budget, n_ticks) if monitor is not None else contextlib.nullcontext()
+    # The backend opens first: a board that is not there leaves no run folder behind.
     backend.open()
+    recorder = None
     try:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
+        (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
+        recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
+        watcher = monitor(recorder, budget, n_ticks) if monitor is not None else contextlib.nullcontext()
         with (_realtime_process() if realtime else contextlib.nullcontext()), watcher:
             result = run_loop(
                 backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
                 period, n_ticks, budget, limits, clock, on_progress=on_progress,
             )
     finally:
-        recorder.close()
+        if recorder is not None:
+            recorder.close()
         backend.close()
     log = recorder.as_arrays()
     metrics = summarize(prepared, result, log)

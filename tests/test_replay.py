@@ -127,3 +127,23 @@ def test_ideal_sensors_cannot_replay(recorded, tmp_path):
     folder, _ = recorded
     with pytest.raises(PneumoError, match="ideal"):
         replay(folder, tmp_path / "b", 0.1, ("sensors.mode", "ideal"))
+
+
+def test_a_noisy_run_replays_its_own_noise(tmp_path):
+    """With sensors.mode full the run logs the noisy volts it read; the replay feeds those same
+    volts through the same chain (noise, low-pass, observer) and gets the same estimates and the
+    same closed-loop commands."""
+    folder = tmp_path / "noisy"
+    first = simulate(RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.4, plots=False,
+                                out=folder, sensors="full"))
+    exact = first.result.recorder.as_arrays()
+    assert np.std(np.diff(exact["pa_V"])) > 0  # the volts carry noise
+    request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", backend="replay", duration=0.4,
+                         plots=False, out=tmp_path / "again", sensors="full", set=[("backend.replay.run", str(folder))])
+    again = execute(prepare(request), request.out, plots=False)
+    log = again.result.recorder.as_arrays()
+    for name in ("y", "pa", "pb"):
+        assert close(log[name], exact[name], rtol=1e-9), name
+    written = {u: np.frombuffer(again.prepared.backend.written[u]) for u in COMMANDS}
+    for u in COMMANDS:
+        assert np.max(np.abs(written[u] - exact[u])) < 1e-6, u

@@ -25,12 +25,11 @@ class ReplayBackend:
     """Plays back the sensor samples of a recorded run (backend.replay.run: a run folder or its
     log.csv); nothing moves.
 
-    The log keeps calibrated values, not volts, so ``read`` rebuilds the sensor volts by inverting
-    this profile's calibrations: of the recorded true state (y_true, pa_true, pb_true) where it is
-    finite, i.e. a simulator's run, else of the recorded measurements (y, pa, pb), i.e. a hardware
-    run. In ``sensors.mode: observer`` the chain then reproduces the recorded estimates exactly.
-    (A simulated ``full`` run replays without its noise; a hardware ``full`` run replays its
-    already low-passed measurements, which the chain filters again.) The recorded true state, where
+    ``read`` gives the sensor volts the run read (the log's y_V, pa_V, pb_V columns), so the chain
+    sees exactly what it saw, noise included. A log without those columns has its volts rebuilt by
+    inverting this profile's calibrations: of the recorded true state (y_true, pa_true, pb_true)
+    where it is finite, i.e. a simulator's run, else of the recorded measurements (y, pa, pb).
+    The recorded true state, where
     known, is passed on as the sample's truth. ``write`` records each command in ``written``
     (u1..u4) next to ``recorded`` (the log's columns), so a new controller's commands can be compared
     tick for tick. Reading past the last tick raises, which the loop turns into a safe stop.
@@ -79,9 +78,13 @@ class ReplayBackend:
         def volts(true_values, measured, invert):
             return [invert(tv) if isfinite(tv) else invert(mv) for tv, mv in zip(true_values, measured)]
 
-        self._y_V = volts(columns["y_true"], columns["y"], cal.volts_position)
-        self._pa_V = volts(columns["pa_true"], columns["pa"], cal.volts_pressure_a)
-        self._pb_V = volts(columns["pb_true"], columns["pb"], cal.volts_pressure_b)
+        raw_columns = ("y_V", "pa_V", "pb_V")
+        if all(name in log and all(isfinite(float(x)) for x in log[name]) for name in raw_columns):
+            self._y_V, self._pa_V, self._pb_V = ([float(x) for x in log[name]] for name in raw_columns)
+        else:
+            self._y_V = volts(columns["y_true"], columns["y"], cal.volts_position)
+            self._pa_V = volts(columns["pa_true"], columns["pa"], cal.volts_pressure_a)
+            self._pb_V = volts(columns["pb_true"], columns["pb"], cal.volts_pressure_b)
         self._truth_rows = list(zip(columns["y_true"], columns["v_true"], columns["pa_true"], columns["pb_true"]))
         self._has_truth = [isfinite(y) and isfinite(pa) and isfinite(pb) for y, _v, pa, pb in self._truth_rows]
         self._truth = Estimate(a=math.nan)

@@ -16,7 +16,9 @@ def info(message: str) -> None:
 
 def fail(message: str, code: int = 1):
     """Print ``error: message`` on one line and exit with ``code``."""
-    err_console.print(f"[bold red]error:[/] {message}", soft_wrap=True, markup=True, emoji=False)
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, markup=True, emoji=False)
     sys.exit(code)
 
 
