@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import gc
 import json
 import math
 import signal
@@ -144,9 +145,14 @@ def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
 
 @contextlib.contextmanager
 def _realtime_process():
-    """For a paced run: SIGTERM stops the loop like Ctrl-C does (safe state, log kept), and a
-    short GIL switch interval keeps helper threads (the live view) from delaying a tick."""
+    """For a paced run: SIGTERM stops the loop like Ctrl-C does (safe state, log kept), a short GIL
+    switch interval keeps helper threads (the live view) from delaying a tick, and the cyclic
+    garbage collector waits until the run is over (a full collection can take milliseconds; the
+    loop's garbage is acyclic and freed by reference counting anyway)."""
     previous_interval = sys.getswitchinterval()
+    gc_was_enabled = gc.isenabled()
+    gc.collect()
+    gc.disable()
     previous_handler = None
     in_main = threading.current_thread() is threading.main_thread()
     if in_main:
@@ -158,6 +164,8 @@ def _realtime_process():
     try:
         yield
     finally:
+        if gc_was_enabled:
+            gc.enable()
         sys.setswitchinterval(previous_interval)
         if in_main:
             signal.signal(signal.SIGTERM, previous_handler)
