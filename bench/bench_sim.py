@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import time
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -90,10 +89,8 @@ def run(args, baseline: bool, folder: str):
         plant = prepared.backend.plant
         replacement = SolveIvpPlant(plant.constants, plant.valves, plant.friction, plant.substep, plant.integrator)
         prepared.backend.plant = replacement
-    start = time.perf_counter()
     outcome = execute(prepared, request.out, plots=False)
-    wall = time.perf_counter() - start
-    return wall, outcome.metrics
+    return outcome.result.wall_s, outcome.metrics  # the loop alone, not the run folder's writing
 
 
 def main() -> None:

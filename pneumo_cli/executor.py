@@ -119,6 +119,7 @@ class LoopResult:
     worst_overrun_streak: int = 0
     interrupted: str | None = None
     safe_at_tick: int | None = None
+    wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
 
     @property
@@ -163,6 +164,7 @@ def run_loop(
     ticks = 0
     interrupted = None
     clock.start()
+    wall_start = time.perf_counter()
     try:
         while k < n_ticks:
             late = clock.wait(k, period)
@@ -233,13 +235,14 @@ def run_loop(
         interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
     except Terminated:
         interrupted, stop_reason = "SIGTERM", "terminated (SIGTERM)"
+    wall_s = time.perf_counter() - wall_start
     safe_at_tick = None
     if stop_reason is not None:
         _safe(backend)
         safe_at_tick = ticks
     recorder.flush()
     return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,
-                      interrupted, safe_at_tick)
+                      interrupted, safe_at_tick, wall_s)
 
 
 def _safe(backend) -> None:

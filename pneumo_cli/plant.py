@@ -142,34 +142,34 @@ class Plant:
                     mode = 1
                 elif f_ext < -breakaway and y > 0.0:
                     mode = -1
-            if integrator == "rk4":
-                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+            if integrator == "rk2":  # Heun
+                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+                dy2, dv2, dpa2, dpb2, dz2 = rates(y + h * dy1, v + h * dv1, pa + h * dpa1, pb + h * dpb1, z + h * dz1, mode, q1, q2, q3, q4)
                 h2 = 0.5 * h
-                k2 = rates(y + h2 * k1[0], v + h2 * k1[1], pa + h2 * k1[2], pb + h2 * k1[3], z + h2 * k1[4], mode, q1, q2, q3, q4)
-                k3 = rates(y + h2 * k2[0], v + h2 * k2[1], pa + h2 * k2[2], pb + h2 * k2[3], z + h2 * k2[4], mode, q1, q2, q3, q4)
-                k4 = rates(y + h * k3[0], v + h * k3[1], pa + h * k3[2], pb + h * k3[3], z + h * k3[4], mode, q1, q2, q3, q4)
+                y += h2 * (dy1 + dy2)
+                v += h2 * (dv1 + dv2)
+                pa += h2 * (dpa1 + dpa2)
+                pb += h2 * (dpb1 + dpb2)
+                z += h2 * (dz1 + dz2)
+            elif integrator == "rk4":
+                h2 = 0.5 * h
+                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+                dy2, dv2, dpa2, dpb2, dz2 = rates(y + h2 * dy1, v + h2 * dv1, pa + h2 * dpa1, pb + h2 * dpb1, z + h2 * dz1, mode, q1, q2, q3, q4)
+                dy3, dv3, dpa3, dpb3, dz3 = rates(y + h2 * dy2, v + h2 * dv2, pa + h2 * dpa2, pb + h2 * dpb2, z + h2 * dz2, mode, q1, q2, q3, q4)
+                dy4, dv4, dpa4, dpb4, dz4 = rates(y + h * dy3, v + h * dv3, pa + h * dpa3, pb + h * dpb3, z + h * dz3, mode, q1, q2, q3, q4)
                 h6 = h / 6.0
-                y += h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-                v += h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-                pa += h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-                pb += h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-                z += h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-            elif integrator == "rk2":
-                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-                k2 = rates(y + h * k1[0], v + h * k1[1], pa + h * k1[2], pb + h * k1[3], z + h * k1[4], mode, q1, q2, q3, q4)
-                h2 = 0.5 * h
-                y += h2 * (k1[0] + k2[0])
-                v += h2 * (k1[1] + k2[1])
-                pa += h2 * (k1[2] + k2[2])
-                pb += h2 * (k1[3] + k2[3])
-                z += h2 * (k1[4] + k2[4])
+                y += h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4)
+                v += h6 * (dv1 + 2.0 * (dv2 + dv3) + dv4)
+                pa += h6 * (dpa1 + 2.0 * (dpa2 + dpa3) + dpa4)
+                pb += h6 * (dpb1 + 2.0 * (dpb2 + dpb3) + dpb4)
+                z += h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4)
             else:  # semi-implicit Euler: velocity first, position from the new velocity
-                k1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-                v += h * k1[1]
+                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+                v += h * dv1
                 y += h * (v if (dynamic or mode != STUCK) else 0.0)
-                pa += h * k1[2]
-                pb += h * k1[3]
-                z += h * k1[4]
+                pa += h * dpa1
+                pb += h * dpb1
+                z += h * dz1
             # End stops: inelastic. The overshoot of the last sub-step is taken back adiabatically
             # (P·V^K kept), so the stop conserves what the closed chambers conserve.
             if y < 0.0 or y > stroke:

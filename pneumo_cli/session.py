@@ -255,6 +255,7 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
             "tick": result.safe_at_tick, "mode": prepared.system.loop.safe_state,
         },
         "budget_us": result.budget_s * 1e6,
+        "loop_wall_s": result.wall_s,
         "stop_reason": result.stop_reason,
         "interrupted": result.interrupted,
         "realtime": prepared.resolved["run"]["realtime"],
