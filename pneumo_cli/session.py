@@ -193,8 +193,8 @@ def execute(
     budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
     stroke = system.cylinder.stroke_m
     limits = Limits(
-        y_min=-loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
-        y_max=stroke + loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
+        y_min=loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
+        y_max=stroke - loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
         pressure_max=loop.pressure_limit_Pa or math.inf,
         umax=min(v.max_voltage_V for v in system.valves.as_list),
     )

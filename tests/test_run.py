@@ -97,3 +97,20 @@ def test_kill_9_leaves_a_readable_log_that_ends_near_the_kill(tmp_path):
     assert header[0] == "t" and len(data["t"]) > 0
     run_time_at_kill = last_seen_t + (kill_wall - last_seen_wall)
     assert run_time_at_kill - data["t"][-1] <= 0.1 + 0.03  # at most one flush interval lost (+ polling slack)
+
+
+def test_stroke_margin_and_pressure_limit_stop_a_simulation_safely(tmp_path):
+    """Open loop drives the piston into its stops: with a 1 mm margin that is a safe stop."""
+    request = RunRequest(profile="3sd-t", ctrl="open-loop", duration=3.0, plots=False, out=tmp_path / "m",
+                         set=[("loop.stroke_margin", "1 mm")])
+    outcome = execute(prepare(request), request.out, plots=False)
+    reason = outcome.result.stop_reason
+    assert reason is not None and "outside the stroke limits [1.000, 24.400] mm" in reason
+    assert outcome.metrics["safe_state"]["tick"] == outcome.result.ticks
+    log = read_csv(tmp_path / "m" / "log.csv")
+    assert len(log["t"]) == outcome.result.ticks and (log["y"][-1] > 0.0244 or log["y"][-1] < 0.001)
+    request = RunRequest(profile="3sd-t", ctrl="open-loop", duration=3.0, plots=False, out=tmp_path / "p",
+                         set=[("loop.pressure_limit", "0.68 MPa"), ("initial.pressure_a", "0.69 MPa")])
+    outcome = execute(prepare(request), request.out, plots=False)
+    assert "pressure above the limit" in outcome.result.stop_reason
+    assert outcome.result.ticks == 1 and outcome.metrics["safe_state"] == {"tick": 1, "mode": "vent"}

@@ -236,7 +236,10 @@ class LoopProfile(Strict):
     budget_fraction: float = Field(0.5, alias="budget_fraction", gt=0, le=1)
     overrun: OverrunProfile = Field(default_factory=OverrunProfile)
     safe_state: Literal["vent", "hold"] = Field("vent", alias="safe_state")
-    stroke_margin_m: Length = Field(0.0, alias="stroke_margin", ge=0)
+    stroke_margin_m: Length = Field(
+        0.0, alias="stroke_margin", ge=0,
+        description="safe stop when the measured position comes closer than this to either end stop; 0 = off",
+    )
     pressure_limit_Pa: Pressure | None = Field(None, alias="pressure_limit", gt=0)
     flush_interval_s: Time = Field(0.1, alias="flush_interval", gt=0)
 
@@ -301,6 +304,15 @@ class SystemProfile(Strict):
     controller: str = Field("backstepping", alias="controller", description="the default controller")
     trajectory: str = Field("step-20mm", alias="trajectory", description="the default trajectory")
     controllers: dict[str, ControllerProfile] = Field(default_factory=dict, alias="controllers")
+
+    @model_validator(mode="after")
+    def _margin_inside_the_stroke(self):
+        if 2.0 * self.loop.stroke_margin_m >= self.cylinder.stroke_m:
+            raise ValueError(
+                f"loop.stroke_margin ({self.loop.stroke_margin_m:g} m) leaves no stroke: it must be under half "
+                f"the stroke ({self.cylinder.stroke_m:g} m)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _pressure_limit_above_supply(self):

@@ -121,7 +121,8 @@ loop:
   budget_fraction: 0.5            # compute must fit in half the period
   overrun: {policy: warn, max_consecutive: 10}
   safe_state: vent                # vent: charging closed, exhaust open; hold: all closed
-  stroke_margin: 0.0 mm
+  stroke_margin: 0.0 mm           # > 0: safe stop this close to an end stop (e.g. 0.5 mm on a rig)
+  pressure_limit: 0.7 MPa         # safe stop above this chamber pressure
   flush_interval: 0.1 s
 
 backend:
