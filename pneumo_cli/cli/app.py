@@ -13,6 +13,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode="markdown",  # docstring paragraphs re-flow to the terminal's width
 )
 app.command("sim")(running.sim)
 app.command("run")(running.run)

@@ -83,7 +83,7 @@ def thesis(
     (bipolynomial) valves. Cases run in parallel (at most 2 processes); every case whose RMSE
     differs from the thesis's by more than a factor 1.5 is flagged, and every run gets a status
     (ok, or oscillating/diverged by the stated criterion). Writes one run folder per case and
-    report.json under --out (default runs/report-<timestamp>).
+    report.json under --out (default runs/report-TIMESTAMP).
     """
     tables = table or list(reporting.TABLES)
     try:
