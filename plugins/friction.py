@@ -10,7 +10,24 @@ from pneumo_cli.profiles.quantities import Damping, Stiffness
 from pneumo_cli.profiles.schema import FrictionProfile, Strict
 
 
-class StribeckFriction:
+class _StribeckCurve:
+    """The sliding friction of 3.5.1 at steady velocity, shared by the static and dynamic models."""
+
+    def _init_curve(self, friction: FrictionProfile) -> None:
+        self.coulomb = friction.coulomb_N
+        self.excess = friction.static_N - friction.coulomb_N
+        self.viscous = friction.viscous_N_s_per_m
+        self.inv_vs = 1.0 / friction.stribeck_velocity_m_per_s
+        self.breakaway_force = friction.static_N
+        self.stick_velocity = friction.stick_velocity_m_per_s
+
+    def steady_force(self, v: float) -> float:
+        x = v * self.inv_vs
+        magnitude = self.coulomb + self.excess * math.exp(-x * x)
+        return (magnitude if v > 0.0 else -magnitude if v < 0.0 else 0.0) + self.viscous * v
+
+
+class StribeckFriction(_StribeckCurve):
     """Coulomb + stiction + viscous friction with the Stribeck effect, eq. 3.5.1.
 
     Sliding: [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v. The plant handles sticking: a stuck
@@ -24,17 +41,7 @@ class StribeckFriction:
         pass
 
     def __init__(self, friction: FrictionProfile, params: Params):
-        self.coulomb = friction.coulomb_N
-        self.excess = friction.static_N - friction.coulomb_N
-        self.viscous = friction.viscous_N_s_per_m
-        self.inv_vs = 1.0 / friction.stribeck_velocity_m_per_s
-        self.breakaway_force = friction.static_N
-        self.stick_velocity = friction.stick_velocity_m_per_s
-
-    def steady_force(self, v: float) -> float:
-        x = v * self.inv_vs
-        magnitude = self.coulomb + self.excess * math.exp(-x * x)
-        return (magnitude if v > 0.0 else -magnitude if v < 0.0 else 0.0) + self.viscous * v
+        self._init_curve(friction)
 
     def sliding_force(self, v: float, direction: float) -> float:
         """Friction while sliding in ``direction`` (±1); valid at v = 0 at the instant of breakaway."""
@@ -42,7 +49,7 @@ class StribeckFriction:
         return direction * (self.coulomb + self.excess * math.exp(-x * x)) + self.viscous * v
 
 
-class LuGreFriction:
+class LuGreFriction(_StribeckCurve):
     """LuGre dynamic friction (Canudas de Wit et al., 1995): bristle deflection z with
     dz/dt = v − σ0·|v|·z / g(v), g(v) = Fc + (Fs − Fc)·exp(−(v/vs)²), and
     F = σ0·z + σ1·dz/dt + Fv·v. Its steady state is the Stribeck curve of 3.5.1.
@@ -56,19 +63,9 @@ class LuGreFriction:
         bristle_damping_N_s_per_m: Damping = Field(300.0, alias="bristle_damping", ge=0)
 
     def __init__(self, friction: FrictionProfile, params: Params):
-        self.coulomb = friction.coulomb_N
-        self.excess = friction.static_N - friction.coulomb_N
-        self.viscous = friction.viscous_N_s_per_m
-        self.inv_vs = 1.0 / friction.stribeck_velocity_m_per_s
+        self._init_curve(friction)
         self.sigma0 = params.bristle_stiffness_N_per_m
         self.sigma1 = params.bristle_damping_N_s_per_m
-        self.breakaway_force = friction.static_N
-        self.stick_velocity = friction.stick_velocity_m_per_s
-
-    def steady_force(self, v: float) -> float:
-        x = v * self.inv_vs
-        magnitude = self.coulomb + self.excess * math.exp(-x * x)
-        return (magnitude if v > 0.0 else -magnitude if v < 0.0 else 0.0) + self.viscous * v
 
     def bristle_rate(self, z: float, v: float) -> float:
         """dz/dt."""

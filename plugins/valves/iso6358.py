@@ -24,11 +24,12 @@ from pydantic import Field, model_validator
 
 from pneumo_cli.profiles.quantities import MassFlow, Number, SonicConductance, Temperature, quantity
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+from pneumo_plugins.valves.opening import OpeningValve
 
 Density = quantity((-3, 1, 0, 0, 0))  # kg/m^3
 
 
-class Iso6358Valve:
+class Iso6358Valve(OpeningValve):
     """ISO 6358 flow model with a voltage-dependent sonic conductance C(u).
 
     m = C(u)·ρ0·Pu·√(T0/T)·ψ(Pd/Pu): ψ = 1 (choked) up to the critical ratio b, the ISO ellipse
@@ -64,18 +65,7 @@ class Iso6358Valve:
             return self
 
     def __init__(self, valve: ValveProfile, params: "Iso6358Valve.Params", gas: GasProfile, charging: bool):
-        self.charging = bool(charging)
-        self.dead_zone = float(valve.dead_zone_V)
-        self.max_voltage = float(valve.max_voltage_V)
-        self._span = self.max_voltage - self.dead_zone
-        self._inv_span = 1.0 / self._span
-        cap = params.max_flow_kg_per_s
-        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
-        self._exponent = float(params.exponent)
-        self._linear = self._exponent == 1.0
-        self._inv_exponent = 1.0 / self._exponent
+        self._init_opening(valve, gas, charging, params.exponent, params.max_flow_kg_per_s)
         # C_max·ρ0·√(T0/T): the flow per pascal of upstream pressure, choked, fully open.
         self._gain = (
             float(params.conductance_max_m3_per_sPa)
@@ -114,37 +104,3 @@ class Iso6358Valve:
         if pu <= pd:
             return 0.0
         return self._gain * pu * self.psi(pd / pu)
-
-    def flow(self, u: float, p: float) -> float:
-        """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
-        if u <= self.dead_zone:
-            return 0.0
-        g = self.pressure_factor(p)
-        if g <= 0.0:
-            return 0.0
-        if u >= self.max_voltage:
-            x = 1.0
-        else:
-            x = (u - self.dead_zone) * self._inv_span
-            if not self._linear:
-                x = x**self._exponent
-        m = x * g
-        cap = self.max_flow
-        return cap if m > cap else m
-
-    def voltage_for(self, flow: float, p: float) -> float:
-        """Voltage (V) giving mass flow ``flow`` (kg/s) at chamber pressure ``p`` (Pa)."""
-        dz = self.dead_zone
-        if flow <= 0.0:
-            return dz
-        g = self.pressure_factor(p)
-        if g <= 0.0:
-            return dz  # no flow possible: charging at P ≥ Ps, exhausting at P ≤ P0
-        if flow >= self.max_flow:
-            return self.max_voltage
-        x = flow / g
-        if x >= 1.0:
-            return self.max_voltage
-        if not self._linear:
-            x = x**self._inv_exponent
-        return dz + self._span * x

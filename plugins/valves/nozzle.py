@@ -23,11 +23,12 @@ from pydantic import Field
 from pneumo_cli import units
 from pneumo_cli.profiles.quantities import MassFlow, Number, quantity
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+from pneumo_plugins.valves.opening import OpeningValve
 
 Area = quantity(units.AREA)
 
 
-class NozzleValve:
+class NozzleValve(OpeningValve):
     """Isentropic nozzle formula for the valve flow, thesis eq. 3.4.1 (standard form).
 
     m = A(u)·Pu·ψ(Pd/Pu): choked below the critical pressure ratio (2/(K+1))^(K/(K-1)), the
@@ -46,19 +47,8 @@ class NozzleValve:
         )
 
     def __init__(self, valve: ValveProfile, params: "NozzleValve.Params", gas: GasProfile, charging: bool):
-        self.charging = bool(charging)
-        self.dead_zone = float(valve.dead_zone_V)
-        self.max_voltage = float(valve.max_voltage_V)
-        self._span = self.max_voltage - self.dead_zone
-        self._inv_span = 1.0 / self._span
-        cap = params.max_flow_kg_per_s
-        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
-        self.area_max = float(params.area_max_m2)
-        self._exponent = float(params.exponent)
-        self._linear = self._exponent == 1.0
-        self._inv_exponent = 1.0 / self._exponent
+        self._init_opening(valve, gas, charging, params.exponent, params.max_flow_kg_per_s)
+        self.area_max = self.scale = float(params.area_max_m2)
         k = float(gas.heat_capacity_ratio)
         rt = float(gas.gas_constant_J_per_kgK) * float(gas.temperature_K)
         self._inv_k = 1.0 / k
@@ -81,37 +71,3 @@ class NozzleValve:
             return pu * self._choked
         y = r**self._inv_k  # r^(1/K): r^(2/K) = y², r^((K+1)/K) = r·y, and y ≥ r
         return pu * math.sqrt(self._subsonic * y * (y - r))
-
-    def flow(self, u: float, p: float) -> float:
-        """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
-        if u <= self.dead_zone:
-            return 0.0
-        g = self.pressure_factor(p)
-        if g <= 0.0:
-            return 0.0
-        if u >= self.max_voltage:
-            x = 1.0
-        else:
-            x = (u - self.dead_zone) * self._inv_span
-            if not self._linear:
-                x = x**self._exponent
-        m = self.area_max * x * g
-        cap = self.max_flow
-        return cap if m > cap else m
-
-    def voltage_for(self, flow: float, p: float) -> float:
-        """Voltage (V) giving mass flow ``flow`` (kg/s) at chamber pressure ``p`` (Pa)."""
-        dz = self.dead_zone
-        if flow <= 0.0:
-            return dz
-        g = self.pressure_factor(p)
-        if g <= 0.0:
-            return dz  # no flow possible: charging at P ≥ Ps, exhausting at P ≤ P0
-        if flow >= self.max_flow:
-            return self.max_voltage
-        x = flow / (self.area_max * g)
-        if x >= 1.0:
-            return self.max_voltage
-        if not self._linear:
-            x = x**self._inv_exponent
-        return dz + self._span * x
