@@ -34,13 +34,12 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from pneumo_cli.physics import PlantConstants
 from pneumo_cli.profiles.quantities import Frequency, Number
-from pneumo_plugins.controllers.common import FlowDistributor, FrictionFeedforward, ModelBasedSettings, make_split
+from pneumo_plugins.controllers.common import MisoController, ModelBasedSettings
 from pneumo_cli.profiles.schema import Strict
 
 
-class BacksteppingController:
+class BacksteppingController(MisoController):
     """Backstepping position/pressure control (thesis 4.4), four valves back-solved (MISO).
 
     Gains k1, k2 (1/s: position and velocity errors z1, z2), k3, k4 (1/s: pressure errors z3, z4).
@@ -62,8 +61,7 @@ class BacksteppingController:
         gamma3: Number = Field(1.0, alias="gamma3", gt=0, description="γ3 of V3 (m²/(kg·s²), SI value)")
 
     def __init__(self, system, gains, settings, valves, friction, dt):
-        c = PlantConstants(system)
-        self.constants = c
+        c = self._init_miso(system, settings, valves, friction, dt)
         self.k1 = float(gains.k1_per_s)
         self.k2 = float(gains.k2_per_s)
         self.k3 = float(gains.k3_per_s)
@@ -72,27 +70,6 @@ class BacksteppingController:
         cross = float(settings.gamma2) / (float(settings.gamma3) * c.mass)  # γ2/(γ3·M)
         self.cross_a = cross * c.area_a
         self.cross_b = cross * c.area_b
-        self.mass = c.mass
-        self.force_offset = c.load_force + c.atmosphere * c.area_rod  # F_l + P0·A_rod
-        self.area_a, self.area_b = c.area_a, c.area_b
-        self.aa_rt = c.area_a / c.rt
-        self.ab_rt = c.area_b / c.rt
-        self.inv_krt = 1.0 / c.krt
-        self.dead_a = c.dead_a
-        self.ab_l_vb0 = c.area_b * c.stroke + c.dead_b
-        self.friction = FrictionFeedforward(
-            friction, c, settings.velocity_threshold_m_per_s, dt,
-            settings.friction_rate, settings.friction_rate_cutoff_Hz,
-        )
-        self.split = make_split(c, settings)
-        self.distributor = FlowDistributor(valves, 0.5 * (c.supply + c.atmosphere))
-        self.pa_d = self.pb_d = 0.0
-        self.flow_a = self.flow_b = 0.0
-
-    def reset(self) -> None:
-        self.friction.reset()
-        self.pa_d = self.pb_d = 0.0
-        self.flow_a = self.flow_b = 0.0
 
     def step(self, t, reference, estimate):
         y, v, a, pa, pb = estimate.y, estimate.v, estimate.a, estimate.pa, estimate.pb

@@ -379,3 +379,35 @@ class ModelBasedSettings(Strict):
         if self.pressure_split == MeanPressureSplit.name and self.mean_pressure_Pa is None:
             raise ValueError("pressure_split 'mean-pressure' needs mean_pressure (e.g. 0.4 MPa)")
         return self
+
+
+class MisoController:
+    """What the two model-based MISO controllers (4.3 and 4.4) share: the plant's constants in
+    the forms their laws use, the friction feedforward, the pressure split, the flow distribution
+    over the four valves, and the last tick's desired pressures and chamber flows (diagnostics)."""
+
+    def _init_miso(self, system, settings, valves, friction, dt) -> PlantConstants:
+        c = PlantConstants(system)
+        self.constants = c
+        self.mass = c.mass
+        self.force_offset = c.load_force + c.atmosphere * c.area_rod  # F_l + P0·A_rod
+        self.area_a, self.area_b = c.area_a, c.area_b
+        self.aa_rt = c.area_a / c.rt      # A_a/RT
+        self.ab_rt = c.area_b / c.rt
+        self.inv_krt = 1.0 / c.krt        # 1/(κRT)
+        self.dead_a = c.dead_a
+        self.ab_l_vb0 = c.area_b * c.stroke + c.dead_b  # V_b = A_b·(L − y) + V_b0 = this − A_b·y
+        self.friction = FrictionFeedforward(
+            friction, c, settings.velocity_threshold_m_per_s, dt,
+            settings.friction_rate, settings.friction_rate_cutoff_Hz,
+        )
+        self.split = make_split(c, settings)
+        self.distributor = FlowDistributor(valves, 0.5 * (c.supply + c.atmosphere))
+        self.pa_d = self.pb_d = 0.0
+        self.flow_a = self.flow_b = 0.0
+        return c
+
+    def reset(self) -> None:
+        self.friction.reset()
+        self.pa_d = self.pb_d = 0.0
+        self.flow_a = self.flow_b = 0.0

@@ -20,13 +20,12 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from pneumo_cli.physics import PlantConstants
 from pneumo_cli.profiles.quantities import Damping, Frequency
 from pneumo_cli.profiles.schema import Strict
-from pneumo_plugins.controllers.common import FlowDistributor, FrictionFeedforward, ModelBasedSettings, make_split
+from pneumo_plugins.controllers.common import MisoController, ModelBasedSettings
 
 
-class InverseDynamicsController:
+class InverseDynamicsController(MisoController):
     """Inverse-dynamics position + pressure control (thesis 4.3), four valves back-solved (MISO).
 
     Gains: lambda (λ, 1/s) and ks (K_s, kg/s) of the position loop 4.3.12–4.3.13, lambda_a and
@@ -47,34 +46,11 @@ class InverseDynamicsController:
         pass
 
     def __init__(self, system, gains, settings, valves, friction, dt):
-        c = PlantConstants(system)
-        self.constants = c
+        c = self._init_miso(system, settings, valves, friction, dt)
         self.lam = float(gains.lambda_per_s)
         self.ks = float(gains.ks_kg_per_s)
         self.lam_a = float(gains.lambda_a_per_s)
         self.lam_b = float(gains.lambda_b_per_s)
-        self.mass = c.mass
-        self.force_offset = c.load_force + c.atmosphere * c.area_rod  # F_l + P0·A_rod
-        self.area_a, self.area_b = c.area_a, c.area_b
-        self.aa_rt = c.area_a / c.rt      # A_a/RT
-        self.ab_rt = c.area_b / c.rt
-        self.inv_krt = 1.0 / c.krt        # 1/(κRT)
-        self.dead_a = c.dead_a
-        self.ab_l_vb0 = c.area_b * c.stroke + c.dead_b  # V_b = A_b·(L − y) + V_b0 = this − A_b·y
-        self.friction = FrictionFeedforward(
-            friction, c, settings.velocity_threshold_m_per_s, dt,
-            settings.friction_rate, settings.friction_rate_cutoff_Hz,
-        )
-        self.split = make_split(c, settings)
-        self.distributor = FlowDistributor(valves, 0.5 * (c.supply + c.atmosphere))
-        # Diagnostics of the last tick (desired pressures and chamber flows), for tests and plots.
-        self.pa_d = self.pb_d = 0.0
-        self.flow_a = self.flow_b = 0.0
-
-    def reset(self) -> None:
-        self.friction.reset()
-        self.pa_d = self.pb_d = 0.0
-        self.flow_a = self.flow_b = 0.0
 
     def step(self, t, reference, estimate):
         y, v, a, pa, pb = estimate.y, estimate.v, estimate.a, estimate.pa, estimate.pb
