@@ -16,8 +16,9 @@ def _pyplot():
     return plt
 
 
-def plot_run(log: dict, folder: Path, title: str = "") -> list[Path]:
-    """Write ``overview.png`` (four stacked panels) and one PNG per panel; returns the paths."""
+def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True) -> list[Path]:
+    """Write ``overview.png`` (stacked panels) and one PNG per panel; returns the paths.
+    ``reference=False`` (an open-loop run) drops the desired position and the error panel."""
     plt = _pyplot()
     t = log["t"]
     y = log["y_true"] if np.all(np.isfinite(log["y_true"])) else log["y"]
@@ -48,6 +49,9 @@ def plot_run(log: dict, folder: Path, title: str = "") -> list[Path]:
             ax.legend(loc="best", fontsize=8, ncol=4),
         ),
     }
+    if not reference:
+        del panels["error"]
+        panels["position"] = lambda ax: (ax.plot(t, y * 1e3, color="C0"), ax.set_ylabel("position [mm]"))
     paths = []
     fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 9.0), sharex=True)
     for ax, draw in zip(axes, panels.values()):

@@ -234,7 +234,9 @@ def execute(
     if plots and result.ticks > 1:
         from pneumo_cli import plots as plotting
 
-        plotting.plot_run(log, folder, title=f"{system.name} · {prepared.choice.name} · {prepared.trajectory_profile.name}")
+        open_loop = prepared.choice.name == OPEN_LOOP
+        title = f"{system.name} · {prepared.choice.name}" + ("" if open_loop else f" · {prepared.trajectory_profile.name}")
+        plotting.plot_run(log, folder, title=title, reference=not open_loop)
     return RunOutcome(folder, metrics, result, prepared)
 
 
