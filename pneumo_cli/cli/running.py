@@ -130,6 +130,7 @@ def sim(
     sensors: opt.SensorsOpt = None,
     valve_model: opt.ValveModelOpt = None,
     plots: opt.PlotsOpt = True,
+    backend: opt.BackendOpt = None,
 ) -> None:
     """Simulate the plant on a virtual clock (as fast as possible).
 
@@ -137,7 +138,8 @@ def sim(
     valves). With --ctrl NAME: closed loop on the trajectory (--traj, default the profile's).
     Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and PNG plots.
     """
-    request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots)
+    request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
+                                   backend=backend)
     finish(run_with_progress(request, as_json), as_json)
 
 
