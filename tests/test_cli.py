@@ -19,6 +19,7 @@ ENV = {**os.environ, "COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1", "PYTHONI
 COMMANDS = [
     [], ["sim"], ["run"], ["profiles"], ["profiles", "list"], ["profiles", "show"], ["profiles", "validate"],
     ["plugins"], ["plugins", "list"], ["log"], ["log", "show"], ["log", "export"], ["log", "plot"],
+    ["report"], ["report", "thesis"], ["tune"], ["tune", "gains"],
 ]
 
 

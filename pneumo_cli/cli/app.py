@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import log_cmd, plugins_cmd, profiles_cmd, report_cmd, running
+from pneumo_cli.cli import log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, tune_cmd
 
 app = typer.Typer(
     name="pneumo",
@@ -21,6 +21,7 @@ app.add_typer(profiles_cmd.app, name="profiles")
 app.add_typer(plugins_cmd.app, name="plugins")
 app.add_typer(log_cmd.app, name="log")
 app.add_typer(report_cmd.app, name="report")
+app.add_typer(tune_cmd.app, name="tune")
 
 
 def _version(value: bool) -> None:
