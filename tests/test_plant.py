@@ -184,3 +184,25 @@ def test_the_plants_per_tick_valve_functions_equal_the_valve_models(make_plant):
                 expected = valve.flow(float(u), float(p))
                 got = 0.0 if q is None else q(float(p))
                 assert got == pytest.approx(expected, rel=1e-9, abs=1e-15)
+
+
+def test_plant_overrides_make_a_model_mismatch(tmp_path):
+    """backend.sim.plant changes the simulated cylinder only: the controller keeps the profile's
+    mass (the payload study of 5.2.1), so a heavier plant tracks worse than a matched one."""
+    from pneumo_cli.errors import ProfileError
+
+    def rmse(*sets):
+        request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="sine-1hz", gains="simulation", plots=False,
+                             out=tmp_path / f"r{len(list(tmp_path.iterdir()))}", duration=2.0, set=list(sets))
+        prepared = prepare(request)
+        outcome = execute(prepared, request.out, plots=False)
+        return prepared, outcome.metrics["rmse_mm"]
+
+    prepared, matched = rmse()
+    assert prepared.backend.constants.mass == pytest.approx(1.532)
+    prepared, heavier = rmse(("backend.sim.plant.load.moving_mass", "2.326 kg"))
+    assert prepared.backend.constants.mass == pytest.approx(2.326)
+    assert prepared.controller.constants.mass == pytest.approx(1.532)  # the model keeps the profile's
+    assert heavier != matched
+    with pytest.raises(ProfileError, match=r"backend\.sim\.plant\.load\.moving_mass"):
+        rmse(("backend.sim.plant.load.moving_mass", "3 m"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import random
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -32,18 +32,25 @@ class SimBackend:
         substep_s: Time = Field(1e-4, alias="substep", gt=0, le=1e-3)
         integrator: Literal["rk4", "rk2", "euler"] = Field("rk2", alias="integrator")
         valve_model: str | None = Field(None, alias="valve_model", description="the plant's valve model, if not valves.model")
+        plant: dict[str, Any] = Field(
+            default_factory=dict, alias="plant",
+            description="a partial profile merged into the plant's copy only (model mismatch: the controllers keep the "
+                        "profile's values), e.g. {load: {moving_mass: 2.326 kg}}",
+        )
 
     def __init__(self, system: SystemProfile, settings: Settings, start_position: float | None = None):
         from pneumo_cli.build import build_friction, build_valves
 
         assert settings.integrator in INTEGRATORS
         self.system = system
-        self.constants = PlantConstants(system)
+        plant_system = _plant_profile(system, settings.plant) if settings.plant else system
+        self.plant_system = plant_system
+        self.constants = PlantConstants(plant_system)
         self.period = system.loop.period_s
         self.plant = Plant(
             self.constants,
-            build_valves(system, settings.valve_model),
-            build_friction(system),
+            build_valves(plant_system, settings.valve_model),
+            build_friction(plant_system),
             settings.substep_s,
             settings.integrator,
         )
@@ -91,6 +98,20 @@ class SimBackend:
 
     def close(self) -> None:
         self.opened = False
+
+
+def _merge(base: dict, extra: dict) -> dict:
+    merged = dict(base)
+    for key, value in extra.items():
+        merged[key] = _merge(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) else value
+    return merged
+
+
+def _plant_profile(system: SystemProfile, overrides: dict[str, Any]) -> SystemProfile:
+    """The system the plant simulates: the profile with ``backend.sim.plant`` merged in."""
+    from pneumo_cli.profiles.loader import dump, validate
+
+    return validate(SystemProfile, _merge(dump(system), overrides), f"{system.name}.yaml", "backend.sim.plant")
 
 
 class _SensorNoise:
