@@ -20,6 +20,7 @@ COMMANDS = [
     [], ["sim"], ["run"], ["profiles"], ["profiles", "list"], ["profiles", "show"], ["profiles", "validate"],
     ["plugins"], ["plugins", "list"], ["log"], ["log", "show"], ["log", "export"], ["log", "plot"],
     ["report"], ["report", "thesis"], ["tune"], ["tune", "gains"],
+    ["identify"], ["identify", "valve"], ["identify", "friction"], ["identify", "sensors"], ["calibrate"], ["calibrate", "sensors"],
 ]
 
 

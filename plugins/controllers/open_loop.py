@@ -47,3 +47,35 @@ class ClippedSineOpenLoop:
         cmd.u1 = cmd.u4 = extend
         cmd.u2 = cmd.u3 = retract
         return cmd
+
+
+class ValveStepOpenLoop:
+    """One valve stepped to a voltage, the other three closed: the valve-flow experiment of 3.4.1
+    (piston held at an end stop, the chamber pressure recorded while one valve fills or empties it).
+    """
+
+    api_version = 1
+
+    class Gains(Strict):
+        pass
+
+    class Settings(Strict):
+        valve: int = Field(1, alias="valve", ge=1, le=4, description="1 charges A, 2 exhausts A, 3 charges B, 4 exhausts B")
+        voltage_V: Voltage = Field(5.0, alias="voltage", ge=0, le=5)
+        step_at_s: float = Field(0.1, alias="step_at", ge=0, description="time of the step, s")
+
+    def __init__(self, system, gains, settings, valves, friction, dt):
+        self.valve = settings.valve
+        self.voltage = settings.voltage_V
+        self.step_at = settings.step_at_s - 1e-12
+        self.command = ValveCommand()
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t, reference, estimate) -> ValveCommand:
+        cmd = self.command
+        cmd.u1 = cmd.u2 = cmd.u3 = cmd.u4 = 0.0
+        if t >= self.step_at:
+            setattr(cmd, f"u{self.valve}", self.voltage)
+        return cmd
