@@ -113,6 +113,7 @@ def prepare(request: RunRequest) -> Prepared:
     duration = request.duration if request.duration is not None else previous.get("duration", trajectory.duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
+    _check_reference_in_stroke(trajectory, duration, system, trajectory_source)
     controller = build.build_controller(system, choice, None, source)
     backend = build.build_backend(system, trajectory.at(0.0).y, None, source)
     if system.sensors.mode == "ideal" and not getattr(backend, "provides_truth", False):
@@ -131,6 +132,20 @@ def prepare(request: RunRequest) -> Prepared:
         },
     }
     return Prepared(system, source, trajectory_profile, trajectory_source, trajectory, choice, controller, backend, chain, duration, resolved)
+
+
+def _check_reference_in_stroke(trajectory, duration: float, system: SystemProfile, source: str) -> None:
+    """The reference must stay within the stroke: a step or sine beyond an end stop is a profile error."""
+    stroke = system.cylinder.stroke_m
+    n = max(2, int(duration * 200))
+    positions = [trajectory.at(duration * i / n).y for i in range(n + 1)]
+    low, high = min(positions), max(positions)
+    if low < 0.0 or high > stroke:
+        worst = low if low < 0.0 else high
+        raise ProfileError(
+            source, "", f"the reference reaches {worst * 1e3:.3f} mm, outside the {stroke * 1e3:g} mm stroke of "
+            f"{system.name} (positions are from the retracted end stop, 0 to {stroke * 1e3:g} mm)"
+        )
 
 
 def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:

@@ -166,6 +166,8 @@ def parse_quantity(value: object, expected: Dim) -> float:
                     f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}"
                 )
             number *= scale
+    elif value is None:
+        raise UnitError(f"expected a {dimension_name(expected)} quantity, got nothing (null)")
     else:
         raise UnitError(f"expected a {dimension_name(expected)} quantity, got {type(value).__name__}")
     if not math.isfinite(number):

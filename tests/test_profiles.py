@@ -8,7 +8,7 @@ import sys
 
 import pytest
 import yaml
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pneumo_cli import build, units
@@ -114,6 +114,11 @@ SYSTEM_CASES = [
     ("loop.rate", "0 Hz", "loop.rate"),
     ("sensors.mode", "psychic", "sensors.mode"),
     ("cylinder.bor", "3 mm", "cylinder.bor"),
+    ("cylinder.bore", None, "cylinder.bore"),
+    ("cylinder.bore", float("nan"), "cylinder.bore"),
+    ("load.moving_mass", True, "load.moving_mass"),
+    ("valves", [], "valves"),
+    ("sensors.lowpass.cutoff", "600 Hz", ""),
 ]
 
 
@@ -126,7 +131,7 @@ def test_bad_system_profile_gives_one_line(tmp_path, base, path, value, key):
         build.check_system(system, source)
     message = str(err.value)
     assert message.startswith(f"{bad}: {key}"), message
-    assert "\n" not in message
+    assert "\n" not in message and "Traceback" not in message
 
 
 @pytest.mark.parametrize("path", ["cylinder.stroke", "gas", "valves.v3", "sensors.position"])
@@ -144,6 +149,7 @@ def test_missing_key(tmp_path, base, path):
         ("- a\n- b\n", "expected a mapping"),
         ("", "empty"),
         ("name: x\ncylinder: !!python/object:os.system ls\n", "malformed YAML"),
+        ("name: a\nname: b\n", "key 'name' appears twice"),
     ],
 )
 def test_unreadable_yaml(tmp_path, text, expect):
@@ -186,6 +192,9 @@ def test_bad_trajectory(tmp_path, data, key):
         (["sim", "--valve-model", "quantum"], "unknown valve model 'quantum'"),
         (["sim", "--sensors", "psychic"], "sensors.mode"),
         (["sim", "--duration", "-1"], "--duration"),
+        (["sim", "--traj", "step-20mm", "--set", "trajectory.height=30 mm"], "outside the 25.4 mm stroke"),
+        (["sim", "--traj", "sine-1hz", "--set", "trajectory.amplitude=14 mm"], "reaches -1.300 mm"),
+        (["sim", "--set", "sensors.lowpass.cutoff=600 Hz"], "below half the loop rate"),
     ],
 )
 def test_cli_errors_are_one_line_and_leave_no_run_folder(tmp_path, args, needle):
@@ -225,3 +234,25 @@ def test_wrong_dimension_is_rejected(entry, other):
         return
     with pytest.raises(units.UnitError, match="expected"):
         units.parse_quantity(f"1 {unit}", other[1])
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    bore_mm=st.floats(min_value=4.0, max_value=40.0),
+    mass=st.floats(min_value=0.1, max_value=20.0),
+    orientation=st.sampled_from(["horizontal", "vertical"]),
+    supply_bar=st.floats(min_value=2.0, max_value=6.9),
+    substep_ms=st.floats(min_value=0.01, max_value=1.0),
+)
+def test_profile_round_trip_property(tmp_path_factory, bore_mm, mass, orientation, supply_bar, substep_ms):
+    """load → dump → load gives the same profile, for any valid values written with units."""
+    sets = [("cylinder.bore", f"{bore_mm!r} mm"), ("load.moving_mass", f"{mass!r} kg"), ("load.orientation", orientation),
+            ("gas.supply_pressure", f"{supply_bar!r} bar"), ("backend.sim.substep", f"{substep_ms!r} ms")]
+    first, _ = loader.load_system("3sd-t", sets)
+    data = build.normalized(first)
+    path = tmp_path_factory.mktemp("rt") / "p.yaml"
+    path.write_text(loader.to_yaml(data))
+    second, _ = loader.load_system(str(path))
+    assert second == first or build.normalized(second) == data
+    assert second.cylinder.bore_m == pytest.approx(bore_mm * 1e-3, rel=1e-12)
+    assert second.gas.supply_pressure_Pa == pytest.approx(supply_bar * 1e5, rel=1e-12)

@@ -306,6 +306,15 @@ class SystemProfile(Strict):
     controllers: dict[str, ControllerProfile] = Field(default_factory=dict, alias="controllers")
 
     @model_validator(mode="after")
+    def _lowpass_below_nyquist(self):
+        cutoff, rate = self.sensors.lowpass.cutoff_Hz, self.loop.rate_Hz
+        if cutoff >= 0.5 * rate:
+            raise ValueError(
+                f"sensors.lowpass.cutoff ({cutoff:g} Hz) must lie below half the loop rate ({0.5 * rate:g} Hz)"
+            )
+        return self
+
+    @model_validator(mode="after")
     def _margin_inside_the_stroke(self):
         if 2.0 * self.loop.stroke_margin_m >= self.cylinder.stroke_m:
             raise ValueError(
