@@ -119,3 +119,29 @@ def test_example_plugin_package_installs_lists_and_runs(tmp_path):
     metrics = json.loads(ran.stdout)
     assert metrics["controller"] == "example-pd" and metrics["ticks"] == 2000
     assert metrics["sse_mm"] is not None and metrics["sse_mm"] < 1.0
+
+
+def test_a_plain_install_runs_from_anywhere(tmp_path):
+    """`pip install .` (not editable): the package, its plugins and its profiles are all installed."""
+    target = tmp_path / "site"
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target), str(ROOT)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert install.returncode == 0, install.stderr
+    assert (target / "pneumo_profiles" / "systems" / "3sd-t.yaml").is_file()
+    assert not (target / "plugins").exists(), "no top-level module called plugins in site-packages"
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**__import__("os").environ, "PYTHONPATH": str(target)}
+    ran = subprocess.run(
+        [sys.executable, "-c", "import sys; sys.path = [p for p in sys.path if p != %r]; "
+         "import pneumo_cli, runpy; assert pneumo_cli.__file__.startswith(%r), pneumo_cli.__file__; "
+         "sys.argv = ['pneumo', 'sim', '--ctrl', 'backstepping', '--duration', '0.3', '--no-plots', '--json', '--out', 'run']; "
+         "runpy.run_module('pneumo_cli', run_name='__main__')" % (str(ROOT), str(target))],
+        capture_output=True, text=True, env=env, cwd=elsewhere, timeout=120,
+    )
+    assert ran.returncode == 0, ran.stderr
+    import json
+
+    assert json.loads(ran.stdout)["ticks"] == 300
