@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -123,9 +124,15 @@ def test_example_plugin_package_installs_lists_and_runs(tmp_path):
 
 def test_a_plain_install_runs_from_anywhere(tmp_path):
     """`pip install .` (not editable): the package, its plugins and its profiles are all installed."""
+    import shutil
+
+    # Build from a clean copy: an in-tree build/ folder would keep files a wrong package list drops.
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "runs", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis"))
     target = tmp_path / "site"
     install = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target), str(ROOT)],
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target), str(source)],
         capture_output=True, text=True, timeout=300,
     )
     assert install.returncode == 0, install.stderr
@@ -133,12 +140,16 @@ def test_a_plain_install_runs_from_anywhere(tmp_path):
     assert not (target / "plugins").exists(), "no top-level module called plugins in site-packages"
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    env = {**__import__("os").environ, "PYTHONPATH": str(target)}
+    # -S: no site processing, so the development checkout's editable-install hook cannot stand in
+    # for a missing file; the dependencies come from site-packages on the path like any others.
+    import sysconfig
+
+    site_packages = sysconfig.get_paths()["purelib"]
+    env = {**__import__("os").environ, "PYTHONPATH": os.pathsep.join([str(target), site_packages])}
     ran = subprocess.run(
-        [sys.executable, "-c", "import sys; sys.path = [p for p in sys.path if p != %r]; "
-         "import pneumo_cli, runpy; assert pneumo_cli.__file__.startswith(%r), pneumo_cli.__file__; "
+        [sys.executable, "-S", "-c", "import sys, pneumo_cli, runpy; assert pneumo_cli.__file__.startswith(%r), pneumo_cli.__file__; "
          "sys.argv = ['pneumo', 'sim', '--ctrl', 'backstepping', '--duration', '0.3', '--no-plots', '--json', '--out', 'run']; "
-         "runpy.run_module('pneumo_cli', run_name='__main__')" % (str(ROOT), str(target))],
+         "runpy.run_module('pneumo_cli', run_name='__main__')" % str(target)],
         capture_output=True, text=True, env=env, cwd=elsewhere, timeout=120,
     )
     assert ran.returncode == 0, ran.stderr
