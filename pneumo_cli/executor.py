@@ -157,6 +157,7 @@ def run_loop(
     step = controller.step
     read = backend.read
     write = backend.write
+    skip_ticks = getattr(backend, "skip", None)
     check = budget.check
     stop_reason: str | None = None
     missed = 0
@@ -174,6 +175,8 @@ def run_loop(
                 skipped = math.ceil(late / period)
                 missed += min(skipped, n_ticks - k)
                 k += skipped
+                if skip_ticks is not None:
+                    skip_ticks(skipped)  # a simulator lets the world move on under the held command
                 continue
             t = k * period
             t0 = timer()

@@ -176,6 +176,9 @@ class Backend(Protocol):
 
     def close(self) -> None: ...
 
+    # Optional: ``skip(ticks)`` — the real-time loop missed ``ticks`` ticks; a simulator advances
+    # its plant through them with the last command held (hardware needs nothing: time passes).
+
 
 @runtime_checkable
 class Trajectory(Protocol):

@@ -214,8 +214,10 @@ def test_realtime_clock_paces_on_the_schedule_and_counts_missed_ticks():
             return super().step(t, ref, est)
 
     backend = FakeBackend()
+    skipped = []
+    backend.skip = skipped.append
     result = run_loop(backend, Chain(), Stall(), Traj(), Recorder(), PERIOD, 100, Budget(0.5 * PERIOD), None, clock, wall.timer)
-    assert result.missed_ticks == 3
+    assert result.missed_ticks == 3 and skipped == [3]  # the backend was told, so a simulator can catch up
     assert result.ticks == 97  # the loop skipped ahead rather than drift
     log = result.recorder.as_arrays()
     assert log["t"][11] == pytest.approx(14 * PERIOD)  # back on the original schedule

@@ -114,3 +114,19 @@ def test_stroke_margin_and_pressure_limit_stop_a_simulation_safely(tmp_path):
     outcome = execute(prepare(request), request.out, plots=False)
     assert "pressure above the limit" in outcome.result.stop_reason
     assert outcome.result.ticks == 1 and outcome.metrics["safe_state"] == {"tick": 1, "mode": "vent"}
+
+
+def test_sim_backend_lets_the_plant_run_through_missed_ticks():
+    """A missed tick on the rig still lets time pass under the held command: the simulator does the same."""
+    from pneumo_cli.build import build_backend
+    from pneumo_cli.interfaces import ValveCommand
+    from pneumo_cli.profiles.loader import load_system
+
+    system, _ = load_system("3sd-t")
+    backend = build_backend(system, 0.0127)
+    backend.open()
+    backend.write(ValveCommand(5.0, 0.0, 0.0, 5.0))
+    y1, t1 = backend.plant.y, backend.plant.time
+    backend.skip(3)
+    assert backend.plant.time == pytest.approx(t1 + 0.003)
+    assert backend.plant.y > y1  # still extending under the held command

@@ -89,6 +89,12 @@ class SimBackend:
         held.u1, held.u2, held.u3, held.u4 = command.u1, command.u2, command.u3, command.u4
         self.plant.advance(held.u1, held.u2, held.u3, held.u4, self.period)
 
+    def skip(self, ticks: int) -> None:
+        """Ticks the real-time loop missed: the plant runs on through them with the last command
+        held, as a real cylinder would (optional backend method, called by the executor)."""
+        held = self.command
+        self.plant.advance(held.u1, held.u2, held.u3, held.u4, ticks * self.period)
+
     def safe(self) -> None:
         held = self.command
         if self.system.loop.safe_state == "vent":
