@@ -125,8 +125,10 @@ def test_sim_backend_lets_the_plant_run_through_missed_ticks():
     system, _ = load_system("3sd-t")
     backend = build_backend(system, 0.0127)
     backend.open()
-    backend.write(ValveCommand(5.0, 0.0, 0.0, 5.0))
+    for _ in range(300):  # long enough for the piston to break away and move
+        backend.write(ValveCommand(5.0, 0.0, 0.0, 5.0))
     y1, t1 = backend.plant.y, backend.plant.time
+    assert 0.0127 < y1 < system.cylinder.stroke_m
     backend.skip(3)
     assert backend.plant.time == pytest.approx(t1 + 0.003)
     assert backend.plant.y > y1  # still extending under the held command
