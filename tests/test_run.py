@@ -125,7 +125,7 @@ def test_sim_backend_lets_the_plant_run_through_missed_ticks():
     system, _ = load_system("3sd-t")
     backend = build_backend(system, 0.0127)
     backend.open()
-    for _ in range(300):  # long enough for the piston to break away and move
+    for _ in range(60):  # long enough for the piston to break away and move, not to reach the stop
         backend.write(ValveCommand(5.0, 0.0, 0.0, 5.0))
     y1, t1 = backend.plant.y, backend.plant.time
     assert 0.0127 < y1 < system.cylinder.stroke_m
