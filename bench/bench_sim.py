@@ -11,10 +11,8 @@ closed-loop tracking RMSE, which must agree within 1 %.
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 
-import numpy as np
 from scipy.integrate import solve_ivp
 
 from pneumo_cli.plant import STUCK, Plant

@@ -18,12 +18,3 @@ class ProfileError(PneumoError):
 
 class PluginError(PneumoError):
     """A plugin could not be found, loaded or validated."""
-
-
-class SafetyStop(PneumoError):
-    """The loop drove the valves to the safe state; the message says why."""
-
-    def __init__(self, reason: str, tick: int):
-        self.reason = reason
-        self.tick = tick
-        super().__init__(f"safe stop at tick {tick}: {reason}")

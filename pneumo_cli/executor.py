@@ -13,7 +13,6 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from pneumo_cli.errors import SafetyStop
 from pneumo_cli.interfaces import ValveCommand
 from pneumo_cli.recorder import NAN, Recorder
 
@@ -273,8 +272,3 @@ def _record(append, t, ref, est, raw, out, read_s, compute_s, write_s, late_s, n
         raw.y_V, raw.pa_V, raw.pb_V,
         read_s * 1e6, compute_s * 1e6, write_s * 1e6, late_s * 1e6,
     ))
-
-
-def raise_if_stopped(result: LoopResult) -> None:
-    if result.stop_reason is not None:
-        raise SafetyStop(result.stop_reason, result.ticks)

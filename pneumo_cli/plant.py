@@ -10,7 +10,6 @@ A dynamic friction model (LuGre) carries its bristle state instead of a mode.
 
 from __future__ import annotations
 
-import math
 from functools import partial
 from typing import Sequence
 
@@ -202,9 +201,6 @@ class Plant:
         valves = self.valves
         self.flows = (valves[0].flow(u1, pa), valves[1].flow(u2, pa), valves[2].flow(u3, pb), valves[3].flow(u4, pb))
 
-    def state(self) -> tuple[float, float, float, float]:
-        return self.y, self.v, self.pa, self.pb
-
 
 def _flow_at(valve):
     """``u -> (p -> flow)``: the valve's own specialisation if it has one (which may answer
@@ -214,7 +210,3 @@ def _flow_at(valve):
         return specialised
     flow = valve.flow
     return lambda u: partial(flow, u)
-
-
-def isfinite_state(plant: Plant) -> bool:
-    return all(math.isfinite(x) for x in (plant.y, plant.v, plant.pa, plant.pb, plant.z))

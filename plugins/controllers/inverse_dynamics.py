@@ -46,7 +46,7 @@ class InverseDynamicsController(MisoController):
         pass
 
     def __init__(self, system, gains, settings, valves, friction, dt):
-        c = self._init_miso(system, settings, valves, friction, dt)
+        self._init_miso(system, settings, valves, friction, dt)
         self.lam = float(gains.lambda_per_s)
         self.ks = float(gains.ks_kg_per_s)
         self.lam_a = float(gains.lambda_a_per_s)

@@ -95,12 +95,7 @@ class Iso6358Valve(OpeningValve):
 
     def pressure_factor(self, p: float) -> float:
         """ρ0·√(T0/T)·Pu·ψ(Pd/Pu)·C_max (kg/s): the flow fully open at chamber pressure ``p``."""
-        if self.charging:
-            pu = self._ps
-            pd = p
-        else:
-            pu = p
-            pd = self._p0
+        pu, pd = self._upstream_downstream(p)
         if pu <= pd:
             return 0.0
         return self._gain * pu * self.psi(pd / pu)

@@ -58,12 +58,7 @@ class NozzleValve(OpeningValve):
 
     def pressure_factor(self, p: float) -> float:
         """Pu·ψ(Pd/Pu) (kg/(s·m²)): the flow per unit orifice area at chamber pressure ``p``."""
-        if self.charging:
-            pu = self._ps
-            pd = p
-        else:
-            pu = p
-            pd = self._p0
+        pu, pd = self._upstream_downstream(p)
         if pu <= pd:
             return 0.0
         r = pd / pu
