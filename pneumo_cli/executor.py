@@ -225,7 +225,13 @@ def run_loop(
                 ticks += 1
                 break
             t3 = timer()
-            _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, t3 - t2, late)
+            truth = raw.truth  # the common path of _record, inlined: it runs every tick
+            if truth is not None:
+                append((t, ref.y, ref.v, ref.a, est.y, est.v, est.a, est.pa, est.pb, out.u1, out.u2, out.u3, out.u4,
+                        truth.y, truth.v, truth.pa, truth.pb, raw.y_V, raw.pa_V, raw.pb_V,
+                        (t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, late * 1e6))
+            else:
+                _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, t3 - t2, late)
             ticks += 1
             k += 1
             if check(t2 - t1):

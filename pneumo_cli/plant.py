@@ -75,7 +75,8 @@ class Plant:
         c = self.constants
         area_a, area_b, area_rod = c.area_a, c.area_b, c.area_rod
         stroke, dead_a, dead_b = c.stroke, c.dead_a, c.dead_b
-        krt, kappa = c.krt, c.kappa
+        krt = c.krt
+        kappa_aa, kappa_ab = c.kappa * area_a, c.kappa * area_b
         p0_rod = c.atmosphere * area_rod
         load = c.load_force
         inv_mass = 1.0 / c.mass
@@ -89,8 +90,8 @@ class Plant:
                 vb = area_b * (stroke - y) + dead_b
                 ma = (q1(pa) if q1 else 0.0) - (q2(pa) if q2 else 0.0)  # 3.3.12 (None: valve shut)
                 mb = (q3(pb) if q3 else 0.0) - (q4(pb) if q4 else 0.0)  # 3.3.13
-                dpa = (krt * ma - kappa * pa * area_a * v) / va  # 3.3.10
-                dpb = (krt * mb + kappa * pb * area_b * v) / vb  # 3.3.11
+                dpa = (krt * ma - kappa_aa * pa * v) / va  # 3.3.10
+                dpb = (krt * mb + kappa_ab * pb * v) / vb  # 3.3.11
                 if mode == STUCK:  # held against an end stop: the bristles do not move either
                     return 0.0, 0.0, dpa, dpb, 0.0
                 dz = bristle_rate(z, v)
@@ -105,8 +106,8 @@ class Plant:
                 vb = area_b * (stroke - y) + dead_b
                 ma = (q1(pa) if q1 else 0.0) - (q2(pa) if q2 else 0.0)  # 3.3.12 (None: valve shut)
                 mb = (q3(pb) if q3 else 0.0) - (q4(pb) if q4 else 0.0)  # 3.3.13
-                dpa = (krt * ma - kappa * pa * area_a * v) / va  # 3.3.10
-                dpb = (krt * mb + kappa * pb * area_b * v) / vb  # 3.3.11
+                dpa = (krt * ma - kappa_aa * pa * v) / va  # 3.3.10
+                dpb = (krt * mb + kappa_ab * pb * v) / vb  # 3.3.11
                 if mode == STUCK:
                     return 0.0, 0.0, dpa, dpb, 0.0
                 force = pa * area_a - pb * area_b - p0_rod - load - sliding_force(v, mode)

@@ -27,15 +27,17 @@ NAN = math.nan
 
 
 class Recorder:
-    """Per-tick values in ``array('d')`` columns; ``append`` is the only call in the loop.
+    """Per-tick values in one flat ``array('d')`` (row after row); ``append`` is the only call in
+    the loop, and costs one C-level extend.
 
     With a ``path``, rows are written to CSV every ``flush_every`` ticks (and on :meth:`close`), so
     a crash loses at most the last flush interval.
     """
 
     def __init__(self, path: Path | None = None, flush_every: int = 100):
-        self.columns = {name: array("d") for name in COLUMNS}
-        self._cols = [self.columns[name] for name in COLUMNS]
+        self._data = array("d")
+        self._width = len(COLUMNS)
+        self._index = {name: i for i, name in enumerate(COLUMNS)}
         self.path = path
         self.flush_every = max(1, flush_every)
         self._written = 0
@@ -50,15 +52,21 @@ class Recorder:
             self._file.flush()
 
     def append(self, row) -> None:
-        """**real-time** ``row`` is a sequence of floats in :data:`COLUMNS` order."""
-        for column, value in zip(self._cols, row):
-            column.append(value)
+        """**real-time** ``row`` is a tuple of floats in :data:`COLUMNS` order."""
+        self._data.extend(row)
         self.count += 1
         if self._file is not None:
             # Formatting one row per tick keeps the periodic flush down to one write call.
             self._pending.append(self._row_format % row)
             if len(self._pending) >= self.flush_every:
                 self.flush()
+
+    def latest(self, name: str) -> float:
+        """The last recorded value of a column (NaN before the first tick); safe from another thread."""
+        count = self.count
+        if not count:
+            return math.nan
+        return self._data[(count - 1) * self._width + self._index[name]]
 
     def flush(self) -> None:
         if self._file is None:
@@ -79,7 +87,8 @@ class Recorder:
     def as_arrays(self) -> dict:
         import numpy as np
 
-        return {name: np.frombuffer(col, dtype=float).copy() if len(col) else np.zeros(0) for name, col in self.columns.items()}
+        table = np.frombuffer(self._data, dtype=float)[: self.count * self._width].reshape(-1, self._width)
+        return {name: table[:, i].copy() for i, name in enumerate(COLUMNS)}
 
 
 def read_csv(path: Path) -> dict:

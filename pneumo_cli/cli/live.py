@@ -10,8 +10,7 @@ from rich.table import Table
 
 
 def _latest(recorder, name: str) -> float:
-    column = recorder.columns[name]
-    return column[-1] if len(column) else float("nan")
+    return recorder.latest(name)
 
 
 def panel(recorder, budget, n_ticks: int) -> Table:

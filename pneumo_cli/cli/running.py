@@ -96,7 +96,7 @@ def histogram(values, unit: str = "µs", bins: int = 8, width: int = 30) -> str:
 
 
 def print_timing(outcome: RunOutcome) -> None:
-    log = outcome.result.recorder.columns
+    log = outcome.result.recorder.as_arrays()
     console.print("[bold]compute time per tick[/] (estimate + control)")
     console.print(histogram(log["compute_us"]))
     console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
