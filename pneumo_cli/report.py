@@ -36,7 +36,7 @@ DIVERGED_FRACTION = 0.25
 END_STOP_MARGIN_M = 0.05e-3
 MAX_WORKERS = 2
 
-ID, BS = "inverse-dynamics", "backstepping"
+ID, BS, PVA = "inverse-dynamics", "backstepping", "pva"
 
 #: Table 4.4.1, RMSE [mm], simulation gains, real valves.
 TABLE_4_4_1: dict[tuple[str, str], float] = {
@@ -56,7 +56,23 @@ FREQUENCIES_5_4_2 = (1, 2, 3, 4)
 #: The valve models behind the table's two columns.
 VALVE_MODELS = {"ideal": "ideal", "real": "bipolynomial"}
 
-TABLES = ("4.4.1", "5.4.2")
+#: Table 4.5.3, RMSE [mm] measured on the rig (mean of five tests), experiment gains. Ours come
+#: from the simulator with sensors=full (noise, low-pass, observer): a simulated rig, not the rig.
+TABLE_4_5_3: dict[tuple[str, str], float] = {
+    (PVA, "step-20mm"): 0.3091, (PVA, "ramp-5mms"): 0.6744, (PVA, "sine-1hz"): 0.9226,
+    (ID, "step-20mm"): 0.0611, (ID, "ramp-5mms"): 0.0716, (ID, "sine-1hz"): 0.1241,
+    (BS, "step-20mm"): 0.0737, (BS, "ramp-5mms"): 0.0971, (BS, "sine-1hz"): 0.1359,
+}
+TRAJECTORIES_4_5_3 = ("step-20mm", "ramp-5mms", "sine-1hz")
+
+TABLES = ("4.4.1", "5.4.2", "4.5.3")
+#: The simulation tables the thesis gives; 4.5.3 (experiments) runs on request.
+DEFAULT_TABLES = ("4.4.1", "5.4.2")
+TITLES = {
+    "4.4.1": "Table 4.4.1 · RMSE in mm · simulation gains · real (bipolynomial) valves · sensors observer",
+    "5.4.2": "Table 5.4.2 · RMSE in mm · retuned gains · 7.5 mm sine · ideal vs real valves · sensors observer",
+    "4.5.3": "Table 4.5.3 · RMSE in mm · experiment gains · ours: simulated rig (sensors full) · thesis: the rig",
+}
 
 
 @dataclass
@@ -70,6 +86,7 @@ class Case:
     valves: str                 # "real" or "ideal"
     frequency_Hz: float | None  # the sine's frequency override (Table 5.4.2)
     thesis_rmse_mm: float
+    sensors: str = "observer"
 
     @property
     def key(self) -> str:
@@ -132,7 +149,7 @@ CRITERION = (
 )
 
 
-def cases(tables: Iterable[str] = TABLES) -> list[Case]:
+def cases(tables: Iterable[str] = DEFAULT_TABLES) -> list[Case]:
     """The cases of the chosen tables, in the thesis's row order."""
     out: list[Case] = []
     tables = list(tables)
@@ -148,6 +165,10 @@ def cases(tables: Iterable[str] = TABLES) -> list[Case]:
             for valves in ("ideal", "real"):
                 for f in FREQUENCIES_5_4_2:
                     out.append(Case("5.4.2", ctrl, "sine-1hz", "retuned", valves, float(f), TABLE_5_4_2[(ctrl, valves, f)]))
+    if "4.5.3" in tables:
+        for ctrl in (PVA, ID, BS):
+            for traj in TRAJECTORIES_4_5_3:
+                out.append(Case("4.5.3", ctrl, traj, "experiment", "real", None, TABLE_4_5_3[(ctrl, traj)], "full"))
     return out
 
 
@@ -205,7 +226,7 @@ def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "obse
         sets.append(("trajectory.frequency", f"{case.frequency_Hz:g} Hz"))
     request = RunRequest(
         profile=profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains, set=sets,
-        out=folder, sensors=sensors, valve_model=VALVE_MODELS[case.valves], plots=False,
+        out=folder, sensors=case.sensors or sensors, valve_model=VALVE_MODELS[case.valves], plots=False,
     )
     start = time.perf_counter()
     try:
@@ -231,7 +252,7 @@ def default_folder(root: Path = Path("runs")) -> Path:
 
 def thesis_report(
     out: Path | None = None,
-    tables: Iterable[str] = TABLES,
+    tables: Iterable[str] = DEFAULT_TABLES,
     profile: str = "3sd-t",
     workers: int = MAX_WORKERS,
     on_result: Callable[[CaseResult], None] | None = None,
@@ -264,7 +285,8 @@ def thesis_report(
                 results[case.key] = res
                 if on_result:
                     on_result(res)
-    report = Report(str(folder), profile, "observer", [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
+    sensors = ", ".join(sorted({c.sensors for c in todo}))
+    report = Report(str(folder), profile, sensors, [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
     (folder / "report.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n", encoding="utf-8")
     return report
 
@@ -284,10 +306,7 @@ def format_text(report: Report) -> str:
         rows = [r for r in report.cases if r.case.table == table]
         if not rows:
             continue
-        title = {
-            "4.4.1": "Table 4.4.1 - simulation gains, real (bipolynomial) valves",
-            "5.4.2": "Table 5.4.2 - retuned gains, 7.5 mm sine, ideal vs real valves",
-        }[table]
+        title = TITLES[table]
         lines += ["", title,
                   f"{'controller':18s} {'case':24s} {'ours':>9s} {'thesis':>9s} {'ratio':>7s}  {'':1s} status"]
         for r in rows:

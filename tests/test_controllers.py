@@ -439,3 +439,15 @@ def test_report_runs_one_case(tmp_path):
     assert result.error is None and result.status == "ok"
     assert result.rmse_mm is not None and result.ratio == pytest.approx(result.rmse_mm / 0.0079)
     assert (tmp_path / case.key / "metrics.json").is_file()
+
+
+def test_the_experiments_table_runs_on_a_simulated_rig():
+    """Table 4.5.3 (on request): PVA, ID and BS with experiment gains against the rig's numbers,
+    simulated with the full sensor chain."""
+    from pneumo_cli import report
+
+    rows = report.cases(["4.5.3"])
+    assert len(rows) == 9 and {c.sensors for c in rows} == {"full"} and {c.gains for c in rows} == {"experiment"}
+    assert {c.controller for c in rows} == {"pva", "inverse-dynamics", "backstepping"}
+    assert report.TABLE_4_5_3[("pva", "sine-1hz")] == 0.9226
+    assert [c.table for c in report.cases()] == ["4.4.1"] * 8 + ["5.4.2"] * 16  # the default tables

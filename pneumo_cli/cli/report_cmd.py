@@ -18,12 +18,12 @@ app = typer.Typer(help="Reproduce the thesis's result tables.", no_args_is_help=
 
 TableOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2; repeatable (default: both)."),
+    typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2, 4.5.3 (the experiments, against a simulated rig); repeatable (default: 4.4.1 and 5.4.2)."),
 ]
 WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=reporting.MAX_WORKERS, help="Worker processes (at most 2).")]
 
 
-SHORT = {reporting.ID: "ID", reporting.BS: "BS"}
+SHORT = {reporting.ID: "ID", reporting.BS: "BS", reporting.PVA: "PVA"}
 
 
 def _num(x, digits: int = 4) -> str:
@@ -31,10 +31,7 @@ def _num(x, digits: int = 4) -> str:
 
 
 def _print(report: reporting.Report) -> None:
-    titles = {
-        "4.4.1": "Table 4.4.1 · RMSE in mm · simulation gains · real (bipolynomial) valves",
-        "5.4.2": "Table 5.4.2 · RMSE in mm · retuned gains · 7.5 mm sine · ideal vs real valves",
-    }
+    titles = reporting.TITLES
     notes: list[str] = []
     for name in reporting.TABLES:
         rows = [r for r in report.cases if r.case.table == name]
@@ -58,7 +55,7 @@ def _print(report: reporting.Report) -> None:
             table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, _num(r.rmse_mm),
                           f"{r.case.thesis_rmse_mm:.4f}", ratio, status)
         console.print(table)
-    console.print("ID = inverse-dynamics (4.3), BS = backstepping (4.4)")
+    console.print("PVA = pva (4.2), ID = inverse-dynamics (4.3), BS = backstepping (4.4)")
     for note in notes:
         console.print(note, markup=False)
     flagged = sum(1 for r in report.cases if r.flagged)
@@ -83,9 +80,11 @@ def thesis(
     (bipolynomial) valves. Cases run in parallel (at most 2 processes); every case whose RMSE
     differs from the thesis's by more than a factor 1.5 is flagged, and every run gets a status
     (ok, or oscillating/diverged by the stated criterion). Writes one run folder per case and
-    report.json under --out (default runs/report-TIMESTAMP).
+    report.json under --out (default runs/report-TIMESTAMP). `--table 4.5.3` adds the experiments'
+    table (PVA, inverse dynamics, backstepping; experiment gains) against a simulated rig
+    (sensors full): a plausibility check, not a reproduction.
     """
-    tables = table or list(reporting.TABLES)
+    tables = table or list(reporting.DEFAULT_TABLES)
     try:
         reporting.cases(tables)
     except ValueError as exc:
