@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 import subprocess
 import sys
 
@@ -256,3 +257,11 @@ def test_profile_round_trip_property(tmp_path_factory, bore_mm, mass, orientatio
     assert second == first or build.normalized(second) == data
     assert second.cylinder.bore_m == pytest.approx(bore_mm * 1e-3, rel=1e-12)
     assert second.gas.supply_pressure_Pa == pytest.approx(supply_bar * 1e5, rel=1e-12)
+
+
+def test_example_profiles_validate():
+    examples = sorted((Path(__file__).resolve().parent.parent / "examples" / "profiles").glob("*.yaml"))
+    assert examples
+    for path in examples:
+        system, source = loader.load_system(str(path))
+        build.check_system(system, source)
