@@ -73,10 +73,7 @@ class SolveIvpPlant(Plant):
         self.y, self.v, self.pa, self.pb, self.z = state
         self.mode = mode
         self.time += duration
-        k = rates(*state, mode, q1, q2, q3, q4)
-        self.accel = k[1]
-        valves = self.valves
-        self.flows = (valves[0].flow(u1, self.pa), valves[1].flow(u2, self.pa), valves[2].flow(u3, self.pb), valves[3].flow(u4, self.pb))
+        self._q, self._held = (q1, q2, q3, q4), (u1, u2, u3, u4)  # what accel and valve_flows() read
 
 
 def run(args, baseline: bool, folder: str):

@@ -26,6 +26,10 @@ class _StribeckCurve:
         magnitude = self.coulomb + self.excess * math.exp(-x * x)
         return (magnitude if v > 0.0 else -magnitude if v < 0.0 else 0.0) + self.viscous * v
 
+    def stribeck_terms(self) -> tuple[float, float, float, float]:
+        """(Fc, Fs − Fc, 1/vs, Fv): lets the plant inline the sliding friction of 3.5.1."""
+        return self.coulomb, self.excess, self.inv_vs, self.viscous
+
 
 class StribeckFriction(_StribeckCurve):
     """Coulomb + stiction + viscous friction with the Stribeck effect, eq. 3.5.1.

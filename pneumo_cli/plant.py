@@ -10,6 +10,7 @@ A dynamic friction model (LuGre) carries its bristle state instead of a mode.
 
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import Sequence
 
@@ -46,13 +47,17 @@ class Plant:
         self.breakaway = friction.breakaway_force
         self.stick_velocity = getattr(friction, "stick_velocity", 1e-6)
         self._rates = self._make_rates()
+        self.generic_only = False  # True forces the generic integrator (tests compare the two)
         self._flow_at = [_flow_at(valve) for valve in self.valves]
         self.y = self.v = self.z = 0.0
         self.pa = self.pb = constants.atmosphere
         self.mode = STUCK
-        self.accel = 0.0
-        self.flows = (0.0, 0.0, 0.0, 0.0)
+        self._held = (0.0, 0.0, 0.0, 0.0)
+        self._q = (None, None, None, None)
         self.time = 0.0
+        terms = getattr(friction, "stribeck_terms", None)
+        # A static model that is a Stribeck curve lets the Heun fast path inline its formula.
+        self._stribeck = terms() if (callable(terms) and not self.dynamic) else None
 
     def reset(self, y: float, pa: float, pb: float, v: float = 0.0) -> None:
         c = self.constants
@@ -66,7 +71,17 @@ class Plant:
         else:
             self.mode = STUCK if v == 0.0 else (1 if v > 0 else -1)
         self.time = 0.0
-        self.accel = 0.0
+
+    @property
+    def accel(self) -> float:
+        """Acceleration (m/s²) at the current state under the last command."""
+        return self._rates(self.y, self.v, self.pa, self.pb, self.z, self.mode, *self._q)[1]
+
+    def valve_flows(self) -> tuple[float, float, float, float]:
+        """The four valves' mass flows (kg/s) at the current pressures under the last command."""
+        u1, u2, u3, u4 = self._held
+        v = self.valves
+        return (v[0].flow(u1, self.pa), v[1].flow(u2, self.pa), v[2].flow(u3, self.pb), v[3].flow(u4, self.pb))
 
     def external_force(self) -> float:
         return self.constants.external_force(self.pa, self.pb)
@@ -129,9 +144,14 @@ class Plant:
         stick_velocity = self.stick_velocity
         dynamic = self.dynamic
         integrator = self.integrator
-        y, v, pa, pb, z, mode = self.y, self.v, self.pa, self.pb, self.z, self.mode
         # Each valve's flow as a function of its chamber pressure, at the held voltage.
-        q1, q2, q3, q4 = (flow_at(u) for flow_at, u in zip(self._flow_at, (u1, u2, u3, u4)))
+        q1, q2, q3, q4 = self._q = tuple(flow_at(u) for flow_at, u in zip(self._flow_at, (u1, u2, u3, u4)))
+        self._held = (u1, u2, u3, u4)
+        if integrator == "rk2" and not dynamic and not self.generic_only:
+            self._advance_heun_static(q1, q2, q3, q4, steps, h)
+            self.time += duration
+            return
+        y, v, pa, pb, z, mode = self.y, self.v, self.pa, self.pb, self.z, self.mode
         for _ in range(steps):
             if mode == STUCK:
                 f_ext = pa * area_a - pb * area_b - offset
@@ -197,10 +217,91 @@ class Plant:
                         v = 0.0
         self.y, self.v, self.pa, self.pb, self.z, self.mode = y, v, pa, pb, z, mode
         self.time += duration
-        k = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-        self.accel = k[1]
-        valves = self.valves
-        self.flows = (valves[0].flow(u1, pa), valves[1].flow(u2, pa), valves[2].flow(u3, pb), valves[3].flow(u4, pb))
+
+    def _advance_heun_static(self, q1, q2, q3, q4, steps: int, h: float) -> None:
+        """The default case (Heun, static friction) with the rates inlined: the same arithmetic as
+        the generic path, without two function calls and two tuples per sub-step (this loop is most
+        of a simulation's time). Checked against the generic path by the tests."""
+        c = self.constants
+        area_a, area_b, stroke = c.area_a, c.area_b, c.stroke
+        dead_a, dead_b, kappa = c.dead_a, c.dead_b, c.kappa
+        krt, kaa, kab = c.krt, c.kappa * area_a, c.kappa * area_b
+        p0_rod, load = c.atmosphere * c.area_rod, c.load_force
+        offset = p0_rod + load
+        inv_mass = 1.0 / c.mass
+        breakaway, stick_velocity = self.breakaway, self.stick_velocity
+        stribeck = self._stribeck
+        if stribeck is not None:
+            fc, excess, inv_vs, fv = stribeck
+        sliding_force = self.friction.sliding_force
+        exp = math.exp
+        h2 = 0.5 * h
+        y, v, pa, pb, mode = self.y, self.v, self.pa, self.pb, self.mode
+        for _ in range(steps):
+            if mode == STUCK:
+                f_ext = pa * area_a - pb * area_b - offset
+                if f_ext > breakaway and y < stroke:
+                    mode = 1
+                elif f_ext < -breakaway and y > 0.0:
+                    mode = -1
+            va = area_a * y + dead_a
+            vb = area_b * (stroke - y) + dead_b
+            ma = (q1(pa) if q1 else 0.0) - (q2(pa) if q2 else 0.0)  # 3.3.12
+            mb = (q3(pb) if q3 else 0.0) - (q4(pb) if q4 else 0.0)  # 3.3.13
+            dpa1 = (krt * ma - kaa * pa * v) / va  # 3.3.10
+            dpb1 = (krt * mb + kab * pb * v) / vb  # 3.3.11
+            if mode == STUCK:
+                pae, pbe = pa + h * dpa1, pb + h * dpb1
+                ma = (q1(pae) if q1 else 0.0) - (q2(pae) if q2 else 0.0)
+                mb = (q3(pbe) if q3 else 0.0) - (q4(pbe) if q4 else 0.0)
+                pa += h2 * (dpa1 + (krt * ma - kaa * pae * v) / va)
+                pb += h2 * (dpb1 + (krt * mb + kab * pbe * v) / vb)
+            else:
+                if stribeck is not None:
+                    x = v * inv_vs
+                    fr = mode * (fc + excess * exp(-x * x)) + fv * v  # 3.5.1, sliding
+                else:
+                    fr = sliding_force(v, mode)
+                dv1 = (pa * area_a - pb * area_b - p0_rod - load - fr) * inv_mass  # 3.3.18
+                ye, ve, pae, pbe = y + h * v, v + h * dv1, pa + h * dpa1, pb + h * dpb1
+                va = area_a * ye + dead_a
+                vb = area_b * (stroke - ye) + dead_b
+                ma = (q1(pae) if q1 else 0.0) - (q2(pae) if q2 else 0.0)
+                mb = (q3(pbe) if q3 else 0.0) - (q4(pbe) if q4 else 0.0)
+                if stribeck is not None:
+                    x = ve * inv_vs
+                    fr = mode * (fc + excess * exp(-x * x)) + fv * ve
+                else:
+                    fr = sliding_force(ve, mode)
+                dv2 = (pae * area_a - pbe * area_b - p0_rod - load - fr) * inv_mass
+                y += h2 * (v + ve)
+                v += h2 * (dv1 + dv2)
+                pa += h2 * (dpa1 + (krt * ma - kaa * pae * ve) / va)
+                pb += h2 * (dpb1 + (krt * mb + kab * pbe * ve) / vb)
+            if y < 0.0 or y > stroke:  # end stops, as in the generic path
+                clamped = 0.0 if y < 0.0 else stroke
+                pa *= ((area_a * y + dead_a) / (area_a * clamped + dead_a)) ** kappa
+                pb *= ((area_b * (stroke - y) + dead_b) / (area_b * (stroke - clamped) + dead_b)) ** kappa
+                y = clamped
+            if y <= 0.0:
+                if v < 0.0:
+                    v = 0.0
+                    mode = STUCK
+            elif y >= stroke:
+                if v > 0.0:
+                    v = 0.0
+                    mode = STUCK
+            if mode != STUCK:
+                reversed_ = v * mode <= 0.0
+                if reversed_ or -stick_velocity < v < stick_velocity:
+                    f_ext = pa * area_a - pb * area_b - offset
+                    if -breakaway <= f_ext <= breakaway:
+                        mode = STUCK
+                        v = 0.0
+                    elif reversed_:
+                        mode = 1 if f_ext > 0.0 else -1
+                        v = 0.0
+        self.y, self.v, self.pa, self.pb, self.mode = y, v, pa, pb, mode
 
 
 def _flow_at(valve):

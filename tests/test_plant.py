@@ -54,7 +54,7 @@ def test_no_flow_in_the_dead_zone(make_plant, system):
     dead = min(v.dead_zone_V for v in system.valves.as_list)
     advance(plant, (dead, dead, dead, dead), 0.5)
     assert plant.pa == pytest.approx(pa, abs=1e-9) and plant.pb == pytest.approx(pb, abs=1e-9)
-    assert plant.flows == (0.0, 0.0, 0.0, 0.0)
+    assert plant.valve_flows() == (0.0, 0.0, 0.0, 0.0)
 
 
 def test_fixed_volume_filling_matches_the_closed_form(make_plant):
@@ -206,3 +206,20 @@ def test_plant_overrides_make_a_model_mismatch(tmp_path):
     assert heavier != matched
     with pytest.raises(ProfileError, match=r"backend\.sim\.plant\.load\.moving_mass"):
         rmse(("backend.sim.plant.load.moving_mass", "3 m"))
+
+
+@pytest.mark.parametrize("traj", ["step-20mm", "sine-1hz"])
+def test_the_heun_fast_path_equals_the_generic_integrator(tmp_path, traj):
+    """The default integration (Heun, Stribeck) runs an inlined copy of the rates: it must give the
+    generic path's closed-loop run to round-off."""
+    def run(generic):
+        request = RunRequest(profile="3sd-t", ctrl="backstepping", traj=traj, gains="simulation", plots=False,
+                             out=tmp_path / f"{traj}-{generic}", duration=2.0)
+        prepared = prepare(request)
+        prepared.backend.plant.generic_only = generic
+        return execute(prepared, request.out, plots=False).result.recorder.as_arrays()
+
+    fast, generic = run(False), run(True)
+    for name in ("y_true", "v_true", "pa_true", "pb_true", "u1", "u2", "u3", "u4"):
+        scale = max(np.max(np.abs(generic[name])), 1e-12)
+        assert np.max(np.abs(fast[name] - generic[name])) <= 1e-9 * scale, name

@@ -57,8 +57,9 @@ class SimBackend:
         self.calibration = Calibration(system.sensors, self.constants.atmosphere)
         self.start_position = start_position
         self.noisy = system.sensors.mode == "full"
+        self.ideal_sensors = system.sensors.mode == "ideal"
         self._noise = _SensorNoise(system, self.period) if self.noisy else None
-        self._truth = Estimate()
+        self._truth = Estimate(a=math.nan)
         self._raw = RawSample(truth=self._truth)
         self.command = ValveCommand()
         self.opened = False
@@ -75,7 +76,9 @@ class SimBackend:
 
     def read(self) -> RawSample:
         plant, truth, raw, cal = self.plant, self._truth, self._raw, self.calibration
-        truth.y, truth.v, truth.a, truth.pa, truth.pb = plant.y, plant.v, plant.accel, plant.pa, plant.pb
+        truth.y, truth.v, truth.pa, truth.pb = plant.y, plant.v, plant.pa, plant.pb
+        if self.ideal_sensors:  # only the ideal chain reads the true acceleration (one more rates call)
+            truth.a = plant.accel
         y_V = (plant.y - cal.y_offset) / cal.y_gain
         pa_V = (plant.pa - cal.pa_offset) / cal.pa_gain
         pb_V = (plant.pb - cal.pb_offset) / cal.pb_gain
