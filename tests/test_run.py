@@ -132,3 +132,36 @@ def test_sim_backend_lets_the_plant_run_through_missed_ticks():
     backend.skip(3)
     assert backend.plant.time == pytest.approx(t1 + 0.003)
     assert backend.plant.y > y1  # still extending under the held command
+
+
+def test_live_panel_shows_the_latest_tick():
+    from rich.console import Console
+
+    from pneumo_cli.cli.live import panel
+    from pneumo_cli.executor import Budget
+    from pneumo_cli.recorder import COLUMNS, Recorder
+
+    recorder = Recorder()
+    values = {name: 0.0 for name in COLUMNS}
+    values.update(t=1.234, y_ref=0.0127, y=0.0125, pa=0.41e6, pb=0.37e6, u1=3.2, u2=1.6, u3=1.6, u4=4.1, compute_us=12.5)
+    recorder.append(tuple(values[name] for name in COLUMNS))
+    budget = Budget(5e-4)
+    budget.overruns = 3
+    console = Console(record=True, width=100)
+    console.print(panel(recorder, budget, 5000))
+    text = console.export_text()
+    for expected in ("1.234 s", "(1/5000 ticks)", "12.700 /   12.500 mm", "+0.2000 mm", "0.4100 / 0.3700 MPa",
+                     "3.20 1.60 1.60 4.10 V", "12.5 µs", "3"):
+        assert expected in text, expected
+
+
+def test_timing_histogram_counts_every_finite_sample():
+    import math
+
+    from pneumo_cli.cli.running import histogram
+
+    values = [1.0] * 50 + [10.0] * 30 + [100.0] * 20 + [math.nan]
+    text = histogram(values, bins=4)
+    counts = [int(line.split()[-1]) for line in text.splitlines()]
+    assert sum(counts) == 100 and len(counts) == 4
+    assert histogram([]) == "(no samples)"
