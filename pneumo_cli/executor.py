@@ -140,10 +140,14 @@ def run_loop(
     timer: Timer = time.perf_counter,
     on_progress: Callable[[int], None] | None = None,
     progress_every: int = 250,
+    on_warning: Callable[[str], None] | None = None,
+    warn_every_s: float = 1.0,
 ) -> LoopResult:
     """Run ``n_ticks`` ticks. Any fault, Ctrl-C (KeyboardInterrupt) or SIGTERM (:class:`Terminated`)
     drives the backend to its safe state, keeps every tick recorded so far and returns with
-    ``stop_reason`` set (and ``interrupted`` = "SIGINT" or "SIGTERM" for the two signals)."""
+    ``stop_reason`` set (and ``interrupted`` = "SIGINT" or "SIGTERM" for the two signals).
+    Overruns under the ``warn`` policy go to ``on_warning``, at most once per ``warn_every_s`` of
+    wall time (throttled, so a slow controller cannot flood the terminal or the loop)."""
     clock = clock or VirtualClock()
     limits = limits or Limits()
     out = ValveCommand()
@@ -163,6 +167,7 @@ def run_loop(
     k = 0
     ticks = 0
     interrupted = None
+    last_warning = -math.inf
     clock.start()
     wall_start = time.perf_counter()
     try:
@@ -237,6 +242,10 @@ def run_loop(
             if check(t2 - t1):
                 stop_reason = f"{budget.consecutive} consecutive overruns of the {budget.limit_s * 1e6:.0f} us budget"
                 break
+            if on_warning is not None and budget.consecutive and t3 - last_warning >= warn_every_s:
+                last_warning = t3
+                on_warning(f"overrun at t = {t:.3f} s: compute {(t2 - t1) * 1e6:.0f} us over the "
+                           f"{budget.limit_s * 1e6:.0f} us budget ({budget.overruns} so far)")
             if on_progress is not None and k % progress_every == 0:
                 on_progress(k)
     except KeyboardInterrupt:

@@ -193,6 +193,7 @@ def execute(
     plots: bool = True,
     on_progress: Callable[[int], None] | None = None,
     monitor: Callable[..., Any] | None = None,
+    on_warning: Callable[[str], None] | None = None,
 ) -> RunOutcome:
     """Run a prepared setup and write its run folder (profile, tick log, metrics, plots).
 
@@ -234,7 +235,7 @@ def execute(
         with (_realtime_process() if realtime else contextlib.nullcontext()), watcher:
             result = run_loop(
                 backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
-                period, n_ticks, budget, limits, clock, on_progress=on_progress,
+                period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
             )
     finally:
         if recorder is not None:

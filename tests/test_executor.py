@@ -120,6 +120,18 @@ def test_overruns_are_counted_and_warn_policy_keeps_going():
     assert len(backend.writes) == 100
 
 
+def test_overrun_warnings_are_throttled():
+    """Under the warn policy each overrun is counted but a warning goes out at most once a second."""
+    timer = FakeTimer()
+    warnings = []
+    result = run_loop(FakeBackend(), Chain(), Ctrl(timer=timer, cost_s=0.8e-3), Traj(), Recorder(), PERIOD, 3000,
+                      Budget(0.5e-3, "warn", 3), None, VirtualClock(), timer, on_warning=warnings.append)
+    assert result.completed and result.overruns == 3000
+    # 3000 ticks of 0.8 ms fake compute = 2.4 s of wall time: warnings at 0, ~1 and ~2 s.
+    assert len(warnings) == 3
+    assert warnings[0].startswith("overrun at t = 0.000 s: compute 800 us over the 500 us budget (1 so far)")
+
+
 def test_abort_policy_stops_after_n_consecutive_overruns_in_the_safe_state():
     timer = FakeTimer()
     backend = FakeBackend()

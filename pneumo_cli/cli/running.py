@@ -21,24 +21,28 @@ def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, 
     )
 
 
+def _warn(message: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {message}", soft_wrap=True)
+
+
 def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False) -> RunOutcome:
     prepared = prepare(request)
     if realtime:
         from pneumo_cli.cli.live import live_view
 
         monitor = None if as_json else live_view(err_console)
-        return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor)
+        return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor, on_warning=_warn)
     period = prepared.system.loop.period_s
     total = int(round(prepared.duration_s / period))
     show = not as_json and prepared.duration_s > 1.0 and err_console.is_terminal
     if not show:
-        return execute(prepared, request.out, realtime=realtime, plots=request.plots)
+        return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn)
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
         TimeRemainingColumn(), console=err_console, transient=True,
     ) as progress:
         task = progress.add_task(f"{prepared.choice.name} · {prepared.trajectory_profile.name}", total=total)
-        return execute(prepared, request.out, realtime=realtime, plots=request.plots,
+        return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn,
                        on_progress=lambda k: progress.update(task, completed=k))
 
 
