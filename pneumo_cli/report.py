@@ -65,13 +65,28 @@ TABLE_4_5_3: dict[tuple[str, str], float] = {
 }
 TRAJECTORIES_4_5_3 = ("step-20mm", "ramp-5mms", "sine-1hz")
 
-TABLES = ("4.4.1", "5.4.2", "4.5.3")
+#: Tables 5.3.4 and 5.3.5, RMSE [mm] measured on the rigs (mean of five), Table 5.3.3 gains:
+#: (system, controller, trajectory index 1-4) -> RMSE, or None where the thesis reports "unstable".
+TABLE_5_3: dict[tuple[str, str, int], float | None] = {
+    ("sm-6", ID, 1): 0.0449, ("sm-6", ID, 2): 0.0822, ("sm-6", ID, 3): 0.1411, ("sm-6", ID, 4): None,
+    ("sm-6", BS, 1): 0.0554, ("sm-6", BS, 2): 0.0678, ("sm-6", BS, 3): 0.1090, ("sm-6", BS, 4): 0.2755,
+    ("rm59104", ID, 1): 0.1236, ("rm59104", ID, 2): 0.0561, ("rm59104", ID, 3): 0.5662, ("rm59104", ID, 4): 0.5707,
+    ("rm59104", BS, 1): 0.1155, ("rm59104", BS, 2): 0.0974, ("rm59104", BS, 3): 0.4505, ("rm59104", BS, 4): 0.4974,
+}
+#: The shipped trajectories of Table 5.3.2, per system, in the thesis's order 1-4.
+TRAJECTORIES_5_3 = {
+    "sm-6": ("sm-6-step-8mm", "sm-6-ramp-1mms", "sm-6-sine-1hz", "sm-6-sine-2hz"),
+    "rm59104": ("rm59104-step-15mm", "rm59104-ramp-3mms", "rm59104-sine-1hz", "rm59104-sine-2hz"),
+}
+
+TABLES = ("4.4.1", "5.4.2", "4.5.3", "5.3")
 #: The simulation tables the thesis gives; 4.5.3 (experiments) runs on request.
 DEFAULT_TABLES = ("4.4.1", "5.4.2")
 TITLES = {
     "4.4.1": "Table 4.4.1 · RMSE in mm · simulation gains · real (bipolynomial) valves · sensors observer",
     "5.4.2": "Table 5.4.2 · RMSE in mm · retuned gains · 7.5 mm sine · ideal vs real valves · sensors observer",
     "4.5.3": "Table 4.5.3 · RMSE in mm · experiment gains · ours: simulated rig (sensors full) · thesis: the rig",
+    "5.3": "Tables 5.3.4–5.3.5 · RMSE in mm · SM-6 and RM59104 · Table 5.3.3 gains · ours: simulated rig (sensors full) · thesis: the rigs",
 }
 
 
@@ -85,13 +100,15 @@ class Case:
     gains: str
     valves: str                 # "real" or "ideal"
     frequency_Hz: float | None  # the sine's frequency override (Table 5.4.2)
-    thesis_rmse_mm: float
+    thesis_rmse_mm: float | None  # None: the thesis reports the case unstable
     sensors: str = "observer"
+    profile: str | None = None  # None: the report's profile
 
     @property
     def key(self) -> str:
         freq = f"-{self.frequency_Hz:g}hz" if self.frequency_Hz is not None else ""
-        return f"t{self.table.replace('.', '')}-{self.controller}-{self.trajectory}{freq}-{self.valves}"
+        system = f"-{self.profile}" if self.profile else ""
+        return f"t{self.table.replace('.', '')}{system}-{self.controller}-{self.trajectory}{freq}-{self.valves}"
 
     @property
     def label(self) -> str:
@@ -169,11 +186,17 @@ def cases(tables: Iterable[str] = DEFAULT_TABLES) -> list[Case]:
         for ctrl in (PVA, ID, BS):
             for traj in TRAJECTORIES_4_5_3:
                 out.append(Case("4.5.3", ctrl, traj, "experiment", "real", None, TABLE_4_5_3[(ctrl, traj)], "full"))
+    if "5.3" in tables:
+        for system, trajectories in TRAJECTORIES_5_3.items():
+            for ctrl in (ID, BS):
+                for index, traj in enumerate(trajectories, start=1):
+                    out.append(Case("5.3", ctrl, traj, "experiment", "real", None, TABLE_5_3[(system, ctrl, index)],
+                                    "full", system))
     return out
 
 
-def ratio(ours: float | None, thesis: float) -> float | None:
-    if ours is None or not math.isfinite(ours) or thesis <= 0:
+def ratio(ours: float | None, thesis: float | None) -> float | None:
+    if ours is None or thesis is None or not math.isfinite(ours) or thesis <= 0:
         return None
     return ours / thesis
 
@@ -225,7 +248,7 @@ def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "obse
     if case.frequency_Hz is not None:
         sets.append(("trajectory.frequency", f"{case.frequency_Hz:g} Hz"))
     request = RunRequest(
-        profile=profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains, set=sets,
+        profile=case.profile or profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains, set=sets,
         out=folder, sensors=case.sensors or sensors, valve_model=VALVE_MODELS[case.valves], plots=False,
     )
     start = time.perf_counter()
@@ -240,8 +263,10 @@ def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "obse
         log, outcome.prepared.trajectory.rise_end_s, outcome.prepared.system.cylinder.stroke_m, m["stop_reason"]
     )
     r = ratio(m["rmse_mm"], case.thesis_rmse_mm)
+    # Where the thesis reports "unstable", a disagreement is our run being stable.
+    flagged = (status == "ok") if case.thesis_rmse_mm is None else is_flagged(r)
     return CaseResult(
-        case, str(folder), m["rmse_mm"], m["max_error_mm"], m["sse_mm"], r, is_flagged(r), status, reason,
+        case, str(folder), m["rmse_mm"], m["max_error_mm"], m["sse_mm"], r, flagged, status, reason,
         m["stop_reason"], time.perf_counter() - start,
     )
 
@@ -291,6 +316,10 @@ def thesis_report(
     return report
 
 
+def thesis_text(case: Case) -> str:
+    return "unstable" if case.thesis_rmse_mm is None else f"{case.thesis_rmse_mm:.4f}"
+
+
 def _num(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
 
@@ -314,7 +343,7 @@ def format_text(report: Report) -> str:
             ratio_text = "—" if r.ratio is None else f"{r.ratio:.3g}"
             status = r.status if r.status == "ok" else f"{r.status} ({r.reason})"
             lines.append(
-                f"{r.case.controller:18s} {r.case.label:24s} {_num(r.rmse_mm):>9s} {r.case.thesis_rmse_mm:9.4f} "
+                f"{r.case.controller:18s} {r.case.label:24s} {_num(r.rmse_mm):>9s} {thesis_text(r.case):>9s} "
                 f"{ratio_text:>7s}  {flag} {status}"
             )
     flagged = sum(1 for r in report.cases if r.flagged)

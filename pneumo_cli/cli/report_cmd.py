@@ -18,7 +18,7 @@ app = typer.Typer(help="Reproduce the thesis's result tables.", no_args_is_help=
 
 TableOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2, 4.5.3 (the experiments, against a simulated rig); repeatable (default: 4.4.1 and 5.4.2)."),
+    typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2; 4.5.3 and 5.3 (experiments, against a simulated rig); repeatable (default: 4.4.1 and 5.4.2)."),
 ]
 WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=reporting.MAX_WORKERS, help="Worker processes (at most 2).")]
 
@@ -53,7 +53,7 @@ def _print(report: reporting.Report) -> None:
                 notes.append(f"({len(notes) + 1}) {SHORT.get(r.case.controller)} {r.case.label}: {r.reason}")
                 status = f"[red]{r.status}[/] ({len(notes)})"
             table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, _num(r.rmse_mm),
-                          f"{r.case.thesis_rmse_mm:.4f}", ratio, status)
+                          reporting.thesis_text(r.case), ratio, status)
         console.print(table)
     console.print("PVA = pva (4.2), ID = inverse-dynamics (4.3), BS = backstepping (4.4)")
     for note in notes:
@@ -81,8 +81,9 @@ def thesis(
     differs from the thesis's by more than a factor 1.5 is flagged, and every run gets a status
     (ok, or oscillating/diverged by the stated criterion). Writes one run folder per case and
     report.json under --out (default runs/report-TIMESTAMP). `--table 4.5.3` adds the experiments'
-    table (PVA, inverse dynamics, backstepping; experiment gains) against a simulated rig
-    (sensors full): a plausibility check, not a reproduction.
+    table (PVA, inverse dynamics, backstepping; experiment gains) and `--table 5.3` the other
+    cylinders' (SM-6, RM59104; Table 5.3.3 gains), each against a simulated rig (sensors full): a
+    plausibility check, not a reproduction.
     """
     tables = table or list(reporting.DEFAULT_TABLES)
     try:
