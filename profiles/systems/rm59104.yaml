@@ -134,7 +134,7 @@ backend:
 controllers:
   open-loop:                      # section 3.6 validation signals
     settings: {amplitude: 5 V, frequency: 0.5 Hz, offset: 0 V}
-  pva:                            # 4.2: PVA + FF + DZC, gains tuned on the rig
+  pva:                            # 4.2: the 3SD-T rig's gains (the thesis tunes PVA on the 3SD-T only)
     gain_set: experiment
     gains:
       experiment: {kp: 350 V/m, kv: 15 V*s/m, ka: 0.5 V*s^2/m, kvff: 15 V*s/m, kaff: 1.1 V*s^2/m, dzc: 2.5 V}
@@ -142,6 +142,10 @@ controllers:
     gain_set: experiment
     gains:
       experiment: {lambda: 90 1/s, ks: 80 kg/s, lambda_a: 350 1/s, lambda_b: 350 1/s}
+      # Not from the thesis: `pneumo tune gains` in simulation (sensors full, step and 1 Hz sine,
+      # budget 60, seed 0), started from Table 5.3.3 with the pressure gains at 100; the thesis's
+      # gains limit-cycle in this model (README).
+      tuned: {lambda: 23.6906 1/s, ks: 37.2928 kg/s, lambda_a: 239.983 1/s, lambda_b: 260.16 1/s}
     settings:
       velocity_threshold: 1 mm/s  # v_th of 4.3.17 (DESIGN decision)
       pressure_split: mid-range   # the second objective, 4.3.19
@@ -149,6 +153,8 @@ controllers:
     gain_set: experiment
     gains:
       experiment: {k1: 90 1/s, k2: 80 1/s, k3: 400 1/s, k4: 400 1/s}
+      # Not from the thesis: tuned as the inverse-dynamics set above.
+      tuned: {k1: 74.3837 1/s, k2: 25.301 1/s, k3: 160.001 1/s, k4: 302.387 1/s}
     settings:
       velocity_threshold: 1 mm/s
       pressure_split: mid-range

@@ -134,7 +134,7 @@ backend:
 controllers:
   open-loop:                      # section 3.6 validation signals
     settings: {amplitude: 5 V, frequency: 0.5 Hz, offset: 0 V}
-  pva:                            # 4.2: PVA + FF + DZC, gains tuned on the rig
+  pva:                            # 4.2: the 3SD-T rig's gains (the thesis tunes PVA on the 3SD-T only)
     gain_set: experiment
     gains:
       experiment: {kp: 350 V/m, kv: 15 V*s/m, ka: 0.5 V*s^2/m, kvff: 15 V*s/m, kaff: 1.1 V*s^2/m, dzc: 2.5 V}
