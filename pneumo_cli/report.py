@@ -19,7 +19,6 @@ an unstable run reads "oscillating/diverged" and not just as a big number.
 from __future__ import annotations
 
 import concurrent.futures as futures
-import datetime as _dt
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -272,7 +271,9 @@ def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "obse
 
 
 def default_folder(root: Path = Path("runs")) -> Path:
-    return root / f"report-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    from pneumo_cli.session import fresh_folder
+
+    return fresh_folder(root, "report-")
 
 
 def thesis_report(

@@ -148,14 +148,19 @@ def _check_reference_in_stroke(trajectory, duration: float, system: SystemProfil
         )
 
 
-def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
+def fresh_folder(root: Path, prefix: str = "", suffix: str = "") -> Path:
+    """``root/<prefix><timestamp><suffix>``, numbered ``-2``, ``-3``… if that exists already."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = root / f"{stamp}-{prepared.system.name}-{prepared.choice.name}-{prepared.trajectory_profile.name}"
+    base = root / f"{prefix}{stamp}{suffix}"
     folder, n = base, 1
     while folder.exists():
         n += 1
         folder = base.with_name(f"{base.name}-{n}")
     return folder
+
+
+def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
+    return fresh_folder(root, suffix=f"-{prepared.system.name}-{prepared.choice.name}-{prepared.trajectory_profile.name}")
 
 
 @contextlib.contextmanager

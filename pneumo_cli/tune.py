@@ -55,7 +55,6 @@ from __future__ import annotations
 import concurrent.futures as futures
 import copy
 import csv
-import datetime as _dt
 import json
 import math
 import multiprocessing
@@ -858,13 +857,9 @@ def write_profile(plan: TunePlan, gains: Mapping[str, float], name: str, path: P
 
 
 def default_folder(plan: TunePlan, root: Path = Path("runs")) -> Path:
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = root / f"tune-{stamp}-{plan.system_name}-{plan.controller}"
-    folder, n = base, 1
-    while folder.exists():
-        n += 1
-        folder = base.with_name(f"{base.name}-{n}")
-    return folder
+    from pneumo_cli.session import fresh_folder
+
+    return fresh_folder(root, "tune-", f"-{plan.system_name}-{plan.controller}")
 
 
 def _edge_notes(plan: TunePlan, gains: Mapping[str, float]) -> list[str]:

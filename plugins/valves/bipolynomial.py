@@ -82,10 +82,6 @@ class BipolynomialValve:
         self._ps = float(gas.supply_pressure_Pa)
         self._p0 = float(gas.atmospheric_pressure_Pa)
 
-    def _outside(self, p: float) -> bool:
-        """True where the valve cannot pass flow: charging at P ≥ Ps, exhausting at P ≤ P0."""
-        return p >= self._ps if self.charging else p <= self._p0
-
     def flow(self, u: float, p: float) -> float:
         """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
         if u <= self.dead_zone:
