@@ -164,12 +164,75 @@ def _run_file(ref: str) -> str:
     return str(path / "profile.yaml") if path.is_dir() else ref
 
 
+EXTENDS = "extends"
+MAX_EXTENDS_DEPTH = 16
+
+
+def merge_overlay(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
+    """``overlay`` on ``base``: mappings merge key by key, recursively; any other value (a number, a
+    string, a list) replaces the base's. Neither argument is changed."""
+    merged = copy.deepcopy(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = merge_overlay(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _base_ref(base: Any, source: str) -> str:
+    if not isinstance(base, str) or not base.strip():
+        raise ProfileError(source, EXTENDS, f"expected the name of a profile or a path to a .yaml file, got {base!r}")
+    base = base.strip()
+    if _looks_like_path(base) and not Path(base).is_absolute() and Path(source).is_file():
+        return str(Path(source).parent / base)  # relative to the overlay's own folder, not the working directory
+    return base
+
+
+def resolve_extends(data: dict[str, Any], source: str, kind: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The full profile of a file that may say ``extends: NAME|PATH``: the base (itself resolved the
+    same way) with this file's keys merged over it (:func:`merge_overlay`)."""
+    if EXTENDS not in data:
+        return data
+    overlay = {k: v for k, v in data.items() if k != EXTENDS}
+    ref = _base_ref(data[EXTENDS], source)
+    key = str(Path(ref).resolve()) if _looks_like_path(ref) else ref
+    if key in seen:
+        raise ProfileError(source, EXTENDS, f"{data[EXTENDS]!r} extends itself (through {' -> '.join(seen)})")
+    if len(seen) >= MAX_EXTENDS_DEPTH:
+        raise ProfileError(source, EXTENDS, f"more than {MAX_EXTENDS_DEPTH} profiles deep")
+    try:
+        base, base_source = read_yaml(_run_file(ref), kind)
+    except ProfileError as exc:
+        if exc.source != ref:  # the base itself is malformed: its own file and key say it best
+            raise
+        raise ProfileError(source, EXTENDS, f"{data[EXTENDS]!r}: {exc.message}") from None
+    if is_run_file(base):
+        base = base["system"] if kind == SYSTEMS else base.get("trajectory", {})
+    base = resolve_extends(base, base_source, kind, (*seen, key))
+    return merge_overlay(base, overlay)
+
+
+def read_profile(ref: str, kind: str) -> tuple[dict[str, Any], str]:
+    """The raw mapping of a profile, with a run folder's own block taken out and ``extends`` resolved."""
+    data, source = read_yaml(_run_file(ref), kind)
+    if is_run_file(data):
+        block = data.get("system") if kind == SYSTEMS else data.get("trajectory")
+        if isinstance(block, dict):
+            data = block
+    is_file = Path(source).is_file()
+    if EXTENDS in data and "name" not in data and is_file:
+        # An overlay is a different system or trajectory: its runs must not carry the base's name.
+        data = {**data, "name": Path(source).stem}
+    key = str(Path(source).resolve()) if is_file else source
+    return resolve_extends(data, source, kind, (key,)), source
+
+
 def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[SystemProfile, str]:
     """A validated system profile (plugin blocks not yet checked: see :mod:`pneumo_cli.build`).
-    A run folder (or its profile.yaml) gives the system it ran."""
-    data, source = read_yaml(_run_file(ref), SYSTEMS)
-    if is_run_file(data):
-        data = data["system"]
+    A run folder (or its profile.yaml) gives the system it ran; ``extends: BASE`` merges the file over
+    the profile BASE."""
+    data, source = read_profile(ref, SYSTEMS)
     overrides = list(overrides)
     if overrides:
         data = apply_overrides(data, overrides, source)
@@ -177,9 +240,7 @@ def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[Sy
 
 
 def load_trajectory(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[TrajectoryProfile, str]:
-    data, source = read_yaml(_run_file(ref), TRAJECTORIES)
-    if is_run_file(data) and isinstance(data.get("trajectory"), dict):
-        data = data["trajectory"]
+    data, source = read_profile(ref, TRAJECTORIES)
     data.setdefault("name", Path(ref).stem if _looks_like_path(ref) else ref)
     overrides = list(overrides)
     if overrides:
