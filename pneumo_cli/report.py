@@ -25,14 +25,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
+from pneumo_cli.metrics import CRITERION, DIVERGED_FRACTION, END_STOP_MARGIN_M, classify  # noqa: F401 (re-exported)
+
 #: A case is flagged when ours/thesis (or thesis/ours) exceeds this.
 FLAG_FACTOR = 1.5
-#: Status criterion: after the initial rise, a maximum |error| above this fraction of the
-#: reference's amplitude (half its peak-to-peak range over the run) means the loop lost the motion.
-DIVERGED_FRACTION = 0.25
-#: Status criterion: the piston within this distance of an end stop (m) after the rise, while the
-#: reference stays further inside, means it hit the stop.
-END_STOP_MARGIN_M = 0.05e-3
 MAX_WORKERS = 2
 
 ID, BS, PVA = "inverse-dynamics", "backstepping", "pva"
@@ -157,14 +153,6 @@ class Report:
         }
 
 
-CRITERION = (
-    f"'oscillating/diverged' when the run ended in a safe stop, or after the initial rise the "
-    f"maximum |error| exceeds {DIVERGED_FRACTION:.0%} of the reference's amplitude (half its "
-    f"peak-to-peak range), or the piston reached an end stop (within {END_STOP_MARGIN_M * 1e3:g} mm) "
-    f"that the reference stays clear of; else 'ok'"
-)
-
-
 def cases(tables: Iterable[str] = DEFAULT_TABLES) -> list[Case]:
     """The cases of the chosen tables, in the thesis's row order."""
     out: list[Case] = []
@@ -203,37 +191,6 @@ def ratio(ours: float | None, thesis: float | None) -> float | None:
 def is_flagged(r: float | None, factor: float = FLAG_FACTOR) -> bool:
     """More than ``factor`` apart either way (a missing number is flagged too)."""
     return r is None or r > factor or r < 1.0 / factor
-
-
-def classify(log: dict, rise_end_s: float, stroke_m: float, stop_reason: str | None) -> tuple[str, str]:
-    """(status, reason) of a run by the criterion :data:`CRITERION`."""
-    import numpy as np
-
-    if stop_reason:
-        return "oscillating/diverged", f"safe stop: {stop_reason}"
-    t = log["t"]
-    y_ref = log["y_ref"]
-    y = log["y_true"] if log["y_true"].size and np.all(np.isfinite(log["y_true"])) else log["y"]
-    if not t.size:
-        return "oscillating/diverged", "no ticks"
-    if not np.all(np.isfinite(y)):
-        return "oscillating/diverged", "non-finite position"
-    amplitude = 0.5 * float(np.ptp(y_ref))
-    after = t >= rise_end_s
-    if not after.any():
-        return "ok", "run ends before the rise does"
-    err = np.abs(y_ref[after] - y[after])
-    worst = float(err.max())
-    if amplitude > 0 and worst > DIVERGED_FRACTION * amplitude:
-        return "oscillating/diverged", (
-            f"max |e| after the rise {worst * 1e3:.3g} mm > {DIVERGED_FRACTION:.0%} of the amplitude {amplitude * 1e3:.3g} mm"
-        )
-    ya, ra = y[after], y_ref[after]
-    low = (ya <= END_STOP_MARGIN_M) & (ra > 2 * END_STOP_MARGIN_M)
-    high = (ya >= stroke_m - END_STOP_MARGIN_M) & (ra < stroke_m - 2 * END_STOP_MARGIN_M)
-    if low.any() or high.any():
-        return "oscillating/diverged", "the piston hit an end stop the reference stays clear of"
-    return "ok", f"max |e| after the rise {worst * 1e3:.3g} mm"
 
 
 def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "observer") -> CaseResult:
