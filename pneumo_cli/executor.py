@@ -32,15 +32,27 @@ class VirtualClock:
 
 
 class BackendClock:
-    """The backend paces the loop (a DAQ's hardware sample clock: its ``read`` blocks until the
-    next sample), so the loop itself never waits."""
+    """The backend paces the loop: a DAQ's hardware sample clock. ``wait`` blocks in the backend's
+    ``wait_for_sample_clock`` (which returns how many clock edges passed unseen) and reports those
+    missed edges as lateness, so the loop counts and skips them as under the software clock. The
+    edge that ended a late wait is already here: the tick it belongs to runs without waiting again."""
 
     realtime = True
 
+    def __init__(self, backend=None):
+        self.wait_edge = getattr(backend, "wait_for_sample_clock", None)
+        self.ready_tick = -1
+
     def start(self) -> None:
-        pass
+        self.ready_tick = -1
 
     def wait(self, k: int, period: float) -> float:
+        if k == self.ready_tick or self.wait_edge is None:
+            return 0.0
+        missed = self.wait_edge()
+        if missed:
+            self.ready_tick = k + missed
+            return missed * period
         return 0.0
 
 
@@ -99,12 +111,52 @@ class Budget:
 
 @dataclass
 class Limits:
-    """Safety limits checked every tick on the estimate."""
+    """Safety limits checked every tick. The stroke and pressure limits are the profile's optional
+    ones; the plausibility bounds are always on (a reading no sensor on a sound plant can give:
+    a position outside the physical stroke, a pressure below vacuum or far above supply, an input
+    pinned at the ADC rail for ``rail_ticks`` ticks in a row)."""
 
     y_min: float = -math.inf
     y_max: float = math.inf
     pressure_max: float = math.inf
     umax: float = 5.0
+    umax_each: tuple[float, float, float, float] | None = None
+    plausible_y: tuple[float, float] = (-math.inf, math.inf)
+    plausible_p: tuple[float, float] = (-math.inf, math.inf)
+    rail_V: float = math.inf
+    rail_ticks: int = 5
+
+
+@dataclass
+class MissedTicks:
+    """The missed-tick policy of a paced run: ``warn`` keeps going, ``abort`` stops (safe state)
+    once a run of ``max_consecutive`` misses happens or the run can no longer end under
+    ``max_rate`` (missed / scheduled ticks). Either way a run over its limits exits non-zero."""
+
+    policy: str = "warn"
+    max_rate: float = 0.01
+    max_consecutive: int = 50
+
+    def broken(self, missed: int, longest_run: int, scheduled: int) -> str | None:
+        """Why the run broke its limits, or None."""
+        if longest_run >= self.max_consecutive:
+            return f"{longest_run} consecutive missed ticks (limit {self.max_consecutive})"
+        if missed > self.max_rate * scheduled:
+            return (f"missed {missed} of {scheduled} ticks ({100 * missed / max(1, scheduled):.2f} %, "
+                    f"limit {100 * self.max_rate:g} %)")
+        return None
+
+
+class LoopStats:
+    """Counters the loop updates as it runs, for the live panel and the status line."""
+
+    __slots__ = ("missed", "worst_late_s", "longest_miss_run", "k")
+
+    def __init__(self):
+        self.missed = 0
+        self.worst_late_s = 0.0
+        self.longest_miss_run = 0
+        self.k = 0
 
 
 @dataclass
@@ -120,6 +172,9 @@ class LoopResult:
     safe_at_tick: int | None = None
     wall_s: float = 0.0
     extra: dict = field(default_factory=dict)
+    worst_late_s: float = 0.0
+    longest_miss_run: int = 0
+    realtime_limit: str | None = None  # the missed-tick or overrun limit the run broke, if any
 
     @property
     def completed(self) -> bool:
@@ -142,19 +197,34 @@ def run_loop(
     progress_every: int = 250,
     on_warning: Callable[[str], None] | None = None,
     warn_every_s: float = 1.0,
+    missed_policy: MissedTicks | None = None,
+    stats: LoopStats | None = None,
+    flush_every_s: float | None = None,
 ) -> LoopResult:
     """Run ``n_ticks`` ticks. Any fault, Ctrl-C (KeyboardInterrupt) or SIGTERM (:class:`Terminated`)
     drives the backend to its safe state, keeps every tick recorded so far and returns with
     ``stop_reason`` set (and ``interrupted`` = "SIGINT" or "SIGTERM" for the two signals).
-    Overruns under the ``warn`` policy go to ``on_warning``, at most once per ``warn_every_s`` of
-    wall time (throttled, so a slow controller cannot flood the terminal or the loop)."""
+
+    On a paced clock, overruns and missed ticks under the ``warn`` policies go to ``on_warning``,
+    at most once per ``warn_every_s`` of wall time; the ``abort`` policies stop the run. On a
+    virtual clock the compute budget is only reported, never acted on, so that identical
+    simulations give identical logs under any machine load. ``flush_every_s`` flushes the tick
+    log by wall time (a crash then loses at most that much)."""
     clock = clock or VirtualClock()
     limits = limits or Limits()
+    missed_policy = missed_policy or MissedTicks()
+    stats = stats if stats is not None else LoopStats()
+    paced = bool(getattr(clock, "realtime", False))
     out = ValveCommand()
-    umax = limits.umax
+    u1max, u2max, u3max, u4max = limits.umax_each or (limits.umax,) * 4
     y_min, y_max, p_max = limits.y_min, limits.y_max, limits.pressure_max
+    y_low, y_high = limits.plausible_y
+    p_low, p_high = limits.plausible_p
+    rail, rail_ticks = limits.rail_V, limits.rail_ticks
+    pinned = 0
     isfinite = math.isfinite
     append = recorder.append
+    flush = recorder.flush
     at = trajectory.at
     update = chain.update
     step = controller.step
@@ -162,26 +232,51 @@ def run_loop(
     write = backend.write
     skip_ticks = getattr(backend, "skip", None)
     check = budget.check
+    abort_on_miss = paced and missed_policy.policy == "abort"
     stop_reason: str | None = None
+    realtime_limit: str | None = None
     missed = 0
+    miss_run = 0
     k = 0
     ticks = 0
     interrupted = None
     last_warning = -math.inf
+    last_miss_warning = -math.inf
     clock.start()
     wall_start = time.perf_counter()
+    last_flush = wall_start
     try:
         while k < n_ticks:
-            late = clock.wait(k, period)
+            try:
+                late = clock.wait(k, period)
+            except Exception as exc:
+                stop_reason = f"sample clock wait failed: {type(exc).__name__}: {exc}"
+                break
+            if late > stats.worst_late_s:
+                stats.worst_late_s = late
             if late >= period:
                 # Tick k's successors are already due: count them missed and skip ahead to the
                 # next tick still in the future (ros2_control's policy), never drift.
-                skipped = math.ceil(late / period)
+                skipped = math.ceil(late / period - 1e-9)
                 missed += min(skipped, n_ticks - k)
+                miss_run += skipped
+                if miss_run > stats.longest_miss_run:
+                    stats.longest_miss_run = miss_run
+                stats.missed = missed
                 k += skipped
                 if skip_ticks is not None:
                     skip_ticks(skipped)  # a simulator lets the world move on under the held command
+                broken = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
+                if broken is not None and abort_on_miss:
+                    realtime_limit = stop_reason = broken
+                    break
+                now = time.perf_counter()
+                if on_warning is not None and now - last_miss_warning >= warn_every_s:
+                    last_miss_warning = now
+                    on_warning(f"missed ticks at t = {k * period:.3f} s: {skipped} now, {missed} so far "
+                               f"(worst lateness {stats.worst_late_s * 1e3:.1f} ms)")
                 continue
+            miss_run = 0
             t = k * period
             t0 = timer()
             try:
@@ -204,19 +299,33 @@ def run_loop(
                 ticks += 1
                 break
             u1, u2, u3, u4 = cmd.u1, cmd.u2, cmd.u3, cmd.u4
+            y = est.y
             if not (isfinite(u1) and isfinite(u2) and isfinite(u3) and isfinite(u4)):
                 stop_reason = "controller gave a non-finite valve command"
-            elif not (isfinite(est.y) and isfinite(est.v) and isfinite(est.a) and isfinite(est.pa) and isfinite(est.pb)):
+            elif not (isfinite(y) and isfinite(est.v) and isfinite(est.a) and isfinite(est.pa) and isfinite(est.pb)):
                 stop_reason = "non-finite sensor estimate"
-            elif est.y < y_min or est.y > y_max:
-                stop_reason = f"position {est.y * 1e3:.3f} mm outside the stroke limits [{y_min * 1e3:.3f}, {y_max * 1e3:.3f}] mm"
+            elif y < y_low or y > y_high:
+                stop_reason = (f"sensor fault: position {y * 1e3:.3f} mm is outside the physical stroke "
+                               f"[{y_low * 1e3:.3f}, {y_high * 1e3:.3f}] mm (with its tolerance)")
+            elif est.pa < p_low or est.pa > p_high or est.pb < p_low or est.pb > p_high:
+                stop_reason = (f"sensor fault: chamber pressure {max(est.pa, est.pb) if est.pa > p_high or est.pb > p_high else min(est.pa, est.pb):.0f} Pa "
+                               f"is outside the plausible [{p_low:.0f}, {p_high:.0f}] Pa")
+            elif y < y_min or y > y_max:
+                stop_reason = f"position {y * 1e3:.3f} mm outside the stroke limits [{y_min * 1e3:.3f}, {y_max * 1e3:.3f}] mm"
             elif est.pa > p_max or est.pb > p_max:
                 stop_reason = f"chamber pressure above the limit {p_max:g} Pa"
-            # Commands are always clamped to the valves' range.
-            out.u1 = 0.0 if u1 < 0.0 else umax if u1 > umax else u1
-            out.u2 = 0.0 if u2 < 0.0 else umax if u2 > umax else u2
-            out.u3 = 0.0 if u3 < 0.0 else umax if u3 > umax else u3
-            out.u4 = 0.0 if u4 < 0.0 else umax if u4 > umax else u4
+            else:
+                if -rail < raw.pa_V < rail and -rail < raw.pb_V < rail and -rail < raw.y_V < rail:
+                    pinned = 0
+                else:
+                    pinned += 1
+                    if pinned >= rail_ticks:
+                        stop_reason = f"sensor fault: an input pinned at the ADC rail (±{rail:g} V) for {pinned} ticks"
+            # Commands are always clamped to each valve's range.
+            out.u1 = 0.0 if u1 < 0.0 else u1max if u1 > u1max else u1
+            out.u2 = 0.0 if u2 < 0.0 else u2max if u2 > u2max else u2
+            out.u3 = 0.0 if u3 < 0.0 else u3max if u3 > u3max else u3
+            out.u4 = 0.0 if u4 < 0.0 else u4max if u4 > u4max else u4
             t2 = timer()
             if stop_reason is not None:
                 _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, 0.0, late, nan_command=True)
@@ -232,20 +341,25 @@ def run_loop(
             t3 = timer()
             truth = raw.truth  # the common path of _record, inlined: it runs every tick
             if truth is not None:
-                append((t, ref.y, ref.v, ref.a, est.y, est.v, est.a, est.pa, est.pb, out.u1, out.u2, out.u3, out.u4,
+                append((t, ref.y, ref.v, ref.a, y, est.v, est.a, est.pa, est.pb, out.u1, out.u2, out.u3, out.u4,
                         truth.y, truth.v, truth.pa, truth.pb, raw.y_V, raw.pa_V, raw.pb_V,
                         (t1 - t0) * 1e6, (t2 - t1) * 1e6, (t3 - t2) * 1e6, late * 1e6))
             else:
                 _record(append, t, ref, est, raw, out, t1 - t0, t2 - t1, t3 - t2, late)
             ticks += 1
             k += 1
-            if check(t2 - t1):
-                stop_reason = f"{budget.consecutive} consecutive overruns of the {budget.limit_s * 1e6:.0f} us budget"
+            stats.k = k
+            if check(t2 - t1) and paced:
+                realtime_limit = stop_reason = (f"{budget.consecutive} consecutive overruns of the "
+                                                f"{budget.limit_s * 1e6:.0f} us budget")
                 break
             if on_warning is not None and budget.consecutive and t3 - last_warning >= warn_every_s:
                 last_warning = t3
                 on_warning(f"overrun at t = {t:.3f} s: compute {(t2 - t1) * 1e6:.0f} us over the "
                            f"{budget.limit_s * 1e6:.0f} us budget ({budget.overruns} so far)")
+            if flush_every_s is not None and t3 - last_flush >= flush_every_s:
+                last_flush = t3
+                flush()
             if on_progress is not None and k % progress_every == 0:
                 on_progress(k)
     except KeyboardInterrupt:
@@ -257,9 +371,13 @@ def run_loop(
     if stop_reason is not None:
         _safe(backend)
         safe_at_tick = ticks
+    if realtime_limit is None and paced and interrupted is None:
+        realtime_limit = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
     recorder.flush()
+    stats.missed = missed
     return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,
-                      interrupted, safe_at_tick, wall_s)
+                      interrupted, safe_at_tick, wall_s, worst_late_s=stats.worst_late_s,
+                      longest_miss_run=stats.longest_miss_run, realtime_limit=realtime_limit)
 
 
 def _safe(backend) -> None:

@@ -14,16 +14,19 @@ import math
 import signal
 import sys
 import threading
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from pneumo_cli import build
 from pneumo_cli.errors import PneumoError, ProfileError
-from pneumo_cli.executor import BackendClock, Budget, Limits, LoopResult, RealTimeClock, Terminated, VirtualClock, run_loop
+from pneumo_cli.executor import (BackendClock, Budget, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock, Terminated,
+                                 VirtualClock, run_loop)
 from pneumo_cli.metrics import timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
+from pneumo_cli.realtime import realtime_policy
 from pneumo_cli.recorder import Recorder
 from pneumo_cli.signals import SensorChain
 
@@ -48,6 +51,7 @@ class RunRequest:
     realtime: bool = False
     backend: str | None = None
     open_loop_default: bool = True
+    allow_hardware: bool = True  # False for `pneumo sim`: a backend that drives hardware is refused
 
 
 @dataclass
@@ -98,6 +102,11 @@ def prepare(request: RunRequest) -> Prepared:
         system_sets.append(("backend.name", request.backend))
     system, source = loader.load_system(request.profile, system_sets)
     build.check_system(system, source)
+    if not request.allow_hardware:
+        backend_cls, _ = build.backend_settings(system, None, source)
+        if getattr(backend_cls, "drives_hardware", False):
+            raise ProfileError(source, "backend.name", f"{system.backend.name!r} drives hardware; pneumo sim runs "
+                               f"simulators only: use pneumo run --backend {system.backend.name}")
     # A run folder's profile.yaml repeats that run: its controller, gains, trajectory and duration
     # are the defaults, each still overridable on the command line.
     previous = loader.run_settings(request.profile) or {}
@@ -212,20 +221,17 @@ def execute(
     folder = Path(out) if out is not None else default_folder(prepared)
     n_ticks = int(round(prepared.duration_s / period))
     budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
-    stroke = system.cylinder.stroke_m
-    limits = Limits(
-        y_min=loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
-        y_max=stroke - loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
-        pressure_max=loop.pressure_limit_Pa or math.inf,
-        umax=min(v.max_voltage_V for v in system.valves.as_list),
-    )
     backend = prepared.backend
+    limits = _limits(system, backend)
+    missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive)
+    stats = LoopStats()
     prepared.controller.reset()
     prepared.chain.reset()
     if realtime:
-        clock = BackendClock() if getattr(backend, "realtime_clock", False) else RealTimeClock()
+        clock = BackendClock(backend) if getattr(backend, "realtime_clock", False) else RealTimeClock()
     else:
         clock = VirtualClock()
+    granted = None
     # The backend opens first: a board that is not there leaves no run folder behind.
     backend.open()
     recorder = None
@@ -236,18 +242,31 @@ def execute(
             raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
         (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
         recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
-        watcher = monitor(recorder, budget, n_ticks) if monitor is not None else contextlib.nullcontext()
-        with (_realtime_process() if realtime else contextlib.nullcontext()), watcher:
+        watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
+        # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
+        with watcher, (_realtime_process() if realtime else contextlib.nullcontext()), \
+                (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
+            if granted is not None and on_warning is not None:
+                for refusal in granted.refusals:
+                    on_warning(refusal)
             result = run_loop(
                 backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
                 period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
+                missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
             )
     finally:
         if recorder is not None:
             recorder.close()
-        backend.close()
+        with warnings.catch_warnings(record=True) as caught:  # a backend's close problems: one line each
+            warnings.simplefilter("always")
+            backend.close()
+        for caught_warning in caught:
+            (on_warning or warnings.warn)(str(caught_warning.message))
     log = recorder.as_arrays()
     metrics = summarize(prepared, result, log)
+    metrics["clock"] = "virtual" if not realtime else ("hardware" if isinstance(clock, BackendClock) else "software")
+    metrics["backend"] = getattr(backend, "run_info", None) or {"name": system.backend.name}
+    metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     from pneumo_cli import export
 
@@ -259,6 +278,27 @@ def execute(
         title = f"{system.name} · {prepared.choice.name}" + ("" if open_loop else f" · {prepared.trajectory_profile.name}")
         plotting.plot_run(log, folder, title=title, reference=not open_loop)
     return RunOutcome(folder, metrics, result, prepared)
+
+
+def _limits(system: SystemProfile, backend) -> Limits:
+    """The loop's safety limits from the profile: the optional stroke margin and pressure limit,
+    each valve's voltage range, and the always-on sensor plausibility bounds."""
+    loop = system.loop
+    stroke = system.cylinder.stroke_m
+    plausible = loop.plausibility
+    vacuum = 0.0
+    rail = getattr(backend, "input_range_V", None)
+    return Limits(
+        y_min=loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
+        y_max=stroke - loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
+        pressure_max=loop.pressure_limit_Pa or math.inf,
+        umax=min(v.max_voltage_V for v in system.valves.as_list),
+        umax_each=tuple(v.max_voltage_V for v in system.valves.as_list),
+        plausible_y=(-plausible.position_tolerance_m, stroke + plausible.position_tolerance_m),
+        plausible_p=(vacuum - plausible.pressure_tolerance_Pa, system.gas.supply_pressure_Pa + plausible.pressure_tolerance_Pa),
+        rail_V=rail * (1.0 - 1e-6) if rail else math.inf,
+        rail_ticks=plausible.rail_ticks,
+    )
 
 
 def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
@@ -273,6 +313,9 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
         "overruns": result.overruns,
         **timing_metrics(log),
         "missed_ticks": result.missed_ticks,
+        "worst_lateness_us": result.worst_late_s * 1e6,
+        "longest_missed_run": result.longest_miss_run,
+        "realtime_limit": result.realtime_limit,
         "overrun_rate": (result.overruns + result.missed_ticks) / max(1, result.ticks + result.missed_ticks),
         "safe_state": None if result.safe_at_tick is None else {
             "tick": result.safe_at_tick, "mode": prepared.system.loop.safe_state,

@@ -132,12 +132,25 @@ def test_overrun_warnings_are_throttled():
     assert warnings[0].startswith("overrun at t = 0.000 s: compute 800 us over the 500 us budget (1 so far)")
 
 
+class PacedClock:
+    """A paced clock whose ticks are always on time (the loop's real-time policies apply)."""
+
+    realtime = True
+
+    def start(self):
+        pass
+
+    def wait(self, k, period):
+        return 0.0
+
+
 def test_abort_policy_stops_after_n_consecutive_overruns_in_the_safe_state():
     timer = FakeTimer()
     backend = FakeBackend()
     result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.8e-3, slow_ticks=range(30, 100)), n=100, timer=timer,
-                  budget=Budget(0.5e-3, "abort", 5))
+                  budget=Budget(0.5e-3, "abort", 5), clock=PacedClock())
     assert result.stop_reason.startswith("5 consecutive overruns")
+    assert result.realtime_limit == result.stop_reason
     assert backend.safe_calls == 1
     assert result.ticks == 35 and result.recorder.count == 35
     assert len(backend.writes) == 35  # the fifth overrun's command was written, then the safe state
@@ -248,3 +261,14 @@ def test_accounting_property(n, slow):
     assert result.ticks == n and result.missed_ticks == 0
     assert result.overruns == len([k for k in slow if k < n])
     assert len(backend.writes) == n == result.recorder.count
+
+
+def test_virtual_clock_reports_the_budget_but_never_acts_on_it():
+    """A simulation's log must not depend on how loaded the machine was: the same overruns that
+    abort a paced run leave a virtual-clock run complete, with the overruns counted."""
+    timer = FakeTimer()
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.8e-3, slow_ticks=range(30, 100)), n=100, timer=timer,
+                  budget=Budget(0.5e-3, "abort", 5))
+    assert result.completed and result.ticks == 100 and result.overruns == 70
+    assert result.realtime_limit is None and backend.safe_calls == 0

@@ -10,6 +10,7 @@ from rich.table import Table
 
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import handled, console, err_console, fail
+from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
 
 
@@ -30,7 +31,7 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
     if realtime:
         from pneumo_cli.cli.live import live_view
 
-        monitor = None if as_json else live_view(err_console)
+        monitor = status_lines(err_console) if as_json or not err_console.is_terminal else live_view(err_console)
         return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor, on_warning=_warn)
     period = prepared.system.loop.period_s
     total = int(round(prepared.duration_s / period))
@@ -70,15 +71,61 @@ def print_summary(outcome: RunOutcome) -> None:
     table.add_row("budget", f"{m['budget_us']:.0f} µs")
     table.add_row("overruns", str(m["overruns"]))
     if m.get("realtime"):
-        table.add_row("missed ticks", str(m["missed_ticks"]))
+        table.add_row("timing", _timing(m))
+        table.add_row("missed ticks", f"{m['missed_ticks']}  (longest run {m.get('longest_missed_run', 0)}, "
+                                      f"worst lateness {m.get('worst_lateness_us', 0.0) / 1e3:.2f} ms)")
         table.add_row("overrun rate", f"{100 * m['overrun_rate']:.2f} %")
+        policy = m.get("realtime_policy") or {}
+        table.add_row("scheduling", f"{policy.get('scheduler', 'normal')}, CPU {policy.get('cpu', '—')}, "
+                                    f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
     table.add_row("run folder", str(outcome.folder))
     console.print(table)
 
 
-EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
+EXIT_CODES = {"SIGINT": ExitCode.SIGINT, "SIGTERM": ExitCode.SIGTERM}
+
+
+def _timing(m: dict) -> str:
+    board = m.get("backend") or {}
+    text = f"{m.get('clock', '—')} clock"
+    if board.get("timing"):
+        text += f" (board: {board['timing']}"
+        if board.get("fallback_reason"):
+            text += f", fell back: {board['fallback_reason']}"
+        text += ")"
+    return text
+
+
+def status_lines(console, every_s: float = 2.0):
+    """A ``monitor`` for runs whose stderr is not a terminal: one status line every ``every_s``."""
+    import contextlib
+    import threading
+
+    def monitor(recorder, budget, n_ticks, stats):
+        @contextlib.contextmanager
+        def running():
+            done = threading.Event()
+
+            def report():
+                while not done.wait(every_s):
+                    console.print(f"status: t = {recorder.latest('t'):.3f} s, {recorder.count}/{n_ticks} ticks, "
+                                  f"missed {stats.missed}, overruns {budget.overruns}, "
+                                  f"worst lateness {stats.worst_late_s * 1e3:.2f} ms", soft_wrap=True,
+                                  markup=False, emoji=False, highlight=False)
+
+            thread = threading.Thread(target=report, name="pneumo-status", daemon=True)
+            thread.start()
+            try:
+                yield
+            finally:
+                done.set()
+                thread.join()
+
+        return running()
+
+    return monitor
 
 
 def histogram(values, unit: str = "µs", bins: int = 8, width: int = 30) -> str:
@@ -105,6 +152,9 @@ def print_timing(outcome: RunOutcome) -> None:
     console.print(histogram(log["compute_us"]))
     console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
     console.print(histogram(log["late_us"]))
+    m = outcome.metrics
+    console.print(f"{'missed (a period or more late)':<26} {m['missed_ticks']} ticks, longest run "
+                  f"{m.get('longest_missed_run', 0)}, worst lateness {m.get('worst_lateness_us', 0.0):.0f} µs")
 
 
 def finish(outcome: RunOutcome, as_json: bool, timing: bool = False) -> None:
@@ -116,8 +166,13 @@ def finish(outcome: RunOutcome, as_json: bool, timing: bool = False) -> None:
             print_timing(outcome)
     result = outcome.result
     if result.stop_reason is not None:
-        fail(f"safe stop after {result.ticks} ticks: {result.stop_reason} (log kept in {outcome.folder})",
-             EXIT_CODES.get(result.interrupted or "", 1))
+        code = EXIT_CODES.get(result.interrupted or "")
+        if code is None:
+            code = ExitCode.REALTIME_LIMIT if result.realtime_limit else ExitCode.SAFE_STOP
+        fail(f"safe stop after {result.ticks} ticks: {result.stop_reason} (log kept in {outcome.folder})", int(code))
+    if result.realtime_limit:
+        fail(f"the run broke its real-time limits: {result.realtime_limit} (loop.missed_ticks; log kept in "
+             f"{outcome.folder})", int(ExitCode.REALTIME_LIMIT))
 
 
 @handled
@@ -143,7 +198,7 @@ def sim(
     Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and PNG plots.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
-                                   backend=backend)
+                                   backend=backend, allow_hardware=False)
     finish(run_with_progress(request, as_json), as_json)
 
 
@@ -168,7 +223,8 @@ def run(
 
     The controller defaults to the profile's (backstepping for 3sd-t), the duration to the
     trajectory's. Ctrl-C or SIGTERM drive the valves to the safe state and keep every tick logged
-    (exit 130 / 143); any fault does the same with exit 1.
+    (exit 130 / 143); any fault does the same with exit 3; a run over its missed-tick or overrun
+    limits exits 4.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
                                    realtime=True, backend=backend, open_loop_default=False)

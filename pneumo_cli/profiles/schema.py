@@ -231,10 +231,41 @@ class OverrunProfile(Strict):
     max_consecutive: int = Field(10, alias="max_consecutive", ge=1)
 
 
+class MissedTicksProfile(Strict):
+    """A paced run's missed ticks (sample clocks it could not keep): warn, or abort; over the
+    limits the run exits non-zero either way."""
+
+    policy: Literal["warn", "abort"] = Field("warn", alias="policy")
+    max_rate: float = Field(0.01, alias="max_rate", ge=0, le=1, description="largest fraction of ticks missed")
+    max_consecutive: int = Field(50, alias="max_consecutive", ge=1, description="longest run of missed ticks")
+
+
+class PlausibilityProfile(Strict):
+    """Sensor readings no sound sensor gives; always checked, a safe stop when broken."""
+
+    position_tolerance_m: Length = Field(1e-3, alias="position_tolerance", ge=0,
+                                         description="how far outside the physical stroke an estimate may lie")
+    pressure_tolerance_Pa: Pressure = Field(1e5, alias="pressure_tolerance", ge=0,
+                                            description="how far below vacuum or above supply a chamber pressure may lie")
+    rail_ticks: int = Field(5, alias="rail_ticks", ge=1, description="ticks an input may sit at the ADC rail")
+
+
+class RealtimeProfile(Strict):
+    """The OS scheduling ``pneumo run`` asks for (refused gracefully where not permitted)."""
+
+    enabled: bool = Field(True, alias="enabled")
+    priority: int = Field(50, alias="priority", ge=1, le=99, description="SCHED_FIFO priority")
+    cpu: int | None = Field(None, alias="cpu", ge=0, description="the CPU to pin the loop to; default the last one")
+    lock_memory: bool = Field(True, alias="lock_memory")
+
+
 class LoopProfile(Strict):
     rate_Hz: Frequency = Field(1000.0, alias="rate", gt=0)
     budget_fraction: float = Field(0.5, alias="budget_fraction", gt=0, le=1)
     overrun: OverrunProfile = Field(default_factory=OverrunProfile)
+    missed_ticks: MissedTicksProfile = Field(default_factory=MissedTicksProfile)
+    plausibility: PlausibilityProfile = Field(default_factory=PlausibilityProfile)
+    realtime: RealtimeProfile = Field(default_factory=RealtimeProfile)
     safe_state: Literal["vent", "hold"] = Field("vent", alias="safe_state")
     stroke_margin_m: Length = Field(
         0.0, alias="stroke_margin", ge=0,

@@ -39,3 +39,24 @@ class VoltageUnits(Enum):
     VOLTS = 10348
     FROM_CUSTOM_SCALE = 10065
     FROM_TEDS = 12516
+
+
+class AOIdleOutputBehavior(Enum):
+    ZERO_VOLTS = 12526
+    HIGH_IMPEDANCE = 12527
+    MAINTAIN_EXISTING_VALUE = 12528
+
+
+class SampleTimingType(Enum):
+    SAMPLE_CLOCK = 10388
+    ON_DEMAND = 10390
+
+
+class ProductCategory(Enum):
+    M_SERIES_DAQ = 14643
+    X_SERIES_DAQ = 15858
+    E_SERIES_DAQ = 14642
+    USBDAQ = 14646
+    COMPACT_DAQ_CHASSIS = 14658
+    C_SERIES_MODULE = 14659
+    UNKNOWN = 12588
