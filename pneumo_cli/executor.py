@@ -244,7 +244,7 @@ def run_loop(
     last_miss_warning = -math.inf
     clock.start()
     wall_start = time.perf_counter()
-    last_flush = wall_start
+    last_flush = timer()
     try:
         while k < n_ticks:
             try:
@@ -371,7 +371,7 @@ def run_loop(
     if stop_reason is not None:
         _safe(backend)
         safe_at_tick = ticks
-    if realtime_limit is None and paced and interrupted is None:
+    if stop_reason is None and paced:  # a completed run judged on its whole schedule
         realtime_limit = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
     recorder.flush()
     stats.missed = missed

@@ -272,3 +272,145 @@ def test_virtual_clock_reports_the_budget_but_never_acts_on_it():
                   budget=Budget(0.5e-3, "abort", 5))
     assert result.completed and result.ticks == 100 and result.overruns == 70
     assert result.realtime_limit is None and backend.safe_calls == 0
+
+
+# -- always-on sensor plausibility ------------------------------------------------------------
+
+PLAUSIBLE = dict(plausible_y=(-1e-3, 0.0264), plausible_p=(-1e5, 0.79e6))
+
+
+@pytest.mark.parametrize("field,value,says", [
+    ("y", -7e-3, "position -7.000 mm is outside the physical stroke"),
+    ("y", 0.030, "position 30.000 mm is outside the physical stroke"),
+    ("pa", -2e5, "chamber pressure -200000 Pa is outside the plausible"),
+    ("pb", 1.2e6, "chamber pressure 1200000 Pa is outside the plausible"),
+])
+def test_an_implausible_estimate_is_a_sensor_fault_with_no_stroke_margin(field, value, says):
+    """The stroke margin and pressure limit are optional; these bounds are not."""
+    chain = Chain()
+    setattr(chain.estimate, field, value)
+    backend = FakeBackend()
+    result = loop(backend, chain, Ctrl(), n=10, limits=Limits(**PLAUSIBLE))
+    assert result.stop_reason.startswith("sensor fault: ") and says in result.stop_reason
+    assert result.ticks == 1 and backend.writes == [] and backend.safe_calls == 1
+
+
+def test_plausible_estimates_at_the_stroke_ends_run_on():
+    chain = Chain()
+    chain.estimate.y = -0.5e-3  # an end stop seen through sensor noise
+    result = loop(FakeBackend(), chain, Ctrl(), n=50, limits=Limits(**PLAUSIBLE))
+    assert result.completed
+
+
+def test_an_input_pinned_at_the_adc_rail_for_several_ticks_is_a_sensor_fault():
+    backend = FakeBackend()
+    backend.raw.pb_V = 10.0
+    result = loop(backend, Chain(), Ctrl(), n=50, limits=Limits(rail_V=9.9999, rail_ticks=5))
+    assert result.stop_reason == "sensor fault: an input pinned at the ADC rail (±9.9999 V) for 5 ticks"
+    assert result.ticks == 5 and len(backend.writes) == 4 and backend.safe_calls == 1
+
+
+def test_a_single_sample_at_the_rail_is_not_a_fault():
+    class Blip(FakeBackend):
+        def read(self):
+            raw = super().read()
+            raw.y_V = -10.0 if self.reads % 4 == 0 else 1.0
+            return raw
+
+    result = loop(Blip(), Chain(), Ctrl(), n=50, limits=Limits(rail_V=9.9999, rail_ticks=2))
+    assert result.completed
+
+
+# -- missed ticks, the backend's clock, flushing by wall time ------------------------------------
+
+
+def test_missed_ticks_policy_abort_stops_once_the_rate_can_no_longer_be_met():
+    from pneumo_cli.executor import MissedTicks
+
+    wall = FakeWall()
+    clock = RealTimeClock(timer=wall.timer, sleep=wall.sleep)
+
+    class Stall(Ctrl):
+        def step(self, t, ref, est):
+            if self.k in (10, 20):
+                wall.now += 3.5 * PERIOD
+            return super().step(t, ref, est)
+
+    backend = FakeBackend()
+    result = run_loop(backend, Chain(), Stall(), Traj(), Recorder(), PERIOD, 100, Budget(0.5 * PERIOD), None, clock,
+                      wall.timer, missed_policy=MissedTicks("abort", max_rate=0.05, max_consecutive=10))
+    assert result.missed_ticks == 6 and result.stop_reason == "missed 6 of 100 ticks (6.00 %, limit 5 %)"
+    assert result.realtime_limit == result.stop_reason and backend.safe_calls == 1
+
+
+def test_missed_ticks_under_warn_finish_but_flag_the_limit_and_warn_throttled():
+    from pneumo_cli.executor import MissedTicks
+
+    wall = FakeWall()
+    clock = RealTimeClock(timer=wall.timer, sleep=wall.sleep)
+
+    class Stall(Ctrl):
+        def step(self, t, ref, est):
+            if self.k % 10 == 5:
+                wall.now += 2.5 * PERIOD
+            return super().step(t, ref, est)
+
+    warned = []
+    result = run_loop(FakeBackend(), Chain(), Stall(), Traj(), Recorder(), PERIOD, 200, Budget(0.5 * PERIOD), None,
+                      clock, wall.timer, on_warning=warned.append, missed_policy=MissedTicks("warn", 0.01, 50))
+    assert result.completed and result.missed_ticks > 2
+    assert result.realtime_limit.startswith(f"missed {result.missed_ticks} of 200 ticks")
+    assert result.worst_late_s >= 1.5 * PERIOD  # a 2.5-period tick makes the next one 1.5 periods late
+    missed_warnings = [w for w in warned if w.startswith("missed ticks at t = ")]
+    assert len(missed_warnings) == 1  # once a second of (fake) wall time, not once per miss
+
+
+def test_backend_clock_counts_missed_edges_and_runs_the_edge_it_found():
+    from pneumo_cli.executor import BackendClock
+
+    class Board(FakeBackend):
+        def __init__(self):
+            super().__init__()
+            self.waits = 0
+
+        def wait_for_sample_clock(self):
+            self.waits += 1
+            return 2 if self.waits == 11 else 0  # the 11th wait finds two edges gone by
+
+    board = Board()
+    result = run_loop(board, Chain(), Ctrl(), Traj(), Recorder(), PERIOD, 50, Budget(0.5 * PERIOD), None,
+                      BackendClock(board), FakeTimer())
+    assert result.missed_ticks == 2 and result.ticks == 48
+    assert board.waits == 48  # the edge that ended the late wait was used, not waited for again
+    t = result.recorder.as_arrays()["t"]
+    assert t[10] == pytest.approx(12 * PERIOD) and t[-1] == pytest.approx(49 * PERIOD)
+
+
+def test_a_failing_sample_clock_wait_is_a_safe_stop():
+    from pneumo_cli.executor import BackendClock
+
+    class Board(FakeBackend):
+        def wait_for_sample_clock(self):
+            if self.reads == 7:
+                raise OSError("DAQmx status -200474")
+            return 0
+
+    board = Board()
+    result = run_loop(board, Chain(), Ctrl(), Traj(), Recorder(), PERIOD, 50, Budget(0.5 * PERIOD), None,
+                      BackendClock(board), FakeTimer())
+    assert result.stop_reason == "sample clock wait failed: OSError: DAQmx status -200474"
+    assert result.ticks == 7 and board.safe_calls == 1
+
+
+def test_the_log_is_flushed_by_wall_time_not_by_ticks_executed(tmp_path):
+    """Under load a tick can take many periods: the flush follows the wall clock, so a kill -9
+    loses at most ``flush_every_s`` of log however few ticks ran in it."""
+    timer = FakeTimer()
+    recorder = Recorder(tmp_path / "log.csv", flush_every=10**9)  # never by count
+    flushed_at = []
+    flush = recorder.flush
+    recorder.flush = lambda: (flushed_at.append(recorder.count), flush())
+    run_loop(FakeBackend(), Chain(), Ctrl(timer=timer, cost_s=0.03), Traj(), recorder, PERIOD, 20,
+             Budget(0.5 * PERIOD), None, VirtualClock(), timer, flush_every_s=0.1)
+    assert flushed_at[:-1] == [4, 8, 12, 16, 20]  # every 0.1 s of (fake) wall time: each 4th 30 ms tick
+    recorder.close()

@@ -714,3 +714,81 @@ def test_real_package_missed_clocks_come_from_is_late_and_the_acquired_count(rea
     assert outcome.ok and outcome.metrics["missed_ticks"] == 2 and outcome.result.ticks == 98
     assert double.bench.tasks[0].late_to_warnings is False  # the probe's task; the run's input task:
     assert any(t.late_to_warnings for t in double.bench.tasks.values() if t.kind == "ai")
+
+
+# -- through the CLI ----------------------------------------------------------------------------
+
+CLI_ENV = {"COLUMNS": "120", "TERM": "dumb", "NO_COLOR": "1", "PYTHONIOENCODING": "utf-8"}
+
+
+def pneumo_run_with_stand_in(tmp_path, bench: dict, *args):
+    """`pneumo run` in a subprocess that imports the stand-in, its bench set up from the environment."""
+    import json
+    import os
+    import subprocess
+
+    env = {**os.environ, **CLI_ENV, "PNEUMO_FAKE_DAQ": json.dumps(bench),
+           "PYTHONPATH": os.pathsep.join([str(FAKE), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "cli"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pneumo_cli", "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration", "0.3",
+         "--out", str(out), "--no-plots", "--json", "--set", "loop.realtime.enabled=false", "--set", "sensors.mode=observer",
+         *args],
+        capture_output=True, text=True, env=env, timeout=120)
+    return proc, out
+
+
+@pytest.mark.parametrize("bench,code,says", [
+    ({}, 0, None),
+    ({"fail_after": {"ai.read": 50}}, 3, "backend read failed"),
+    ({"late": {"101": 30}}, 4, "missed 30 of 300 ticks"),
+])
+def test_pneumo_run_exit_codes_with_the_stand_in(tmp_path, bench, code, says):
+    import json
+
+    proc, out = pneumo_run_with_stand_in(tmp_path, bench)
+    assert proc.returncode == code, proc.stderr
+    assert "Traceback" not in proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["clock"] == "hardware" and metrics["backend"]["timing"] == "hardware"
+    if says is None:
+        assert metrics["ticks"] == 300 and proc.stderr.strip() == ""
+    else:
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1 and says in errors[0]
+
+
+def test_pneumo_sim_with_a_hardware_backend_is_refused_in_one_line(tmp_path):
+    import os
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "pneumo_cli", "sim", "--backend", "nidaqmx", "--duration", "0.1",
+                           "--out", str(tmp_path / "sim"), "--no-plots"],
+                          capture_output=True, text=True, env={**os.environ, **CLI_ENV}, timeout=120)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "drives hardware" in lines[0] and "pneumo run --backend nidaqmx" in lines[0]
+    assert not (tmp_path / "sim").exists()
+
+
+@needs_real
+@pytest.mark.parametrize("timing", ["hardware", "software"])
+def test_real_package_through_the_cli(real, tmp_path, timing):
+    import json
+
+    from typer.testing import CliRunner
+
+    from pneumo_cli.cli.app import app
+
+    double = real(fail_after={"ai.read": 50})
+    out = tmp_path / "cli"
+    result = CliRunner().invoke(app, [
+        "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration", "0.3", "--out", str(out), "--no-plots",
+        "--json", "--set", "loop.realtime.enabled=false", "--set", "sensors.mode=observer",
+        "--set", f"backend.nidaqmx.timing={timing}"])
+    assert result.exit_code == 3, result.output
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["backend"]["timing"] == timing and "DAQmx status -200999" in metrics["stop_reason"]
+    assert double.bench.all_safe(VENT) and double.bench.open_tasks() == []
+    if timing == "hardware":
+        assert_hwtsp_order(double.bench)

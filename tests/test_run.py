@@ -63,8 +63,11 @@ def test_signal_drives_the_safe_state_and_keeps_every_tick(tmp_path, sig, code, 
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
-    lines = [line for line in stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and reason in lines[0] and "Traceback" not in stderr
+    assert "Traceback" not in stderr
+    # Under load the run may also print throttled warnings and status lines; the error is one line.
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    others = [line for line in stderr.splitlines() if line.strip() and not line.startswith(("error:", "warning:", "status:"))]
+    assert len(errors) == 1 and reason in errors[0] and others == [], stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stop_reason"] == reason
     assert metrics["safe_state"] == {"tick": metrics["ticks"], "mode": "vent"}
@@ -73,16 +76,21 @@ def test_signal_drives_the_safe_state_and_keeps_every_tick(tmp_path, sig, code, 
     assert 0.5 <= log["t"][-1] < 6.0
 
 
-def test_kill_9_leaves_a_readable_log_that_ends_near_the_kill(tmp_path):
+def test_kill_9_loses_at_most_one_flush_interval_of_log(tmp_path):
+    """The log is flushed every loop.flush_interval (0.1 s) of wall time. The run's clock follows
+    wall time (missed ticks are skipped, not delayed), so the run time at the kill is estimated
+    from the last growth of the file this test saw; the bound allows for this test's own polling
+    delays, measured, rather than for a guessed machine load."""
     proc, out = start_run(tmp_path)
     log = out / "log.csv"
     wait_for_ticks(log, 0.3)
-    # Watch the file grow, then kill; the run's clock at the kill is estimated from the last
-    # growth seen (the loop is paced, so run time advances with wall time).
     last_seen_t, last_seen_wall = None, None
     kill_at = time.monotonic() + 0.8
     size = -1
+    previous_poll, worst_poll_gap = time.monotonic(), 0.0
     while time.monotonic() < kill_at:
+        now = time.monotonic()
+        worst_poll_gap, previous_poll = max(worst_poll_gap, now - previous_poll), now
         current = log.stat().st_size
         if current != size:
             size = current
@@ -96,7 +104,7 @@ def test_kill_9_leaves_a_readable_log_that_ends_near_the_kill(tmp_path):
     header = log.read_text().splitlines()[0].split(",")
     assert header[0] == "t" and len(data["t"]) > 0
     run_time_at_kill = last_seen_t + (kill_wall - last_seen_wall)
-    assert run_time_at_kill - data["t"][-1] <= 0.1 + 0.03  # at most one flush interval lost (+ polling slack)
+    assert run_time_at_kill - data["t"][-1] <= 0.1 + 2 * worst_poll_gap + 0.01
 
 
 def test_stroke_margin_and_pressure_limit_stop_a_simulation_safely(tmp_path):
@@ -147,11 +155,15 @@ def test_live_panel_shows_the_latest_tick():
     recorder.append(tuple(values[name] for name in COLUMNS))
     budget = Budget(5e-4)
     budget.overruns = 3
+    from pneumo_cli.executor import LoopStats
+
+    stats = LoopStats()
+    stats.missed, stats.worst_late_s = 17, 0.0042
     console = Console(record=True, width=100)
-    console.print(panel(recorder, budget, 5000))
+    console.print(panel(recorder, budget, 5000, stats))
     text = console.export_text()
     for expected in ("1.234 s", "(1/5000 ticks)", "12.700 /   12.500 mm", "+0.2000 mm", "0.4100 / 0.3700 MPa",
-                     "3.20 1.60 1.60 4.10 V", "12.5 µs", "3"):
+                     "3.20 1.60 1.60 4.10 V", "12.5 µs", "3", "missed ticks", "17  (worst lateness 4.20 ms)"):
         assert expected in text, expected
 
 
@@ -165,3 +177,54 @@ def test_timing_histogram_counts_every_finite_sample():
     counts = [int(line.split()[-1]) for line in text.splitlines()]
     assert sum(counts) == 100 and len(counts) == 4
     assert histogram([]) == "(no samples)"
+
+
+def test_identical_simulations_with_the_abort_policy_match_under_any_load(tmp_path):
+    """A virtual-clock run never acts on the wall-clock budget: a budget no tick can meet, with
+    policy abort, still gives a complete run, and two runs give the same log."""
+    sets = [("loop.budget_fraction", 1e-6), ("loop.overrun.policy", "abort"), ("loop.overrun.max_consecutive", 1)]
+    logs = []
+    for name in ("a", "b"):
+        request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.3, plots=False,
+                             out=tmp_path / name, set=sets)
+        outcome = execute(prepare(request), request.out, plots=False)
+        assert outcome.ok and outcome.metrics["ticks"] == 300 and outcome.metrics["overruns"] > 0
+        logs.append(read_csv(tmp_path / name / "log.csv"))
+    for column in ("t", "y", "pa", "pb", "u1", "u2", "u3", "u4", "y_true"):
+        assert (logs[0][column] == logs[1][column]).all(), column
+
+
+def test_status_lines_when_stderr_is_not_a_terminal(tmp_path):
+    from rich.console import Console
+
+    from pneumo_cli.cli.running import status_lines
+    from pneumo_cli.executor import Budget, LoopStats
+    from pneumo_cli.recorder import COLUMNS, Recorder
+
+    recorder = Recorder()
+    recorder.append(tuple(0.5 if name == "t" else 0.0 for name in COLUMNS))
+    stats = LoopStats()
+    stats.missed = 3
+    console = Console(record=True, width=200, force_terminal=False)
+    with status_lines(console, every_s=0.05)(recorder, Budget(5e-4), 1000, stats):
+        time.sleep(0.3)
+    lines = console.export_text().splitlines()
+    assert lines and all(line.startswith("status: t = 0.500 s, 1/1000 ticks, missed 3, overruns 0") for line in lines)
+
+
+def test_a_real_time_policy_is_granted_or_refused_in_one_line():
+    """Either way the run may go on; a refusal names what to grant. Whatever was granted is undone."""
+    import os
+
+    from pneumo_cli.profiles.schema import RealtimeProfile
+    from pneumo_cli.realtime import realtime_policy
+
+    before_policy, before_cpus = os.sched_getscheduler(0), os.sched_getaffinity(0)
+    with realtime_policy(RealtimeProfile(priority=10, lock_memory=False)) as granted:
+        if granted.scheduler == "normal":
+            assert any("CAP_SYS_NICE" in r and "rtprio" in r for r in granted.refusals), granted.refusals
+        else:
+            assert granted.scheduler == "SCHED_FIFO 10" and os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert granted.cpu is None or os.sched_getaffinity(0) == {granted.cpu}
+        assert all("\n" not in r for r in granted.refusals)
+    assert os.sched_getscheduler(0) == before_policy and os.sched_getaffinity(0) == before_cpus

@@ -12,6 +12,7 @@ driver's error codes and is wired to pneumo's simulator; ``rig.reset(...)`` rebu
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 
@@ -39,7 +40,11 @@ class Rig:
 
     def __getattr__(self, name):
         if name == "bench":
-            self.reset()
+            # A subprocess (``pneumo run`` under test) sets its bench up from PNEUMO_FAKE_DAQ (JSON).
+            options = json.loads(os.environ.get("PNEUMO_FAKE_DAQ", "{}"))
+            if "late" in options:
+                options["late"] = {int(edge): n for edge, n in options["late"].items()}
+            self.reset(**options)
             return self.__dict__["bench"]
         return getattr(self.bench, name)
 
