@@ -686,6 +686,13 @@ def test_real_package_a_run_keeps_nis_rules_and_ends_safe(real, tmp_path, timing
     assert outcome.ok and outcome.result.ticks + outcome.result.missed_ticks == 200
     assert outcome.metrics["backend"]["timing"] == timing
     assert double.bench.all_safe(VENT) and double.bench.open_tasks() == []
+    # per tick: one read and one write through the stream reader/writer (plus the clock wait),
+    # no other driver traffic
+    whats = [what for _, what, _ in double.bench.calls]
+    first_read = whats.index("read")
+    last_read = len(whats) - 1 - whats[::-1].index("read")
+    assert set(whats[first_read:last_read]) <= {"read", "write", "wait_for_next_sample_clock"}
+    assert whats.count("read") == outcome.result.ticks
     if timing == "hardware":
         assert_hwtsp_order(double.bench)
         assert outcome.result.ticks == 200 and outcome.metrics["backend"]["idle_behavior"] == "zero volts"

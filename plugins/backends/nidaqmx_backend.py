@@ -332,6 +332,9 @@ class NidaqmxBackend:
                 writer = writers.AnalogMultiChannelWriter(ao.out_stream, auto_start=True)
                 ai.start()
                 ao.start()
+            # The buffers match the channels added above (3 in, 4 out) and never change shape:
+            # checking them on every tick would cost a driver call each (bench/bench_daq.py).
+            reader.verify_array_shape = writer.verify_array_shape = False
             writer.write_one_sample(self._safe_out, timeout=self._timeout)
         except self._Error as exc:
             self._ai = None

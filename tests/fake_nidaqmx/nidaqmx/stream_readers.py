@@ -6,6 +6,7 @@ from nidaqmx import _bench_of
 class AnalogMultiChannelReader:
     def __init__(self, task_in_stream):
         self._task = task_in_stream._task
+        self.verify_array_shape = True
 
     def read_one_sample(self, data, timeout=10):
         values = _bench_of().read(self._task._handle, timeout)
