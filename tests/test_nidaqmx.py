@@ -249,6 +249,16 @@ def test_two_writes_in_one_sample_period_are_what_the_driver_refuses(daq):
     with pytest.raises(daq.DaqError) as err:
         bench.write(tid, [1.0], False, 1.0)
     assert err.value.error_code == -200803
+    with pytest.raises(daq.DaqError) as err:
+        bench.cfg_samp_clk_timing(tid, 1000.0, "/Dev1/SampleClock", True)
+    assert err.value.error_code == -200040  # no such terminal
+    with pytest.raises(daq.DaqError) as err:
+        bench.add_channel(tid, "ao", "Dev1/ao7", 0.0, 5.0)
+    assert err.value.error_code == -200170
+    bench.close(tid)
+    with pytest.raises(daq.DaqError) as err:
+        bench.start(tid)
+    assert err.value.error_code == -200088
 
 
 def test_loop_rate_comes_from_the_profile(daq):
