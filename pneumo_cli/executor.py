@@ -367,10 +367,11 @@ def run_loop(
     except Terminated:
         interrupted, stop_reason = "SIGTERM", "terminated (SIGTERM)"
     wall_s = time.perf_counter() - wall_start
-    safe_at_tick = None
-    if stop_reason is not None:
+    # On a paced run the safe state follows every end, a normal one too, while the loop's SIGTERM
+    # handling is still in force: a signal before the backend's close cannot leave a driving command.
+    if stop_reason is not None or paced:
         _safe(backend)
-        safe_at_tick = ticks
+    safe_at_tick = ticks if stop_reason is not None else None
     if stop_reason is None and paced:  # a completed run judged on its whole schedule
         realtime_limit = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
     recorder.flush()

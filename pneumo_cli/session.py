@@ -295,7 +295,7 @@ def _limits(system: SystemProfile, backend) -> Limits:
         umax=min(v.max_voltage_V for v in system.valves.as_list),
         umax_each=tuple(v.max_voltage_V for v in system.valves.as_list),
         plausible_y=(-plausible.position_tolerance_m, stroke + plausible.position_tolerance_m),
-        plausible_p=(vacuum - plausible.pressure_tolerance_Pa, system.gas.supply_pressure_Pa + plausible.pressure_tolerance_Pa),
+        plausible_p=(vacuum - plausible.vacuum_tolerance_Pa, system.gas.supply_pressure_Pa + plausible.pressure_tolerance_Pa),
         rail_V=rail * (1.0 - 1e-6) if rail else math.inf,
         rail_ticks=plausible.rail_ticks,
     )

@@ -99,7 +99,7 @@ def test_runs_every_tick_and_records_each():
     backend = FakeBackend()
     result = loop(backend, Chain(), Ctrl(), n=250)
     assert result.completed and result.ticks == 250
-    assert len(backend.writes) == 250 and backend.safe_calls == 0
+    assert len(backend.writes) == 250 and backend.safe_calls == 0  # a simulation's end needs no safe state
     log = result.recorder.as_arrays()
     assert log["t"][-1] == pytest.approx(0.249)
     assert log["u1"][0] == 1.0
@@ -271,7 +271,7 @@ def test_virtual_clock_reports_the_budget_but_never_acts_on_it():
     result = loop(backend, Chain(), Ctrl(timer=timer, cost_s=0.8e-3, slow_ticks=range(30, 100)), n=100, timer=timer,
                   budget=Budget(0.5e-3, "abort", 5))
     assert result.completed and result.ticks == 100 and result.overruns == 70
-    assert result.realtime_limit is None and backend.safe_calls == 0
+    assert result.realtime_limit is None and result.safe_at_tick is None
 
 
 # -- always-on sensor plausibility ------------------------------------------------------------
@@ -414,3 +414,9 @@ def test_the_log_is_flushed_by_wall_time_not_by_ticks_executed(tmp_path):
              Budget(0.5 * PERIOD), None, VirtualClock(), timer, flush_every_s=0.1)
     assert flushed_at[:-1] == [4, 8, 12, 16, 20]  # every 0.1 s of (fake) wall time: each 4th 30 ms tick
     recorder.close()
+
+
+def test_a_paced_run_ends_in_the_safe_state_after_a_normal_end_too():
+    backend = FakeBackend()
+    result = loop(backend, Chain(), Ctrl(), n=20, clock=PacedClock())
+    assert result.completed and result.safe_at_tick is None and backend.safe_calls == 1

@@ -245,8 +245,11 @@ class PlausibilityProfile(Strict):
 
     position_tolerance_m: Length = Field(1e-3, alias="position_tolerance", ge=0,
                                          description="how far outside the physical stroke an estimate may lie")
-    pressure_tolerance_Pa: Pressure = Field(1e5, alias="pressure_tolerance", ge=0,
-                                            description="how far below vacuum or above supply a chamber pressure may lie")
+    pressure_tolerance_Pa: Pressure = Field(3e5, alias="pressure_tolerance", ge=0,
+                                            description="how far above supply a chamber pressure may lie (a chamber "
+                                                        "compressed by the piston rises above supply)")
+    vacuum_tolerance_Pa: Pressure = Field(2e4, alias="vacuum_tolerance", ge=0,
+                                          description="how far below vacuum (0 Pa absolute) a pressure reading may lie")
     rail_ticks: int = Field(5, alias="rail_ticks", ge=1, description="ticks an input may sit at the ADC rail")
 
 
