@@ -178,6 +178,13 @@ class Backend(Protocol):
 
     # Optional: ``skip(ticks)`` — the real-time loop missed ``ticks`` ticks; a simulator advances
     # its plant through them with the last command held (hardware needs nothing: time passes).
+    # Optional capabilities the core reads with getattr (absent means False / None):
+    # ``drives_hardware`` — a real plant: ``pneumo sim`` refuses the backend, only ``pneumo run`` uses it.
+    # ``provides_truth`` — ``read`` fills ``RawSample.truth`` (a simulator); needed by sensors.mode ideal.
+    # ``wait_for_sample_clock()`` — with ``realtime_clock`` True: block until the board's next sample
+    #   clock and return how many clocks passed unseen (0 on time); the loop counts those as missed.
+    # ``input_range_V`` — the ADC rail: an input pinned there for several ticks is a sensor fault.
+    # ``run_info`` — a dict for metrics.json ``backend`` (the timing that ran, and why).
 
 
 @runtime_checkable
