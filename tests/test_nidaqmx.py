@@ -738,21 +738,36 @@ def test_real_package_missed_clocks_come_from_is_late_and_the_acquired_count(rea
 CLI_ENV = {"COLUMNS": "120", "TERM": "dumb", "NO_COLOR": "1", "PYTHONIOENCODING": "utf-8"}
 
 
-def pneumo_run_with_stand_in(tmp_path, bench: dict, *args):
-    """`pneumo run` in a subprocess that imports the stand-in, its bench set up from the environment."""
+def stand_in_command(tmp_path, bench: dict, duration: float = 0.3, *args):
+    """`pneumo run` for a subprocess that imports the stand-in, its bench set up from the
+    environment; the bench reports its final state to ``tmp_path / "bench.json"``."""
     import json
     import os
-    import subprocess
 
     env = {**os.environ, **CLI_ENV, "PNEUMO_FAKE_DAQ": json.dumps(bench),
+           "PNEUMO_FAKE_DAQ_REPORT": str(tmp_path / "bench.json"),
            "PYTHONPATH": os.pathsep.join([str(FAKE), os.environ.get("PYTHONPATH", "")])}
     out = tmp_path / "cli"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pneumo_cli", "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration", "0.3",
-         "--out", str(out), "--no-plots", "--json", "--set", "loop.realtime.enabled=false", "--set", "sensors.mode=observer",
-         *args],
-        capture_output=True, text=True, env=env, timeout=120)
-    return proc, out
+    command = [sys.executable, "-m", "pneumo_cli", "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration",
+               str(duration), "--out", str(out), "--no-plots", "--json", "--set", "loop.realtime.enabled=false",
+               "--set", "sensors.mode=observer", *args]
+    return command, env, out
+
+
+def pneumo_run_with_stand_in(tmp_path, bench: dict, *args):
+    import subprocess
+
+    command, env, out = stand_in_command(tmp_path, bench, 0.3, *args)
+    return subprocess.run(command, capture_output=True, text=True, env=env, timeout=120), out
+
+
+def bench_report(tmp_path) -> dict:
+    import json
+
+    report = json.loads((tmp_path / "bench.json").read_text())
+    writes = [(name, d["edge"]) for name, what, d in report["calls"] if what == "write"]
+    assert len(writes) == len(set(writes)), "two writes of one task in one sample clock period"
+    return report
 
 
 @pytest.mark.parametrize("bench,code,says", [
@@ -769,10 +784,36 @@ def test_pneumo_run_exit_codes_with_the_stand_in(tmp_path, bench, code, says):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["clock"] == "hardware" and metrics["backend"]["timing"] == "hardware"
     if says is None:
-        assert metrics["ticks"] == 300 and proc.stderr.strip() == ""
+        assert metrics["ticks"] == 300 and not [line for line in proc.stderr.splitlines() if not line.startswith("warning:")]
     else:
         errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
         assert len(errors) == 1 and says in errors[0]
+    report = bench_report(tmp_path)
+    assert tuple(report["valves"]) == VENT and report["open_tasks"] == 0
+
+
+@pytest.mark.parametrize("sig,code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_during_a_paced_hardware_run_ends_in_the_safe_state(tmp_path, sig, code):
+    """The stand-in's sample clock runs in wall time here, so the run lasts as long as it says."""
+    import json
+    import signal as signals
+    import subprocess
+    import time
+
+    command, env, out = stand_in_command(tmp_path, {"pace": True}, 20.0)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    log = out / "log.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.is_file() and len(read_csv(log)["t"]) > 300):
+        time.sleep(0.05)
+    proc.send_signal(getattr(signals, sig))
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["clock"] == "hardware" and metrics["safe_state"]["tick"] == metrics["ticks"] > 300
+    assert len(read_csv(log)["t"]) == metrics["ticks"]
+    report = bench_report(tmp_path)
+    assert tuple(report["valves"]) == VENT and report["open_tasks"] == 0
 
 
 def test_pneumo_sim_with_a_hardware_backend_is_refused_in_one_line(tmp_path):

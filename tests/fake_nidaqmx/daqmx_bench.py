@@ -28,6 +28,7 @@ the plant one period, as one software-timed tick does). ``late`` injects missed 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 INVALID_DEVICE_ID = -200220
@@ -96,7 +97,7 @@ class Bench:
     """Devices, tasks and the wiring to the plant. ``DaqError`` is the error class to raise."""
 
     def __init__(self, DaqError, profile: str = "3sd-t", overrides=(), devices=None, start_position=None,
-                 wiring_in=None, wiring_out=None, fail=(), late=None, fail_after=None, pinned=None):
+                 wiring_in=None, wiring_out=None, fail=(), late=None, fail_after=None, pinned=None, pace=False):
         from pneumo_cli.build import build_backend
         from pneumo_cli.interfaces import ValveCommand
         from pneumo_cli.profiles.loader import load_system
@@ -121,6 +122,8 @@ class Bench:
         self.writes: list[tuple[float, ...]] = []  # the valve voltages each time the terminals changed
         self.edge = 0
         self.missed_edges = 0
+        self.pace = pace  # True: the sample clock runs in wall time, and a slow program misses edges for real
+        self._clock_origin = None
         self.held = ValveCommand()
         self._ValveCommand = ValveCommand
 
@@ -315,6 +318,15 @@ class Bench:
                              STAND_IN_FAILURE, task)
         self.log(task, "wait_for_next_sample_clock", timeout=timeout)
         extra = self.late.pop(self.edge + 1, 0)
+        if self.pace:
+            now = time.perf_counter()
+            if self._clock_origin is None:
+                self._clock_origin = now - self.edge * self.period
+            due = self._clock_origin + (self.edge + 1) * self.period
+            if now >= due + self.period:  # edges went by while the program was busy
+                extra = max(extra, int((now - due) / self.period))
+            elif now < due:
+                time.sleep(due - now)
         for _ in range(extra):
             self._edge()
         self.missed_edges += extra

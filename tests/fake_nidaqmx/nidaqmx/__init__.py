@@ -12,6 +12,7 @@ driver's error codes and is wired to pneumo's simulator; ``rig.reset(...)`` rebu
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import sys
@@ -45,6 +46,9 @@ class Rig:
             if "late" in options:
                 options["late"] = {int(edge): n for edge, n in options["late"].items()}
             self.reset(**options)
+            report = os.environ.get("PNEUMO_FAKE_DAQ_REPORT")
+            if report:
+                atexit.register(_report, report)
             return self.__dict__["bench"]
         return getattr(self.bench, name)
 
@@ -53,6 +57,17 @@ class Rig:
 
 
 rig = Rig()
+
+
+def _report(path: str) -> None:
+    """What the bench ended with, for a test that ran ``pneumo`` in a subprocess."""
+    bench = rig.__dict__.get("bench")
+    if bench is None:
+        return
+    with open(path, "w", encoding="utf-8") as handle:
+        json.dump({"valves": list(bench.valves()), "open_tasks": len(bench.open_tasks()), "edge": bench.edge,
+                   "calls": [[name, what, {k: v for k, v in d.items() if k in ("edge", "values", "running")}]
+                             for name, what, d in bench.calls]}, handle, default=list)
 
 
 def _bench() -> Bench:
