@@ -139,6 +139,9 @@ class NidaqmxBackend:
         self._edges = 0  # sample clocks waited for (hardware timing)
         self._write_edge = -1  # the sample clock period of the last write
         self._wait = None  # DAQmxWaitForNextSampleClock
+        self._is_late = ctypes.c_uint(0)  # its arguments, made once: the call runs every tick
+        self._is_late_ref = ctypes.byref(self._is_late)
+        self._timeout_c = ctypes.c_double(settings.timeout_s)
         self._on_demand = False  # True once the outputs fell back to an on-demand task
         self.close_errors: list[str] = []
         self.idle_behavior = "not set"
@@ -286,7 +289,7 @@ class NidaqmxBackend:
         from nidaqmx._lib import lib_importer
 
         library = lib_importer.windll
-        status = library.DAQmxSetRealTimeConvLateErrorsToWarnings(self._ai._handle, ctypes.c_uint(1))
+        status = int(library.DAQmxSetRealTimeConvLateErrorsToWarnings(self._ai._handle, ctypes.c_uint(1)))
         if status < 0:
             raise self._DaqError("DAQmx Set Real Time Convert Late Errors To Warnings failed.", status)
         wait = library.DAQmxWaitForNextSampleClock
@@ -347,8 +350,9 @@ class NidaqmxBackend:
     def wait_for_sample_clock(self) -> int:
         """**real-time** Hardware timing: block until the next sample clock edge; the number of edges
         that passed unseen since the previous wait (0 on time)."""
-        is_late = ctypes.c_uint(0)
-        status = self._wait(self._ai._handle, ctypes.c_double(self._timeout), ctypes.byref(is_late))
+        is_late = self._is_late
+        is_late.value = 0
+        status = int(self._wait(self._ai._handle, self._timeout_c, self._is_late_ref))
         if status < 0:
             raise PneumoError(f"nidaqmx wait for the sample clock: DAQmx status {status}")
         self._edges += 1
