@@ -749,8 +749,12 @@ def stand_in_command(tmp_path, bench: dict, duration: float = 0.3, *args):
            "PYTHONPATH": os.pathsep.join([str(FAKE), os.environ.get("PYTHONPATH", "")])}
     out = tmp_path / "cli"
     command = [sys.executable, "-m", "pneumo_cli", "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration",
-               str(duration), "--out", str(out), "--no-plots", "--json", "--set", "loop.realtime.enabled=false",
+               str(duration), "--out", str(out), "--no-plots", "--set", "loop.realtime.enabled=false",
                "--set", "sensors.mode=observer", *args]
+    if "--summary" in command:
+        command.remove("--summary")
+    else:
+        command.append("--json")
     return command, env, out
 
 
@@ -850,3 +854,11 @@ def test_real_package_through_the_cli(real, tmp_path, timing):
     assert double.bench.all_safe(VENT) and double.bench.open_tasks() == []
     if timing == "hardware":
         assert_hwtsp_order(double.bench)
+
+
+def test_the_summary_says_which_timing_ran_and_why(tmp_path):
+    proc, out = pneumo_run_with_stand_in(tmp_path, {"devices": [{"name": "Dev1", "odd_ai_channels": False}]}, "--summary")
+    assert proc.returncode in (0, 4), proc.stderr  # software timing on a loaded machine may miss ticks (exit 4)
+    text = " ".join(proc.stdout.split())
+    assert "software clock (board: software, fell back: the device refuses hardware-timed single point" in text
+    assert "missed (a period or more late)" in text

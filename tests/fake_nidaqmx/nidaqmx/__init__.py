@@ -43,6 +43,8 @@ class Rig:
         if name == "bench":
             # A subprocess (``pneumo run`` under test) sets its bench up from PNEUMO_FAKE_DAQ (JSON).
             options = json.loads(os.environ.get("PNEUMO_FAKE_DAQ", "{}"))
+            if "devices" in options:
+                options["devices"] = [DeviceSpec(**spec) for spec in options["devices"]]
             if "late" in options:
                 options["late"] = {int(edge): n for edge, n in options["late"].items()}
             self.reset(**options)
