@@ -859,6 +859,7 @@ def test_real_package_through_the_cli(real, tmp_path, timing):
 def test_the_summary_says_which_timing_ran_and_why(tmp_path):
     proc, out = pneumo_run_with_stand_in(tmp_path, {"devices": [{"name": "Dev1", "odd_ai_channels": False}]}, "--summary")
     assert proc.returncode in (0, 4), proc.stderr  # software timing on a loaded machine may miss ticks (exit 4)
-    text = " ".join(proc.stdout.split())
-    assert "software clock (board: software, fell back: the device refuses hardware-timed single point" in text
+    cells = [line.split("│")[2].strip() for line in proc.stdout.splitlines() if line.count("│") == 3]
+    text = " ".join(cells) + " " + proc.stdout  # a long cell wraps over rows of the table
+    assert "software clock (board: software, fell back: the device refuses hardware-timed single point" in " ".join(text.split())
     assert "missed (a period or more late)" in text
