@@ -232,6 +232,9 @@ def execute(
     else:
         clock = VirtualClock()
     granted = None
+    fallback = getattr(backend, "fallback_reason", None)
+    if fallback and on_warning is not None:
+        on_warning(f"backend {system.backend.name}: software timing, since {fallback}")
     # The backend opens first: a board that is not there leaves no run folder behind.
     backend.open()
     recorder = None
