@@ -617,6 +617,16 @@ class RealPackageDouble:
             writer.write_one_sample.side_effect = write_one_sample
             return writer
 
+        from nidaqmx.system._collections.physical_channel_collection import (
+            AIPhysicalChannelCollection as AIPhysical,
+            AOPhysicalChannelCollection as AOPhysical,
+        )
+
+        def physical_channels(cls, names):
+            collection = mock.create_autospec(cls, instance=True)
+            type(collection).channel_names = mock.PropertyMock(return_value=list(names))
+            return collection
+
         def device_factory(name):
             device = mock.create_autospec(RealDevice, instance=True, spec_set=True)
             spec = bench.device(name)
@@ -626,8 +636,8 @@ class RealPackageDouble:
             chassis = mock.create_autospec(RealDevice, instance=True)
             type(chassis).name = mock.PropertyMock(return_value=spec.chassis)
             kind.compact_daq_chassis_device = mock.PropertyMock(return_value=chassis)
-            kind.ai_physical_chans = mock.PropertyMock(return_value=mock.Mock(channel_names=spec.ai_channels))
-            kind.ao_physical_chans = mock.PropertyMock(return_value=mock.Mock(channel_names=spec.ao_channels))
+            kind.ai_physical_chans = mock.PropertyMock(return_value=physical_channels(AIPhysical, spec.ai_channels))
+            kind.ao_physical_chans = mock.PropertyMock(return_value=physical_channels(AOPhysical, spec.ao_channels))
             modes = [AcquisitionType.FINITE, AcquisitionType.CONTINUOUS] + ([AcquisitionType.HW_TIMED_SINGLE_POINT] if spec.hwtsp else [])
             kind.ai_samp_modes = kind.ao_samp_modes = mock.PropertyMock(return_value=modes)
             return device

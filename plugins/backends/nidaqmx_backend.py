@@ -172,7 +172,7 @@ class NidaqmxBackend:
         Device = self._nidaqmx.system.Device
         single_point = self._constants.AcquisitionType.HW_TIMED_SINGLE_POINT
         category = self._constants.ProductCategory
-        groups: dict[str, list[str]] = {}
+        groups: dict[str, list] = {}  # device or chassis (lower case) -> [its name, its channels]
         self._hwtsp_offered = True
         for signal, channel in zip(_SIGNALS, self.inputs + self.outputs):
             name = channel.split("/", 1)[0]
@@ -194,12 +194,20 @@ class NidaqmxBackend:
                                   f"{name} (its {kind_name}s: {first_last})")
             if single_point not in modes:
                 self._hwtsp_offered = False
-            groups.setdefault(group, []).append(channel)
+            groups.setdefault(group.lower(), [group, []])[1].append(channel)  # DAQmx names ignore case
         if len(groups) > 1:
-            spread = "; ".join(f"{group}: {', '.join(chans)}" for group, chans in groups.items())
+            spread = "; ".join(f"{group}: {', '.join(chans)}" for group, chans in groups.values())
             raise PneumoError(f"backend nidaqmx: the channels are spread over independent devices ({spread}); all "
                               "inputs and outputs must be on one device or one CompactDAQ chassis")
-        self.sample_clock = f"/{next(iter(groups))}/ai/SampleClock"
+        cdaq_chassis = self._chassis_of(Device, self.input_device)
+        self.sample_clock = f"/{cdaq_chassis or self.input_device}/ai/SampleClock"
+
+    def _chassis_of(self, Device, name: str) -> str | None:
+        """The CompactDAQ chassis of a module, spelled as the driver spells it; None for a plain device."""
+        device = Device(name)
+        if device.product_category == self._constants.ProductCategory.C_SERIES_MODULE:
+            return device.compact_daq_chassis_device.name
+        return None
 
     def _terminal(self):
         enum = self._constants.TerminalConfiguration
