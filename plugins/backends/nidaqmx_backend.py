@@ -351,6 +351,10 @@ class NidaqmxBackend:
             self._ai = None
             _close_quietly(ao, ai)
             raise self._driver_error(exc, "cannot start: ") from None
+        except BaseException:
+            self._ai = None
+            _close_quietly(ao, ai)
+            raise
         self._ai, self._ao, self._reader, self._writer = ai, ao, reader, writer
         self._edges, self._write_edge, self._on_demand = 0, 0, False
         self.close_errors = []
