@@ -469,11 +469,12 @@ def test_a_normal_run_keeps_every_rule_and_ends_safe(daq, tmp_path, timing):
         assert result.ticks == 500 and m["missed_ticks"] == 0 and daq.rig.edge >= 500
 
 
+# Faults come early: a software-timed run on a loaded machine may execute few of its 300 ticks.
 STOPS = {
-    "controller exception": dict(controller=lambda c: Raises(c, 50, ZeroDivisionError("gain / 0"))),
-    "Ctrl-C": dict(controller=lambda c: Raises(c, 50, KeyboardInterrupt())),
-    "driver read error": dict(bench={"fail_after": {"ai.read": 40}}),
-    "hardware write error": dict(bench={"fail_after": {"ao.write": 40}}),
+    "controller exception": dict(controller=lambda c: Raises(c, 12, ZeroDivisionError("gain / 0"))),
+    "Ctrl-C": dict(controller=lambda c: Raises(c, 12, KeyboardInterrupt())),
+    "driver read error": dict(bench={"fail_after": {"ai.read": 10}}),
+    "hardware write error": dict(bench={"fail_after": {"ao.write": 10}}),
     "LVDT pinned at the rail": dict(bench={"pinned": {"Dev1/ai2": 10.0}}),
 }
 
@@ -484,7 +485,7 @@ def test_every_kind_of_stop_reaches_the_safe_state(daq, tmp_path, stop, timing):
     case = STOPS[stop]
     bench = dict(case.get("bench", {}))
     if timing == "software" and "fail_after" in bench and "ao.write" in bench["fail_after"]:
-        bench = {"fail_after": {"ao.write_on_demand": 40}}
+        bench = {"fail_after": {"ao.write_on_demand": 10}}
     daq.rig.reset(**bench)
     outcome = run_rig(tmp_path, ("backend.nidaqmx.timing", timing), duration=0.3, controller=case.get("controller"))
     result = outcome.result
@@ -852,7 +853,7 @@ def test_real_package_through_the_cli(real, tmp_path, timing):
 
     from pneumo_cli.cli.app import app
 
-    double = real(fail_after={"ai.read": 50})
+    double = real(fail_after={"ai.read": 15})
     out = tmp_path / "cli"
     result = CliRunner().invoke(app, [
         "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration", "0.3", "--out", str(out), "--no-plots",
