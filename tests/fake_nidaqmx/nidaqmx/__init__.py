@@ -8,6 +8,10 @@ It offers the part of the API the pneumo backend uses, with the real names and s
 ``_lib.lib_importer`` (for the DAQmx real-time C functions the Python API does not wrap). Every
 call goes to one :class:`daqmx_bench.Bench`, which enforces NI-DAQmx's documented rules with the
 driver's error codes and is wired to pneumo's simulator; ``rig.reset(...)`` rebuilds it.
+
+A ``pneumo`` subprocess gets its bench from the environment: ``PNEUMO_FAKE_DAQ`` holds the
+bench's options as JSON (``{"late": {"101": 30}, "pace": true}``), and ``PNEUMO_FAKE_DAQ_REPORT``
+names a file the bench writes its final state to at exit (valves, open tasks, calls).
 """
 
 from __future__ import annotations
