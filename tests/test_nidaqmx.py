@@ -538,7 +538,7 @@ class RealPackageDouble:
     API does not have, or a wrong argument, fails), every call delegated to a bench that raises the
     real ``nidaqmx.errors.DaqError`` with the driver's codes."""
 
-    def __init__(self, monkeypatch, **bench_options):
+    def __init__(self, monkeypatch, patch_device=True, patch_lib=True, **bench_options):
         from unittest import mock
 
         import nidaqmx
@@ -583,7 +583,7 @@ class RealPackageDouble:
                 tid, ZERO_VOLTS if value and value[0] == AOIdleOutputBehavior.ZERO_VOLTS else "other"))
             type(ao).all = mock.PropertyMock(return_value=channel)
             in_stream = mock.create_autospec(InStream, instance=True)
-            type(in_stream).total_samp_per_chan_acquired = mock.PropertyMock(side_effect=lambda: bench.edge)
+            type(in_stream).total_samp_per_chan_acquired = mock.PropertyMock(side_effect=bench.acquired)
             out_stream = mock.create_autospec(OutStream, instance=True)
             in_stream._task = out_stream._task = task
             for name, value in (("timing", timing), ("ai_channels", ai), ("ao_channels", ao),
@@ -663,8 +663,10 @@ class RealPackageDouble:
         monkeypatch.setattr(nidaqmx, "Task", mock.Mock(side_effect=task_factory))
         monkeypatch.setattr(nidaqmx.stream_readers, "AnalogMultiChannelReader", mock.Mock(side_effect=reader_factory))
         monkeypatch.setattr(nidaqmx.stream_writers, "AnalogMultiChannelWriter", mock.Mock(side_effect=writer_factory))
-        monkeypatch.setattr(nidaqmx.system, "Device", mock.Mock(side_effect=device_factory))
-        monkeypatch.setattr(nidaqmx._lib, "lib_importer", importer)
+        if patch_device:
+            monkeypatch.setattr(nidaqmx.system, "Device", mock.Mock(side_effect=device_factory))
+        if patch_lib:
+            monkeypatch.setattr(nidaqmx._lib, "lib_importer", importer)
 
 
 @pytest.fixture
@@ -874,3 +876,31 @@ def test_the_summary_says_which_timing_ran_and_why(tmp_path):
     text = " ".join(cells) + " " + proc.stdout  # a long cell wraps over rows of the table
     assert "software clock (board: software, fell back: the device refuses hardware-timed single point" in " ".join(text.split())
     assert "missed (a period or more late)" in text
+
+
+@pytest.mark.parametrize("timing", ["hardware", "software"])
+def test_without_the_real_time_c_functions_the_acquired_count_finds_missed_clocks(daq, tmp_path, timing):
+    daq.rig.reset(wfnsc=False, late={51: 3})
+    outcome = run_rig(tmp_path, ("backend.nidaqmx.timing", timing), ("loop.missed_ticks.max_rate", 0.05), duration=0.2)
+    assert outcome.ok
+    if timing == "hardware":
+        m = outcome.metrics
+        assert m["backend"]["missed_clock_detection"] == "acquired count before each read"
+        assert m["missed_ticks"] == 3 and outcome.result.ticks == 197
+        assert daq.rig.calls_of("wait_for_next_sample_clock") == []
+        assert_hwtsp_order(daq.rig)
+    assert daq.rig.all_safe(VENT) and daq.rig.open_tasks() == []
+
+
+@needs_real
+@pytest.mark.parametrize("timing", ["hardware", "software"])
+def test_real_package_with_only_the_task_and_streams_doubled(real, tmp_path, timing):
+    """The device API and the C library left as they are on a machine without the driver: the
+    backend skips the device checks and paces hardware timing by the blocking read."""
+    double = real(patch_device=False, patch_lib=False, late={41: 2})
+    outcome = run_rig(tmp_path, ("backend.nidaqmx.timing", timing), ("loop.missed_ticks.max_rate", 0.05), duration=0.2)
+    assert outcome.ok and outcome.metrics["backend"]["device_checks"] == "unavailable"
+    if timing == "hardware":
+        assert outcome.metrics["missed_ticks"] == 2 and outcome.result.ticks == 198
+        assert_hwtsp_order(double.bench)
+    assert double.bench.all_safe(VENT) and double.bench.open_tasks() == []

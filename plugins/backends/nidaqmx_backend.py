@@ -116,6 +116,8 @@ class NidaqmxBackend:
         errors = nidaqmx.errors
         self._Error = getattr(errors, "Error", errors.DaqError)  # base of DaqError and DaqNotFoundError
         self._NotFound = getattr(errors, "DaqNotFoundError", ())
+        self._Unavailable = tuple(getattr(errors, name) for name in ("DaqNotFoundError", "DaqFunctionNotSupportedError")
+                                  if hasattr(errors, name))
         self._DaqError = errors.DaqError
         self.system = system
         self.settings = settings
@@ -147,6 +149,8 @@ class NidaqmxBackend:
         self.idle_behavior = "not set"
         self.fallback_reason: str | None = None
         self.sample_clock = ""
+        self.device_checks = "not done"
+        self.missed_clock_detection = "software clock"
         self._check_devices()
         # Decide the timing now, so the loop's clock is known before open(): set the tasks up, let
         # the driver verify and reserve them, and release them again.
@@ -183,9 +187,13 @@ class NidaqmxBackend:
                 modes = device.ai_samp_modes if kind == "ai" else device.ao_samp_modes
                 cdaq = device.product_category == category.C_SERIES_MODULE
                 group = device.compact_daq_chassis_device.name if cdaq else name
+            except self._Unavailable:
+                # The device API cannot be reached (no driver: creating a task will say so, with the
+                # remedy); the tasks' own set-up still checks the channels, without these lines.
+                self.device_checks = "unavailable"
+                self.sample_clock = f"/{self.input_device}/ai/SampleClock"
+                return
             except self._Error as exc:
-                if self._NotFound and isinstance(exc, self._NotFound):
-                    raise PneumoError(_NO_DRIVER) from None
                 raise PneumoError(f"backend nidaqmx: backend.nidaqmx.{signal}: device {name}: {_one_line(exc)}") from None
             if channel.lower() not in [c.lower() for c in known]:
                 kind_name = "analog input" if kind == "ai" else "analog output"
@@ -201,6 +209,7 @@ class NidaqmxBackend:
                               "inputs and outputs must be on one device or one CompactDAQ chassis")
         cdaq_chassis = self._chassis_of(Device, self.input_device)
         self.sample_clock = f"/{cdaq_chassis or self.input_device}/ai/SampleClock"
+        self.device_checks = "done"
 
     def _chassis_of(self, Device, name: str) -> str | None:
         """The CompactDAQ chassis of a module, spelled as the driver spells it; None for a plain device."""
@@ -333,7 +342,14 @@ class NidaqmxBackend:
                 self._hardware_timing(ai, ao)
                 self._set_idle_behavior(ao)
                 self._ai = ai
-                self._wait = self._realtime_calls()
+                try:
+                    self._wait = self._realtime_calls()
+                    self.missed_clock_detection = "DAQmxWaitForNextSampleClock isLate + acquired count"
+                except self._Unavailable:
+                    # No DAQmx real-time C functions: the blocking HWTSP read paces the loop, and
+                    # the acquired-sample count, read before it, tells how many clocks went by.
+                    self._wait = None
+                    self.missed_clock_detection = "acquired count before each read"
                 reader = readers.AnalogMultiChannelReader(ai.in_stream)
                 writer = writers.AnalogMultiChannelWriter(ao.out_stream, auto_start=False)
                 ao.start()
@@ -362,6 +378,8 @@ class NidaqmxBackend:
     def wait_for_sample_clock(self) -> int:
         """**real-time** Hardware timing: block until the next sample clock edge; the number of edges
         that passed unseen since the previous wait (0 on time)."""
+        if self._wait is None:
+            return self._missed_by_count()
         is_late = self._is_late
         is_late.value = 0
         status = int(self._wait(self._ai._handle, self._timeout_c, self._is_late_ref))
@@ -376,6 +394,28 @@ class NidaqmxBackend:
         except self._Error:
             missed = 1  # isLate says at least one clock was missed
         self._edges += missed
+        return missed
+
+    def _next_edge(self) -> None:
+        """Block until the next sample clock edge (outside the loop: the safe state's way out)."""
+        if self._wait is not None:
+            self.wait_for_sample_clock()
+        else:  # an HWTSP read returns only once a new sample is in
+            self._reader.read_one_sample(self._in, timeout=self._timeout)
+            self._edges += 1
+
+    def _missed_by_count(self) -> int:
+        """**real-time** Without Wait For Next Sample Clock: samples acquired beyond the one this tick
+        is about to read were clocks missed; the read then returns the newest sample at once."""
+        try:
+            acquired = self._ai.in_stream.total_samp_per_chan_acquired
+        except self._Error:
+            acquired = None
+        if type(acquired) is not int or acquired <= self._edges + 1:
+            self._edges += 1
+            return 0
+        missed = acquired - self._edges - 1
+        self._edges = acquired
         return missed
 
     def read(self) -> RawSample:
@@ -419,7 +459,7 @@ class NidaqmxBackend:
             return
         try:
             if self._write_edge == self._edges:
-                self.wait_for_sample_clock()
+                self._next_edge()
             self._writer.write_one_sample(self._safe_out, timeout=self._timeout)
             self._write_edge = self._edges
         except Exception as exc:
@@ -461,7 +501,7 @@ class NidaqmxBackend:
             try:
                 self.safe()
                 if self.hardware and not self._on_demand:
-                    self.wait_for_sample_clock()  # the edge that puts the safe sample out
+                    self._next_edge()  # the edge that puts the safe sample out
             except Exception as exc:
                 errors.append(f"safe state: {_one_line(exc)}")
             if self.hardware and not self._on_demand:
@@ -489,6 +529,7 @@ class NidaqmxBackend:
         """What the run folder records about the board: the timing that ran and why."""
         return {"timing": self.timing_mode, "timing_requested": self.settings.timing, "fallback_reason": self.fallback_reason,
                 "sample_clock": self.sample_clock if self.hardware else None, "idle_behavior": self.idle_behavior,
+                "missed_clock_detection": self.missed_clock_detection, "device_checks": self.device_checks,
                 "safe_voltages": list(self.safe_voltages), "channels": self.channel_map}
 
 

@@ -97,7 +97,8 @@ class Bench:
     """Devices, tasks and the wiring to the plant. ``DaqError`` is the error class to raise."""
 
     def __init__(self, DaqError, profile: str = "3sd-t", overrides=(), devices=None, start_position=None,
-                 wiring_in=None, wiring_out=None, fail=(), late=None, fail_after=None, pinned=None, pace=False):
+                 wiring_in=None, wiring_out=None, fail=(), late=None, fail_after=None, pinned=None, pace=False,
+                 wfnsc=True):
         from pneumo_cli.build import build_backend
         from pneumo_cli.interfaces import ValveCommand
         from pneumo_cli.profiles.loader import load_system
@@ -122,6 +123,7 @@ class Bench:
         self.writes: list[tuple[float, ...]] = []  # the valve voltages each time the terminals changed
         self.edge = 0
         self.missed_edges = 0
+        self.wfnsc = wfnsc  # False: the driver library lacks the real-time C functions
         self.pace = pace  # True: the sample clock runs in wall time, and a slow program misses edges for real
         self._clock_origin = None
         self.held = ValveCommand()
@@ -338,6 +340,16 @@ class Bench:
                              "call to Wait for Next Sample Clock which indicates that your program is not keeping up "
                              "with the sample clock.", WAIT_MISSED_SAMP_CLK, task)
         return -WAIT_MISSED_SAMP_CLK, True
+
+    def acquired(self) -> int:
+        """The input stream's acquired-sample count (samples per channel since start). A program
+        that reads it late finds the edges that went by meanwhile (``late``) already counted."""
+        extra = self.late.pop(self.edge + 1, 0)
+        if extra:
+            for _ in range(extra + 1):
+                self._edge()
+            self.missed_edges += extra
+        return self.edge
 
     def read(self, tid: int, timeout: float) -> list[float]:
         task = self.task(tid)

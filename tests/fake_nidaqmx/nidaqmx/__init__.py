@@ -151,7 +151,7 @@ class _Stream:
 
     @property
     def total_samp_per_chan_acquired(self) -> int:
-        return _bench().edge
+        return _bench().acquired()
 
 
 class Task:

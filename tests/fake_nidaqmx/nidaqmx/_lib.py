@@ -2,7 +2,7 @@
 the real-time functions pneumo calls directly, with the C signatures (status codes returned)."""
 
 from nidaqmx import _bench_of, rig
-from nidaqmx.errors import DaqError, DaqNotFoundError
+from nidaqmx.errors import DaqError, DaqFunctionNotSupportedError, DaqNotFoundError
 
 
 class _Library:
@@ -27,12 +27,20 @@ class _Library:
         return 0
 
 
+class _LibraryWithoutRealTime:
+    """A driver library without the DAQmx real-time functions, as the package reports it."""
+
+    def __getattr__(self, function):
+        raise DaqFunctionNotSupportedError(f"The NI-DAQmx function \"{function}\" is not supported in this version of "
+                                           "NI-DAQmx. Visit ni.com/downloads to upgrade.")
+
+
 class DaqLibImporter:
     @property
     def windll(self):
         if not rig.__dict__.get("driver", True):
             raise DaqNotFoundError("Could not find an installation of NI-DAQmx.")
-        return _Library()
+        return _Library() if _bench_of().wfnsc else _LibraryWithoutRealTime()
 
     cdll = windll
 
