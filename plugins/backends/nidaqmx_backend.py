@@ -195,12 +195,13 @@ class NidaqmxBackend:
                 return
             except self._Error as exc:
                 raise PneumoError(f"backend nidaqmx: backend.nidaqmx.{signal}: device {name}: {_one_line(exc)}") from None
-            if channel.lower() not in [c.lower() for c in known]:
+            # (a device that cannot list its channels or modes leaves the check to the task set-up)
+            if isinstance(known, (list, tuple)) and channel.lower() not in [str(c).lower() for c in known]:
                 kind_name = "analog input" if kind == "ai" else "analog output"
                 first_last = f"{known[0]} .. {known[-1]}" if known else "none"
                 raise PneumoError(f"backend nidaqmx: backend.nidaqmx.{signal}: {channel} is not an {kind_name} of "
                                   f"{name} (its {kind_name}s: {first_last})")
-            if single_point not in modes:
+            if isinstance(modes, (list, tuple)) and single_point not in modes:
                 self._hwtsp_offered = False
             groups.setdefault(group.lower(), [group, []])[1].append(channel)  # DAQmx names ignore case
         if len(groups) > 1:
