@@ -2,8 +2,10 @@
 
 One tick: read → estimate → control → clamp and guard → write → record, with the compute time
 (estimate + control) checked against the budget. The clock is injected: a virtual clock runs as
-fast as possible, a real-time clock paces ticks on ``next_tick += period`` (a late tick counts its
-missed cycles and skips ahead, so lateness never turns into drift).
+fast as possible, a real-time clock paces ticks on ``next_tick += period``, and a backend clock
+waits for a DAQ's hardware sample clock. On both paced clocks a late tick counts its missed cycles
+and skips ahead, so lateness never turns into drift, and the missed-tick and overrun policies
+apply; a virtual clock only reports the budget. Sensor plausibility is checked on every tick.
 """
 
 from __future__ import annotations
