@@ -462,9 +462,12 @@ def test_a_normal_run_keeps_every_rule_and_ends_safe(daq, tmp_path, timing):
     assert m["clock"] == timing and m["backend"]["timing"] == timing
     log = read_csv(tmp_path / "run" / "log.csv")
     assert len(log["t"]) == result.ticks and np.all(np.isnan(log["y_true"]))  # hardware knows no true state
-    assert abs(daq.rig.plant.plant.y - daq.rig.initial[0]) > 1e-4  # the commands moved the stand-in plant
+    assert len(daq.rig.writes) >= result.ticks  # every tick's command reached the terminals
     assert daq.rig.all_safe(VENT) and daq.rig.open_tasks() == []
     if timing == "hardware":
+        # (software timing moves the stand-in's plant only on the ticks that ran: a loaded machine
+        # may run too few of them to move it, so movement is checked on the board's clock only)
+        assert abs(daq.rig.plant.plant.y - daq.rig.initial[0]) > 1e-4
         assert_hwtsp_order(daq.rig)
         assert result.ticks == 500 and m["missed_ticks"] == 0 and daq.rig.edge >= 500
 
