@@ -128,9 +128,7 @@ class NidaqmxBackend:
         self.input_device = self.inputs[0].split("/", 1)[0]
         self.input_range_V = settings.input_range_V  # the ADC rail: the loop treats a pinned input as a sensor fault
         self.max_voltages = [valve.max_voltage_V for valve in system.valves.as_list]
-        vmax = self.max_voltages
-        # vent: the charging valves (V1, V3) closed, the exhausting ones (V2, V4) fully open; hold: all closed.
-        self.safe_voltages = [0.0, vmax[1], 0.0, vmax[3]] if system.loop.safe_state == "vent" else [0.0, 0.0, 0.0, 0.0]
+        self.safe_voltages = list(system.safe_voltages)
         self._timeout = settings.timeout_s
         self._ai = self._ao = None
         self._reader = self._writer = None

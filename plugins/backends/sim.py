@@ -100,10 +100,7 @@ class SimBackend:
 
     def safe(self) -> None:
         held = self.command
-        if self.system.loop.safe_state == "vent":
-            held.u1, held.u2, held.u3, held.u4 = 0.0, 5.0, 0.0, 5.0
-        else:
-            held.u1 = held.u2 = held.u3 = held.u4 = 0.0
+        held.u1, held.u2, held.u3, held.u4 = self.system.safe_voltages
 
     def close(self) -> None:
         self.opened = False

@@ -366,6 +366,16 @@ class SystemProfile(Strict):
             )
         return self
 
+    @property
+    def safe_voltages(self) -> tuple[float, float, float, float]:
+        """The valve voltages of ``loop.safe_state``, every backend's one source: ``vent`` closes the
+        charging valves (V1, V3) and opens the exhausting ones (V2, V4) fully, at their own maximum
+        voltage; ``hold`` closes all four."""
+        if self.loop.safe_state == "vent":
+            v = self.valves.as_list
+            return (0.0, v[1].max_voltage_V, 0.0, v[3].max_voltage_V)
+        return (0.0, 0.0, 0.0, 0.0)
+
 
 class TrajectoryProfile(Strict):
     """A trajectory file: its kind (a trajectory plugin) and that plugin's parameters."""
