@@ -1,27 +1,189 @@
-"""Tick-log export: CSV (written as the run goes, see :mod:`pneumo_cli.recorder`) and MATLAB .mat."""
+"""Tick-log export: MATLAB .mat and a clean CSV, streamed from the log file in bounded memory.
+
+The .mat is MATLAB level 5 (what ``scipy.io.loadmat`` and MATLAB read): one column vector per log
+column plus ``units``. Each column is written as its own compressed element, built from per-column
+scratch files filled in one pass over the CSV, so memory stays at one chunk of rows whatever the
+log's length. Every output goes through :func:`pneumo_cli.runfolder.open_output`: all or nothing,
+and a symlink or a device is written through, never replaced.
+"""
 
 from __future__ import annotations
 
+import struct
+import tempfile
+import zlib
 from pathlib import Path
 
-from pneumo_cli.recorder import COLUMNS, UNITS
+from pneumo_cli.recorder import COLUMNS, UNITS, iter_csv
+from pneumo_cli.runfolder import RunFolderError, open_output
+
+MI_INT8, MI_INT32, MI_UINT32, MI_DOUBLE, MI_MATRIX, MI_COMPRESSED = 1, 5, 6, 9, 14, 15
+MX_DOUBLE_CLASS = 6
+BLOCK = 1 << 20
+
+
+def _units_for(names) -> list[str]:
+    unit = dict(zip(COLUMNS, UNITS))
+    return [f"{name} [{unit.get(name, '')}]" for name in names]
+
+
+def _matrix_header(name: str, n: int) -> bytes:
+    """The miMATRIX element of an n-by-1 double column, up to the start of its data."""
+    raw = name.encode("ascii")
+    padded = raw + b"\0" * (-len(raw) % 8)
+    body = (
+        struct.pack("<II", MI_UINT32, 8) + struct.pack("<II", MX_DOUBLE_CLASS, 0)
+        + struct.pack("<II", MI_INT32, 8) + struct.pack("<ii", n, 1)
+        + struct.pack("<II", MI_INT8, len(raw)) + padded
+        + struct.pack("<II", MI_DOUBLE, 8 * n)
+    )
+    return struct.pack("<II", MI_MATRIX, len(body) + 8 * n) + body
+
+
+def _write_units(handle, names, compress: bool) -> None:
+    import numpy as np
+    from scipy.io.matlab._mio5 import MatFile5Writer
+
+    writer = MatFile5Writer(handle, do_compression=compress, oned_as="column")
+    writer.put_variables({"units": np.array(_units_for(names))}, write_header=True)
+
+
+def _column_files(csv_path: Path, scratch: Path) -> tuple[list[str], list, int]:
+    header: list[str] = []
+    files: list = []
+    rows = 0
+    for header, table in iter_csv(csv_path):
+        if not files:
+            files = [tempfile.TemporaryFile(dir=scratch) for _ in header]
+        for i, handle in enumerate(files):
+            handle.write(table[:, i].astype("<f8").tobytes())
+        rows += len(table)
+    return header, files, rows
+
+
+def write_mat_from_csv(path: Path, csv_path: Path, compress: bool = True) -> int:
+    """Write ``path`` (.mat) from the tick log at ``csv_path``; returns the number of rows.
+    Raises :class:`~pneumo_cli.recorder.LogError` on a malformed log (nothing is written then)."""
+    path = Path(path)
+    scratch = Path(path).parent if Path(path).parent.is_dir() else Path(tempfile.gettempdir())
+    try:
+        header, files, rows = _column_files(csv_path, scratch if _writable(scratch) else Path(tempfile.gettempdir()))
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    try:
+        with open_output(path, "wb") as target:
+            # A pipe or a terminal cannot seek back to patch sizes: build the file aside, then copy.
+            out = target if _seekable(target) else tempfile.TemporaryFile(dir=scratch if _writable(scratch) else None)
+            _write_units(out, header, compress)
+            for name, column in zip(header, files):
+                column.seek(0)
+                element = _matrix_header(name, rows)
+                if compress:
+                    tag_at = out.tell()
+                    out.write(struct.pack("<II", MI_COMPRESSED, 0))
+                    packer = zlib.compressobj(6)
+                    size = 0
+                    for block in _blocks(column, element):
+                        data = packer.compress(block)
+                        size += len(data)
+                        out.write(data)
+                    data = packer.flush()
+                    size += len(data)
+                    out.write(data)
+                    end = out.tell()
+                    out.seek(tag_at)
+                    out.write(struct.pack("<II", MI_COMPRESSED, size))
+                    out.seek(end)
+                else:
+                    for block in _blocks(column, element):
+                        out.write(block)
+            if out is not target:
+                out.seek(0)
+                while block := out.read(BLOCK):
+                    target.write(block)
+                out.close()
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        for column in files:
+            column.close()
+    return rows
+
+
+def _blocks(column, head: bytes):
+    yield head
+    while True:
+        block = column.read(BLOCK)
+        if not block:
+            return
+        yield block
+
+
+def _seekable(handle) -> bool:
+    try:
+        return handle.seekable()
+    except (OSError, ValueError):
+        return False
+
+
+def _writable(folder: Path) -> bool:
+    import os
+
+    return os.access(folder, os.W_OK | os.X_OK)
 
 
 def write_mat(path: Path, log: dict) -> None:
+    """A log already in memory to .mat (scipy's writer)."""
     from scipy.io import savemat
 
     data = {name: log[name] for name in COLUMNS if name in log}
-    data["units"] = [f"{name} [{unit}]" for name, unit in zip(COLUMNS, UNITS)]
-    tmp = path.with_suffix(".mat.tmp")
-    savemat(tmp, data, do_compression=True, oned_as="column")
-    tmp.replace(path)
+    data["units"] = _units_for(COLUMNS)
+    try:
+        with open_output(path, "wb") as handle:
+            savemat(handle, data, do_compression=_seekable(handle), oned_as="column")
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+def write_csv_from_csv(path: Path, csv_path: Path) -> int:
+    """A clean copy of the tick log (10 significant digits), streamed chunk by chunk."""
+    import numpy as np
+
+    rows = 0
+    try:
+        with open_output(path, "w", newline="") as out:
+            for header, table in iter_csv(csv_path):
+                if rows == 0:
+                    out.write(",".join(header) + "\n")
+                if len(table):
+                    np.savetxt(out, table, delimiter=",", fmt="%.10g")
+                rows += len(table)
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    return rows
 
 
 def write_csv(path: Path, log: dict) -> None:
+    """A log already in memory to CSV."""
     import numpy as np
 
     names = [n for n in COLUMNS if n in log]
     table = np.column_stack([log[n] for n in names]) if names else np.zeros((0, 0))
-    tmp = path.with_suffix(".csv.tmp")
-    np.savetxt(tmp, table, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
-    tmp.replace(path)
+    try:
+        with open_output(path, "w", newline="") as out:
+            out.write(",".join(names) + "\n")
+            if table.size:
+                np.savetxt(out, table, delimiter=",", fmt="%.10g")
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+
+
+def plot_log(log: dict, folder: Path, **options) -> list[Path]:
+    """:func:`pneumo_cli.plots.plot_run` with Agg drawing long lines in chunks of 1000 vertices:
+    a long run's dense (decimated) trace then costs about the memory of a short one's."""
+    import matplotlib
+
+    from pneumo_cli import plots
+
+    with matplotlib.rc_context({"agg.path.chunksize": 1000}):
+        return plots.plot_run(log, folder, **options)

@@ -109,3 +109,112 @@ def classify(log: dict, rise_end_s: float, stroke_m: float, stop_reason: str | N
     if low.any() or high.any():
         return RunStatus.UNSTABLE, "the piston hit an end stop the reference stays clear of"
     return RunStatus.OK, f"max |e| after the rise {worst * 1e3:.3g} mm"
+
+
+class RunningMetrics:
+    """:func:`tracking_metrics` and :func:`timing_metrics` computed chunk by chunk as the tick log
+    streams (a :class:`~pneumo_cli.recorder.Recorder` listener), in memory that does not grow with
+    the run: sums and maxima for the errors, the last ``sse_window_s`` of rows for the steady-state
+    error, and log-spaced histograms (0.1 % wide bins) for the timing quantiles."""
+
+    BINS_PER_DECADE = 1000
+    LOW_US, DECADES = 1e-3, 10  # 1 ns to 10 s
+
+    def __init__(self, columns, rise_end_s: float, sse_window_s: float = SSE_WINDOW_S):
+        index = {name: i for i, name in enumerate(columns)}
+        self._t, self._ref, self._y, self._y_true = index["t"], index["y_ref"], index["y"], index["y_true"]
+        self._timing = {key: index[name] for key, name in
+                        (("timing_us", "compute_us"), ("read_us", "read_us"), ("write_us", "write_us"), ("late_us", "late_us"))}
+        self.rise_end_s = rise_end_s
+        self.sse_window_s = sse_window_s
+        self.rows = 0
+        self.true_all_finite = True
+        self.last_t = math.nan
+        # per error variant (0: against y_true, 1: against y): sum of squares, count, max after rise
+        self._sq = [0.0, 0.0]
+        self._n = [0, 0]
+        self._max_after = [-math.inf, -math.inf]
+        self._tail: list = []  # (t, e_true, e_measured) chunks covering the last window
+        n_bins = self.BINS_PER_DECADE * self.DECADES + 2
+        self._hist = {key: np.zeros(n_bins, dtype=np.int64) for key in self._timing}
+        self._max = {key: -math.inf for key in self._timing}
+
+    def __call__(self, table: np.ndarray) -> None:
+        if not len(table):
+            return
+        t = table[:, self._t]
+        ref = table[:, self._ref]
+        y_true = table[:, self._y_true]
+        self.rows += len(table)
+        self.last_t = float(t[-1])
+        if self.true_all_finite and not np.all(np.isfinite(y_true)):
+            self.true_all_finite = False
+        after = t >= self.rise_end_s
+        errors = (ref - y_true, ref - table[:, self._y])
+        for i, e in enumerate(errors):
+            finite = np.isfinite(e)
+            if finite.any():
+                self._sq[i] += float(np.dot(e[finite], e[finite]))
+                self._n[i] += int(finite.sum())
+                sel = finite & after
+                if sel.any():
+                    self._max_after[i] = max(self._max_after[i], float(np.max(np.abs(e[sel]))))
+        self._tail.append((t.copy(), errors[0].copy(), errors[1].copy()))
+        while len(self._tail) > 1 and self._tail[1][0][0] < self.last_t - self.sse_window_s:
+            self._tail.pop(0)
+        for key, column in self._timing.items():
+            values = table[:, column]
+            values = values[np.isfinite(values)]
+            if values.size:
+                self._max[key] = max(self._max[key], float(values.max()))
+                self._hist[key] += np.bincount(self._bin(values), minlength=self._hist[key].size)
+
+    def _bin(self, values: np.ndarray) -> np.ndarray:
+        top = self.BINS_PER_DECADE * self.DECADES
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scaled = np.log10(np.maximum(values, self.LOW_US * 0.5) / self.LOW_US) * self.BINS_PER_DECADE
+        index = np.where(values < self.LOW_US, 0, np.clip(np.floor(scaled).astype(np.int64) + 1, 1, top + 1))
+        return index.astype(np.int64)
+
+    def _value(self, index: int) -> float:
+        if index == 0:
+            return 0.0
+        return self.LOW_US * 10 ** ((index - 0.5) / self.BINS_PER_DECADE)
+
+    def _quantile(self, key: str, q: float) -> float:
+        counts = self._hist[key]
+        total = int(counts.sum())
+        if total == 0:
+            return math.nan
+        # numpy's default (linear) percentile sits at rank q·(n-1); take the bin holding that rank.
+        rank = q * (total - 1)
+        index = int(np.searchsorted(np.cumsum(counts), math.floor(rank) + 1))
+        return min(self._value(index), self._max[key])
+
+    def tracking(self, ends_at_rest: bool) -> dict:
+        i = 0 if (self.true_all_finite and self.rows) else 1
+        if not self._n[i]:
+            return {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+        rmse = math.sqrt(self._sq[i] / self._n[i])
+        max_error = self._max_after[i] if self._max_after[i] > -math.inf else None
+        sse = None
+        if ends_at_rest and self.rows:
+            start = max(self.rise_end_s, self.last_t - self.sse_window_s)
+            worst = -math.inf
+            for t, *errors in self._tail:
+                e = errors[i]
+                sel = np.isfinite(e) & (t >= start)
+                if sel.any():
+                    worst = max(worst, float(np.max(np.abs(e[sel]))))
+            sse = worst if worst > -math.inf else None
+        mm = lambda x: None if x is None else x * 1e3  # noqa: E731
+        return {"rmse_mm": mm(rmse), "max_error_mm": mm(max_error), "sse_mm": mm(sse)}
+
+    def timing(self) -> dict:
+        out = {}
+        for key in self._timing:
+            if self._max[key] == -math.inf:
+                out[key] = {"median": math.nan, "p99": math.nan, "max": math.nan}
+            else:
+                out[key] = {"median": self._quantile(key, 0.5), "p99": self._quantile(key, 0.99), "max": self._max[key]}
+        return out
