@@ -28,6 +28,8 @@ def _load(kind: str, name: str, source: str, key: str):
     try:
         return registry.load(kind, name)
     except PluginError as err:
+        if key.startswith("--"):  # a name given on the command line: the option is the origin, not the file
+            raise ProfileError(f"{key} {name}", "", str(err)) from None
         raise ProfileError(source, key, str(err)) from None
 
 
@@ -104,8 +106,10 @@ def choose_controller(
     gain_overrides: dict[str, Any] | None = None,
     settings_overrides: dict[str, Any] | None = None,
     source: str | None = None,
+    option_text: dict[str, str] | None = None,
 ) -> ControllerChoice:
-    """The controller class with its validated gains (a named set, then ``--gain`` overrides) and settings."""
+    """The controller class with its validated gains (a named set, then ``--gain`` overrides) and settings.
+    ``option_text`` (gain name → ``--gain K=V`` as typed) makes a bad override an error of that option."""
     source = _source(system, source)
     name = name or system.controller
     cls = _load("controllers", name, source, "--ctrl" if name != system.controller else "controller")
@@ -122,8 +126,10 @@ def choose_controller(
         gains_data = dict(profile.gains[chosen_set])
     elif gain_set:
         raise ProfileError(source, f"controllers.{name}.gains", f"no gain sets, so --gains {gain_set} cannot be used")
-    gains_data.update(gain_overrides or {})
     key = f"controllers.{name}.gains.{chosen_set}" if chosen_set else f"controllers.{name}.gains"
+    if option_text:
+        check_gain_overrides(cls, name, gains_data, gain_overrides or {}, option_text)
+    gains_data.update(gain_overrides or {})
     gains = validate(cls.Gains, gains_data, source, key)
     settings_data = dict(profile.settings) if profile is not None else {}
     settings_data.update(settings_overrides or {})
@@ -193,3 +199,42 @@ def normalized(system: SystemProfile, source: str | None = None) -> dict[str, An
         entry["gains"] = {s: dump(validate(cls.Gains, g, source, f"controllers.{name}.gains.{s}")) for s, g in profile.gains.items()}
         entry["settings"] = dump(validate(cls.Settings, profile.settings, source, f"controllers.{name}.settings"))
     return data
+
+
+def gain_names(cls) -> list[str]:
+    """A controller's gain names as a profile (and ``--gain``) spells them."""
+    return [field.alias or name for name, field in cls.Gains.model_fields.items()]
+
+
+def blame_option(err: ProfileError, origins: dict[str, str], source: str) -> ProfileError:
+    """``err`` re-worded as the command-line option that caused it, when it concerns a key that an
+    option set (``origins``: dotted key → the option as typed, e.g. ``--set cylinder.bore=abc``);
+    otherwise ``err`` itself, which names the file."""
+    if err.source != source or not err.key:
+        return err
+    for key, option in origins.items():
+        if err.key == key or err.key.startswith(key + ".") or key.startswith(err.key + "."):
+            return ProfileError(option, "", err.message if err.key == key else f"{err.key}: {err.message}")
+    return err
+
+
+def check_gain_overrides(cls, name: str, gains_data: dict, overrides: dict, option_text: dict[str, str]) -> None:
+    """Each ``--gain`` on its own: a name the controller does not have, or a value its schema
+    refuses, is reported as that option."""
+    from pydantic import ValidationError
+
+    from pneumo_cli.profiles.loader import format_validation_error
+
+    known = gain_names(cls)
+    for key in overrides:
+        if key not in option_text:
+            continue
+        if key not in known:
+            raise ProfileError(option_text[key], "", f"{name} has no gain {key} (its gains: {', '.join(known)})")
+    try:
+        cls.Gains.model_validate({**gains_data, **overrides})
+    except ValidationError as exc:
+        loc, message = format_validation_error(exc)
+        top = loc.split(".")[0]
+        if top in option_text:
+            raise ProfileError(option_text[top], "", message) from None

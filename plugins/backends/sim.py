@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import random
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
@@ -12,7 +12,7 @@ from pneumo_cli.interfaces import Estimate, RawSample, ValveCommand
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.plant import INTEGRATORS, Plant
 from pneumo_cli.profiles.quantities import Time
-from pneumo_cli.profiles.schema import Strict, SystemProfile
+from pneumo_cli.profiles.schema import Strict, SystemProfile, plausible
 from pneumo_cli.signals import Calibration
 
 
@@ -29,7 +29,7 @@ class SimBackend:
     provides_truth = True
 
     class Settings(Strict):
-        substep_s: Time = Field(1e-4, alias="substep", gt=0, le=1e-3)
+        substep_s: Annotated[Time, plausible(1e-6, 1e-3, "s", "a plant sub-step")] = Field(1e-4, alias="substep", gt=0, le=1e-3)
         integrator: Literal["rk4", "rk2", "euler"] = Field("rk2", alias="integrator")
         valve_model: str | None = Field(None, alias="valve_model", description="the plant's valve model, if not valves.model")
         plant: dict[str, Any] = Field(

@@ -41,5 +41,50 @@ def root(
     """Model, simulate, identify, tune and run miniature servo-pneumatic actuators."""
 
 
-def main() -> None:
-    app(prog_name="pneumo")
+PATH_OPTIONS = ("--out", "-o", "--write", "-w")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The ``pneumo`` entry point: usage errors as one line with exit 2 (click's standalone mode
+    would print a framed box of six lines), every other failure as the commands report it."""
+    import sys
+
+    from typer.main import get_command
+
+    from pneumo_cli.cli.context import configure_terminal, debugging, fail
+    from pneumo_cli.exitcodes import ExitCode
+
+    configure_terminal()
+    args = sys.argv[1:] if argv is None else list(argv)
+    for option, value in zip(args, args[1:]):
+        # click turns '' into Path('.'): catch the empty path while it is still visible as typed.
+        if option in PATH_OPTIONS and not value.strip():
+            fail(f"{option} {value!r}: expected a path", ExitCode.BAD_INPUT)
+    for arg in args:
+        name, eq, value = arg.partition("=")
+        if eq and name in PATH_OPTIONS and not value.strip():
+            fail(f"{name} {value!r}: expected a path", ExitCode.BAD_INPUT)
+    try:  # typer >= 0.25 carries its own copy of click
+        from typer._click.exceptions import ClickException, NoArgsIsHelpError
+        from typer.exceptions import Abort
+    except ImportError:  # an older typer, on click itself
+        from click.exceptions import Abort, ClickException, NoArgsIsHelpError
+    command = get_command(app)
+    try:
+        code = command.main(args=args, prog_name="pneumo", standalone_mode=False)
+    except NoArgsIsHelpError as exc:
+        exc.ctx.get_help()  # typer prints the rich help itself
+        sys.exit(int(ExitCode.USAGE))
+    except ClickException as exc:
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+        fail(f"{exc.format_message()}{hint}", getattr(exc, "exit_code", ExitCode.USAGE))
+    except Abort:
+        sys.exit(int(ExitCode.SIGINT))
+    except KeyboardInterrupt:
+        sys.exit(int(ExitCode.SIGINT))
+    except RecursionError:
+        if debugging():
+            raise
+        fail("input nested too deeply (recursion limit reached)")
+    sys.exit(code if isinstance(code, int) else 0)

@@ -1,32 +1,81 @@
-"""Console output shared by every command: rich tables on stdout, one-line errors on stderr."""
+"""Console output shared by every command: rich tables on stdout, one-line errors on stderr.
+
+Every failure a user can cause ends in one line ``error: ...`` on stderr and an exit code of
+:class:`pneumo_cli.exitcodes.ExitCode`; never a traceback (``PNEUMO_DEBUG=1`` shows one for a bug).
+"""
 
 from __future__ import annotations
 
+import codecs
+import csv
+import os
 import sys
 
 from rich.console import Console
 
+from pneumo_cli.exitcodes import ExitCode
+
 console = Console(highlight=False)
 err_console = Console(stderr=True, highlight=False)
+
+# What an ASCII-only terminal shows for the few non-ASCII characters pneumo prints.
+ASCII = {
+    "µ": "u", "—": "-", "–": "-", "·": "|", "…": "...", "→": "->", "←": "<-", "×": "x", "÷": "/",
+    "²": "^2", "³": "^3", "≤": "<=", "≥": ">=", "±": "+/-", "°": "deg", "Ω": "Ohm", "−": "-",
+    "━": "-", "─": "-", "█": "#", "▏": "|", "╸": "-", "╺": "-", "✓": "ok", "✗": "x", "’": "'",
+    "‘": "'", "“": '"', "”": '"', "≈": "~", "∞": "inf", "√": "sqrt", "Δ": "d",
+}
+
+
+def _ascii_fallback(err: UnicodeError):
+    if not isinstance(err, UnicodeEncodeError):
+        raise err
+    text = err.object[err.start:err.end]
+    return "".join(ASCII.get(c, "?") for c in text), err.end
+
+
+codecs.register_error("pneumo-ascii", _ascii_fallback)
+
+
+def configure_terminal() -> None:
+    """On a terminal whose encoding cannot show some character (``PYTHONIOENCODING=ascii``, a
+    Latin-1 locale), print a readable ASCII stand-in instead of failing with UnicodeEncodeError."""
+    for stream in (sys.stdout, sys.stderr):
+        encoding = (getattr(stream, "encoding", None) or "").lower().replace("-", "")
+        if encoding.startswith("utf"):
+            continue
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="pneumo-ascii")
+            except (ValueError, OSError):
+                pass
 
 
 def info(message: str) -> None:
     err_console.print(message)
 
 
-def fail(message: str, code: int = 1):
+def fail(message: str, code: int = ExitCode.BAD_INPUT):
     """Print ``error: message`` on one line and exit with ``code``."""
     from rich.markup import escape
 
-    err_console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, markup=True, emoji=False)
-    sys.exit(code)
+    one_line = " ".join(str(message).split())
+    err_console.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
+    sys.exit(int(code))
+
+
+def debugging() -> bool:
+    return os.environ.get("PNEUMO_DEBUG", "") not in ("", "0")
 
 
 def handled(func):
-    """Wrap a command: domain errors become one line and exit 1; Ctrl-C exits 130."""
+    """Wrap a command: domain errors become one line and exit 1; Ctrl-C exits 130; anything
+    unexpected (a bug) one line too, with exit 1 (``PNEUMO_DEBUG=1`` re-raises it)."""
     import functools
 
     from pneumo_cli.errors import PneumoError
+    from pneumo_cli.executor import Terminated
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
@@ -36,6 +85,38 @@ def handled(func):
             fail(str(err))
         except KeyboardInterrupt:
             err_console.print("interrupted: valves driven to the safe state, log kept")
-            sys.exit(130)
+            sys.exit(int(ExitCode.SIGINT))
+        except Terminated:
+            err_console.print("terminated (SIGTERM): valves driven to the safe state, log kept")
+            sys.exit(int(ExitCode.SIGTERM))
+        except RecursionError:
+            if debugging():
+                raise
+            fail("input nested too deeply (recursion limit reached)")
+        except MemoryError:
+            fail("out of memory")
+        except BrokenPipeError:
+            _quiet_broken_pipe()
+        except csv.Error as exc:  # the csv module's own errors name no file; they are still bad input
+            fail(f"malformed CSV input: {exc}")
+        except OSError as exc:
+            if debugging():
+                raise
+            where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+            fail(f"{where}{exc.strerror or exc}")
+        except Exception as exc:
+            if debugging():
+                raise
+            fail(f"internal error, a bug in pneumo: {type(exc).__name__}: {exc} (PNEUMO_DEBUG=1 shows the traceback)")
 
     return wrapper
+
+
+def _quiet_broken_pipe() -> None:
+    """The reader of stdout went away (``pneumo ... | head``): stop without a traceback."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    sys.exit(int(ExitCode.BAD_INPUT))

@@ -16,6 +16,7 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
+from pneumo_cli import runfolder
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
 
@@ -52,7 +53,7 @@ def _system(profile: str | None, first_run: Path | None = None):
 
 def _emit(as_json: bool, payload: dict, table: Table) -> None:
     if as_json:
-        print(json.dumps(payload))
+        print(runfolder.strict_json(payload, indent=None))  # NaN and inf as null: strict JSON
     else:
         console.print(table)
 
@@ -75,6 +76,14 @@ def _stamp_folder(kind: str) -> Path:
         n += 1
         folder = base.with_name(f"{base.name}-{n}")
     return folder
+
+
+def _check_outputs(out: Path | None, write: Path | None) -> None:
+    """--out and --write are checked before any work starts."""
+    from pneumo_cli import runfolder
+
+    runfolder.check_folder_option(out, "--out", overwrite=None)
+    runfolder.check_file_option(write, "--write", create_parents=True)
 
 
 def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> list[Path]:
@@ -102,6 +111,7 @@ def sensors(
     """
     from pneumo_cli import identify
 
+    _check_outputs(None, write)
     cal = identify.calibrate_sensors(table_path)
     system = _system(profile)
     unit, scale = cal.display_unit
@@ -171,6 +181,7 @@ def valve(
         raise PneumoError(f"--pressure-step: {exc}") from None
     if not step > 0:
         raise PneumoError(f"--pressure-step: {pressure_step!r}; expected a positive pressure, e.g. 10 kPa")
+    _check_outputs(out, write)
     folders = _runs_or_simulate(runs, simulate, "valve")
     if simulate:
         volts = identify.DEFAULT_VOLTAGES
@@ -246,6 +257,7 @@ def friction(
     """
     from pneumo_cli import identify
 
+    _check_outputs(out, write)
     folders = _runs_or_simulate(runs, simulate, "friction")
     if simulate:
         target = out or _stamp_folder("friction")

@@ -23,6 +23,26 @@ ValveModelOpt = Annotated[Optional[str], typer.Option("--valve-model", help="Val
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG plots into the run folder.")]
 
 
+EXAMPLES = {"--gain": "--gain k1=30", "--set": "--set load.orientation=vertical", "--bound": "--bound k1=10:100"}
+OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Reuse an existing run folder (--out): empty it first. Without it, a non-empty folder is refused.")]
+
+
 def assignments(values: list[str] | None, option: str) -> list[tuple[str, object]]:
-    return [parse_assignment(v, option) for v in (values or [])]
+    """``KEY=VALUE`` options parsed, each error naming the option as typed and its own example."""
+    from pneumo_cli.errors import ProfileError
+
+    pairs = []
+    for text in values or []:
+        key, sep, _ = text.partition("=")
+        if not sep or not key.strip():
+            example = EXAMPLES.get(option, f"{option} KEY=VALUE")
+            noun = "NAME=VALUE" if option == "--gain" else "KEY=VALUE"
+            raise ProfileError(f"{option} {text}", "", f"expected {noun}, e.g. {example}")
+        if any(not part for part in key.strip().split(".")):
+            raise ProfileError(f"{option} {text}", "", f"{key.strip()!r} is not a key; expected dotted names, e.g. {EXAMPLES.get(option, option + ' KEY=VALUE')}")
+        try:
+            pairs.append(parse_assignment(text, option))
+        except RecursionError:
+            raise ProfileError(f"{option} {key.strip()}=...", "", "the value is nested too deeply") from None
+    return pairs
 BackendOpt = Annotated[Optional[str], typer.Option("--backend", "-b", help="Backend plugin (default: the profile's backend.name, e.g. sim or nidaqmx).")]

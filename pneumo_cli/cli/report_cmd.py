@@ -11,6 +11,7 @@ from rich import box
 from rich.table import Table
 
 from pneumo_cli import report as reporting
+from pneumo_cli import runfolder
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, fail, handled
 
@@ -98,7 +99,7 @@ def thesis(
 
     report = reporting.thesis_report(folder, tables, profile, workers, on_result=progress)
     if as_json:
-        print(json.dumps(report.as_dict()))
+        print(runfolder.strict_json(report.as_dict(), indent=None))  # NaN and inf as null: strict JSON
     else:
         _print(report)
     errors = [r for r in report.cases if r.error]

@@ -13,6 +13,7 @@ from rich import box
 from rich.table import Table
 
 from pneumo_cli import tune as tuning
+from pneumo_cli import runfolder
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, handled
 
@@ -178,6 +179,10 @@ def gains(
     tune.json and start/ and tuned/ run folders under --out; --save NAME adds the tuned gains to
     a copy of the profile (--write PATH).
     """
+    from pneumo_cli import runfolder
+
+    runfolder.check_folder_option(out, "--out", overwrite=None)  # before any work: not '', not a file, not a used folder
+    runfolder.check_file_option(write, "--write", create_parents=True)
     start_gains = dict(opt.assignments(gain, "--gain"))
     plan = tuning.plan_tuning(
         profile, ctrl, traj, gains_set, bound, objective, budget, seed, workers, payload, sensors, valve_model,
@@ -199,6 +204,6 @@ def gains(
     finally:
         progress.stop()
     if as_json:
-        print(json.dumps(result.as_dict()))
+        print(runfolder.strict_json(result.as_dict(), indent=None))  # NaN and inf as null: strict JSON
     else:
         _print(result)

@@ -37,7 +37,10 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
         path = Path(ref)
         source = str(path)
         if not path.is_file():
-            raise ProfileError(source, "", "no such file")
+            raise ProfileError(source, "", "not a regular file" if path.exists() else "no such file")
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise ProfileError(source, "", f"{size / 1e3:.0f} kB, larger than the {MAX_YAML_BYTES // 1000} kB a profile may be")
         try:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
@@ -53,7 +56,7 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
     return parse_yaml(text, source), source
 
 
-class _StrictLoader(yaml.SafeLoader):
+class _StrictLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # libyaml's parser where present: 10x faster
     """safe_load that refuses a key given twice in one mapping (the second would silently win)."""
 
 
@@ -72,8 +75,30 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
+MAX_YAML_BYTES = 100_000  # a profile is a few kB; this bounds the time and memory of reading one
+MAX_YAML_DEPTH = 32  # a profile nests 5 deep; deeper input would exhaust the parser's recursion
+
+
+def _check_depth(text: str, source: str) -> None:
+    """Refuse deep nesting from the event stream (read iteratively), before composing recurses."""
+    depth = 0
+    starts = (yaml.MappingStartEvent, yaml.SequenceStartEvent)
+    ends = (yaml.MappingEndEvent, yaml.SequenceEndEvent)
+    for event in yaml.parse(text, Loader=_StrictLoader):
+        if isinstance(event, starts):
+            depth += 1
+            if depth > MAX_YAML_DEPTH:
+                mark = event.start_mark
+                raise ProfileError(source, "", f"line {mark.line + 1}: nested more than {MAX_YAML_DEPTH} levels deep; a profile nests a few")
+        elif isinstance(event, ends):
+            depth -= 1
+
+
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    if len(text) > MAX_YAML_BYTES:
+        raise ProfileError(source, "", f"{len(text.encode('utf-8', 'replace')) / 1e3:.0f} kB, larger than the {MAX_YAML_BYTES // 1000} kB a profile may be")
     try:
+        _check_depth(text, source)
         data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader: no arbitrary objects
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
