@@ -7,7 +7,6 @@ is created, so a bad command leaves nothing half-written behind.
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import gc
 import json
 import math
@@ -19,15 +18,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from pneumo_cli import build
+from pneumo_cli import build, runfolder
 from pneumo_cli.errors import PneumoError, ProfileError
 from pneumo_cli.executor import (BackendClock, Budget, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock, Terminated,
                                  VirtualClock, run_loop)
-from pneumo_cli.metrics import timing_metrics, tracking_metrics
+from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 from pneumo_cli.realtime import realtime_policy
-from pneumo_cli.recorder import Recorder
+from pneumo_cli.recorder import COLUMNS, ROW_BYTES_ESTIMATE, Recorder, read_decimated
 from pneumo_cli.signals import SensorChain
 
 OPEN_LOOP = "open-loop"
@@ -52,6 +51,7 @@ class RunRequest:
     backend: str | None = None
     open_loop_default: bool = True
     allow_hardware: bool = True  # False for `pneumo sim`: a backend that drives hardware is refused
+    overwrite: bool = False  # an existing non-empty run folder (one pneumo wrote) is emptied first
 
 
 @dataclass
@@ -81,6 +81,10 @@ class RunOutcome:
         return self.result.stop_reason is None
 
 
+def _shown(value) -> str:
+    return value if isinstance(value, str) else loader.to_yaml({"v": value})[3:].strip() if isinstance(value, (dict, list)) else str(value)
+
+
 def _split_overrides(assignments):
     system, trajectory = [], []
     for key, value in assignments:
@@ -94,14 +98,18 @@ def _split_overrides(assignments):
 def prepare(request: RunRequest) -> Prepared:
     """Load, override, validate and build everything a run needs; creates no file."""
     system_sets, trajectory_sets = _split_overrides(request.set)
-    if request.sensors:
-        system_sets.append(("sensors.mode", request.sensors))
-    if request.valve_model:
-        system_sets.append(("valves.model", request.valve_model))
-    if request.backend:
-        system_sets.append(("backend.name", request.backend))
-    system, source = loader.load_system(request.profile, system_sets)
-    build.check_system(system, source)
+    origins = {key: f"--set {key}={_shown(value)}" for key, value in system_sets}
+    trajectory_origins = {key: f"--set trajectory.{key}={_shown(value)}" for key, value in trajectory_sets}
+    for option, key, value in (("--sensors", "sensors.mode", request.sensors), ("--valve-model", "valves.model", request.valve_model),
+                               ("--backend", "backend.name", request.backend)):
+        if value:
+            system_sets.append((key, value))
+            origins[key] = f"{option} {value}"
+    try:
+        system, source = loader.load_system(request.profile, system_sets)
+        build.check_system(system, source)
+    except ProfileError as err:
+        raise build.blame_option(err, origins, err.source) if origins else err from None
     if not request.allow_hardware:
         backend_cls, _ = build.backend_settings(system, None, source)
         if getattr(backend_cls, "drives_hardware", False):
@@ -109,19 +117,28 @@ def prepare(request: RunRequest) -> Prepared:
                                f"simulators only: use pneumo run --backend {system.backend.name}")
     # A run folder's profile.yaml repeats that run: its controller, gains, trajectory and duration
     # are the defaults, each still overridable on the command line.
-    previous = loader.run_settings(request.profile) or {}
+    previous = runfolder.run_settings(request.profile) or {}
     ctrl = request.ctrl or previous.get("controller") or (OPEN_LOOP if request.open_loop_default else system.controller)
     gain_overrides = dict(request.gain)
+    gain_text = {key: f"--gain {key}={_shown(value)}" for key, value in request.gain}
     if previous and ctrl == previous.get("controller") and not request.gains:
         gain_overrides = {**previous.get("gains", {}), **gain_overrides}
     gain_set = request.gains or (previous.get("gain_set") if ctrl == previous.get("controller") else None)
-    choice = build.choose_controller(system, ctrl, gain_set, gain_overrides, None, source)
+    choice = build.choose_controller(system, ctrl, gain_set, gain_overrides, None, source, option_text=gain_text)
     traj_ref = request.traj or (request.profile if previous else system.trajectory)
-    trajectory_profile, trajectory_source = loader.load_trajectory(traj_ref, trajectory_sets)
-    trajectory = build.build_trajectory(trajectory_profile, trajectory_source)
+    try:
+        trajectory_profile, trajectory_source = loader.load_trajectory(traj_ref, trajectory_sets)
+        trajectory = build.build_trajectory(trajectory_profile, trajectory_source)
+    except ProfileError as err:
+        raise build.blame_option(err, trajectory_origins, err.source) if trajectory_origins else err from None
     duration = request.duration if request.duration is not None else previous.get("duration", trajectory.duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
+    n_ticks = int(round(duration / system.loop.period_s))
+    if n_ticks < 1:
+        raise ProfileError("--duration", "", f"{duration:g} s is less than one tick of the {system.loop.rate_Hz:g} Hz loop; a run needs at least one tick")
+    out = runfolder.check_folder_option(request.out, "--out", request.overwrite)
+    runfolder.check_disk_space(out or runfolder.RUNS_ROOT, n_ticks * ROW_BYTES_ESTIMATE)
     _check_reference_in_stroke(trajectory, duration, system, trajectory_source)
     controller = build.build_controller(system, choice, None, source)
     backend = build.build_backend(system, trajectory.at(0.0).y, None, source)
@@ -140,14 +157,19 @@ def prepare(request: RunRequest) -> Prepared:
             "realtime": request.realtime,
         },
     }
+    runfolder.absolute_paths(resolved)
     return Prepared(system, source, trajectory_profile, trajectory_source, trajectory, choice, controller, backend, chain, duration, resolved)
 
 
 def _check_reference_in_stroke(trajectory, duration: float, system: SystemProfile, source: str) -> None:
     """The reference must stay within the stroke: a step or sine beyond an end stop is a profile error."""
     stroke = system.cylinder.stroke_m
-    n = max(2, int(duration * 200))
-    positions = [trajectory.at(duration * i / n).y for i in range(n + 1)]
+    # 200 samples a second over the trajectory itself, sparser over a long hold after it.
+    span = min(duration, max(getattr(trajectory, "duration_s", duration), 1.0))
+    n = min(max(2, int(span * 200)), 200_000)
+    positions = [trajectory.at(span * i / n).y for i in range(n + 1)]
+    if duration > span:
+        positions += [trajectory.at(span + (duration - span) * i / 1000).y for i in range(1, 1001)]
     low, high = min(positions), max(positions)
     if low < 0.0 or high > stroke:
         worst = low if low < 0.0 else high
@@ -157,19 +179,28 @@ def _check_reference_in_stroke(trajectory, duration: float, system: SystemProfil
         )
 
 
-def fresh_folder(root: Path, prefix: str = "", suffix: str = "") -> Path:
-    """``root/<prefix><timestamp><suffix>``, numbered ``-2``, ``-3``… if that exists already."""
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = root / f"{prefix}{stamp}{suffix}"
-    folder, n = base, 1
-    while folder.exists():
-        n += 1
-        folder = base.with_name(f"{base.name}-{n}")
-    return folder
+fresh_folder = runfolder.fresh_folder
 
 
-def default_folder(prepared: Prepared, root: Path = Path("runs")) -> Path:
-    return fresh_folder(root, suffix=f"-{prepared.system.name}-{prepared.choice.name}-{prepared.trajectory_profile.name}")
+def default_folder(prepared: Prepared, root: Path = runfolder.RUNS_ROOT) -> Path:
+    return runfolder.default_folder(prepared.system.name, prepared.choice.name, prepared.trajectory_profile.name, root)
+
+
+@contextlib.contextmanager
+def _sigterm_stops_the_loop():
+    """SIGTERM ends the loop the way Ctrl-C does (safe state, metrics written, exit 143)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigterm(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
@@ -208,18 +239,24 @@ def execute(
     on_progress: Callable[[int], None] | None = None,
     monitor: Callable[..., Any] | None = None,
     on_warning: Callable[[str], None] | None = None,
+    overwrite: bool = False,
 ) -> RunOutcome:
     """Run a prepared setup and write its run folder (profile, tick log, metrics, plots).
 
     ``realtime`` paces the loop at the profile's rate (the backend's hardware clock when it has
     one, else sleep-then-spin on perf_counter). ``monitor(recorder, budget, n_ticks)`` may return a
     context manager that watches the run from another thread (the live view).
+
+    The run folder is claimed first (exclusively: a second writer is refused), the tick log streams
+    to it and the metrics are computed as it streams, so memory does not grow with the run's length.
     """
     system = prepared.system
     loop = system.loop
     period = loop.period_s
     folder = Path(out) if out is not None else default_folder(prepared)
     n_ticks = int(round(prepared.duration_s / period))
+    if n_ticks < 1:
+        raise ProfileError("--duration", "", f"{prepared.duration_s:g} s is less than one tick; a run needs at least one tick")
     budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
     backend = prepared.backend
     limits = _limits(system, backend)
@@ -235,51 +272,71 @@ def execute(
     fallback = getattr(backend, "fallback_reason", None)
     if fallback and on_warning is not None:
         on_warning(f"backend {system.backend.name}: software timing, since {fallback}")
-    # The backend opens first: a board that is not there leaves no run folder behind.
-    backend.open()
-    recorder = None
+    created = not folder.exists()
+    claimed = runfolder.claim(folder, "--out", overwrite)
     try:
         try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
-        (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
-        recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
-        watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
-        # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
-        with watcher, (_realtime_process() if realtime else contextlib.nullcontext()), \
-                (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
-            if granted is not None and on_warning is not None:
-                for refusal in granted.refusals:
-                    on_warning(refusal)
-            result = run_loop(
-                backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
-                period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
-                missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
-            )
+            # The backend opens before anything is written: a board that is not there leaves no run behind.
+            backend.open()
+        except BaseException:
+            claimed.release()
+            if created:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise
+        recorder = None
+        running = RunningMetrics(COLUMNS, prepared.trajectory.rise_end_s)
+        try:
+            runfolder.write_text(folder / runfolder.PROFILE, loader.to_yaml(prepared.resolved))
+            recorder = Recorder(folder / runfolder.LOG, flush_every=max(1, int(round(loop.flush_interval_s / period))),
+                                on_chunk=running)
+            watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
+            # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
+            with watcher, (_realtime_process() if realtime else _sigterm_stops_the_loop()), \
+                    (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
+                if granted is not None and on_warning is not None:
+                    for refusal in granted.refusals:
+                        on_warning(refusal)
+                result = run_loop(
+                    backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
+                    period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
+                    missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
+                )
+        finally:
+            if recorder is not None:
+                recorder.close()
+            with warnings.catch_warnings(record=True) as caught:  # a backend's close problems: one line each
+                warnings.simplefilter("always")
+                backend.close()
+            for caught_warning in caught:
+                (on_warning or warnings.warn)(str(caught_warning.message))
+        # SIGTERM while the folder is being written ends the command like Ctrl-C: every file either
+        # whole or absent (no temporary left), a message, exit 143.
+        with _sigterm_stops_the_loop():
+            # A short run is still whole in memory: its metrics are exact. A long one's come from the
+            # streaming accumulators (timing quantiles then to within 0.23 %, see RunningMetrics).
+            log = recorder.as_arrays() if recorder.in_memory else None
+            metrics = summarize(prepared, result, log, None if log is not None else running)
+            metrics["clock"] = "virtual" if not realtime else ("hardware" if isinstance(clock, BackendClock) else "software")
+            metrics["backend"] = getattr(backend, "run_info", None) or {"name": system.backend.name}
+            metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
+            if recorder.error is not None:
+                metrics["log_error"] = f"{folder / runfolder.LOG}: {recorder.error.strerror or recorder.error} after {recorder.written} ticks"
+            runfolder.write_text(folder / runfolder.METRICS, runfolder.strict_json(metrics) + "\n")
+            if recorder.error is not None:
+                raise runfolder.RunFolderError(
+                    f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
+            from pneumo_cli import export
+
+            export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
+            if plots and result.ticks > 1:
+                if log is None:
+                    log = read_decimated(folder / runfolder.LOG)
+                open_loop = prepared.choice.name == OPEN_LOOP
+                title = f"{system.name} · {prepared.choice.name}" + ("" if open_loop else f" · {prepared.trajectory_profile.name}")
+                export.plot_log(log, folder, title=title, reference=not open_loop)
     finally:
-        if recorder is not None:
-            recorder.close()
-        with warnings.catch_warnings(record=True) as caught:  # a backend's close problems: one line each
-            warnings.simplefilter("always")
-            backend.close()
-        for caught_warning in caught:
-            (on_warning or warnings.warn)(str(caught_warning.message))
-    log = recorder.as_arrays()
-    metrics = summarize(prepared, result, log)
-    metrics["clock"] = "virtual" if not realtime else ("hardware" if isinstance(clock, BackendClock) else "software")
-    metrics["backend"] = getattr(backend, "run_info", None) or {"name": system.backend.name}
-    metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
-    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
-    from pneumo_cli import export
-
-    export.write_mat(folder / "log.mat", log)
-    if plots and result.ticks > 1:
-        from pneumo_cli import plots as plotting
-
-        open_loop = prepared.choice.name == OPEN_LOOP
-        title = f"{system.name} · {prepared.choice.name}" + ("" if open_loop else f" · {prepared.trajectory_profile.name}")
-        plotting.plot_run(log, folder, title=title, reference=not open_loop)
+        claimed.release()
     return RunOutcome(folder, metrics, result, prepared)
 
 
@@ -304,17 +361,20 @@ def _limits(system: SystemProfile, backend) -> Limits:
     )
 
 
-def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
+def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, running: RunningMetrics | None = None) -> dict:
+    """The run's metrics, from the whole log in memory or from the metrics streamed with it."""
     trajectory = prepared.trajectory
     if prepared.choice.name == OPEN_LOOP:
         tracking = {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+    elif running is not None:
+        tracking = running.tracking(trajectory.ends_at_rest)
     else:
         tracking = tracking_metrics(log, trajectory.rise_end_s, trajectory.ends_at_rest)
     metrics = {
         **tracking,
         "ticks": result.ticks,
         "overruns": result.overruns,
-        **timing_metrics(log),
+        **(running.timing() if running is not None else timing_metrics(log)),
         "missed_ticks": result.missed_ticks,
         "worst_lateness_us": result.worst_late_s * 1e6,
         "longest_missed_run": result.longest_miss_run,
@@ -342,4 +402,5 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
 def simulate(request: RunRequest, on_progress: Callable[[int], None] | None = None) -> RunOutcome:
     """``pneumo sim`` as a function: prepare, then run on a virtual clock."""
     prepared = prepare(request)
-    return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress)
+    return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress,
+                   overwrite=request.overwrite)

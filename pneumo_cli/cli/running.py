@@ -15,6 +15,9 @@ from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
 
 
 def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots, **extra) -> RunRequest:
+    from pneumo_cli import runfolder
+
+    runfolder.check_folder_option(out, "--out", extra.get("overwrite", False))
     return RunRequest(
         profile=profile, ctrl=ctrl, traj=traj, gains=gains,
         gain=opt.assignments(gain, "--gain"), set=opt.assignments(set_, "--set"),
@@ -32,19 +35,20 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
         from pneumo_cli.cli.live import live_view
 
         monitor = status_lines(err_console) if as_json or not err_console.is_terminal else live_view(err_console)
-        return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor, on_warning=_warn)
+        return execute(prepared, request.out, realtime=True, plots=request.plots, monitor=monitor, on_warning=_warn,
+                       overwrite=request.overwrite)
     period = prepared.system.loop.period_s
     total = int(round(prepared.duration_s / period))
     show = not as_json and prepared.duration_s > 1.0 and err_console.is_terminal
     if not show:
-        return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn)
+        return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn, overwrite=request.overwrite)
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
         TimeRemainingColumn(), console=err_console, transient=True,
     ) as progress:
         task = progress.add_task(f"{prepared.choice.name} · {prepared.trajectory_profile.name}", total=total)
         return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn,
-                       on_progress=lambda k: progress.update(task, completed=k))
+                       on_progress=lambda k: progress.update(task, completed=k), overwrite=request.overwrite)
 
 
 def _fmt(value, unit: str = "", digits: int = 4) -> str:
@@ -80,8 +84,9 @@ def print_summary(outcome: RunOutcome) -> None:
                                     f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
-    table.add_row("run folder", str(outcome.folder))
     console.print(table)
+    # On a line of its own, never cut to the terminal's width: a script or a user copies it.
+    console.print(f"run folder: {outcome.folder}", markup=False, highlight=False, soft_wrap=True)
 
 
 EXIT_CODES = {"SIGINT": ExitCode.SIGINT, "SIGTERM": ExitCode.SIGTERM}
@@ -147,7 +152,13 @@ def histogram(values, unit: str = "µs", bins: int = 8, width: int = 30) -> str:
 
 
 def print_timing(outcome: RunOutcome) -> None:
-    log = outcome.result.recorder.as_arrays()
+    recorder = outcome.result.recorder
+    if recorder.in_memory:
+        log = recorder.as_arrays()
+    else:
+        from pneumo_cli.recorder import read_columns
+
+        log = read_columns(recorder.path, ("compute_us", "late_us"))
     console.print("[bold]compute time per tick[/] (estimate + control)")
     console.print(histogram(log["compute_us"]))
     console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
@@ -159,7 +170,9 @@ def print_timing(outcome: RunOutcome) -> None:
 
 def finish(outcome: RunOutcome, as_json: bool, timing: bool = False) -> None:
     if as_json:
-        print(json.dumps(outcome.metrics))
+        from pneumo_cli import runfolder
+
+        print(runfolder.strict_json({**outcome.metrics, "run_folder": str(outcome.folder.absolute())}, indent=None))
     else:
         print_summary(outcome)
         if timing:
@@ -190,6 +203,7 @@ def sim(
     valve_model: opt.ValveModelOpt = None,
     plots: opt.PlotsOpt = True,
     backend: opt.BackendOpt = None,
+    overwrite: opt.OverwriteOpt = False,
 ) -> None:
     """Simulate the plant on a virtual clock (as fast as possible).
 
@@ -198,7 +212,7 @@ def sim(
     Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and PNG plots.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
-                                   backend=backend, allow_hardware=False)
+                                   backend=backend, allow_hardware=False, overwrite=overwrite)
     finish(run_with_progress(request, as_json), as_json)
 
 
@@ -217,6 +231,7 @@ def run(
     valve_model: opt.ValveModelOpt = None,
     plots: opt.PlotsOpt = True,
     backend: opt.BackendOpt = None,
+    overwrite: opt.OverwriteOpt = False,
 ) -> None:
     """Run the loop in real time at the profile's rate: on hardware (e.g. --backend nidaqmx) or,
     on the sim backend, as a hardware-in-the-loop rehearsal.
@@ -227,5 +242,5 @@ def run(
     limits exits 4.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
-                                   realtime=True, backend=backend, open_loop_default=False)
+                                   realtime=True, backend=backend, open_loop_default=False, overwrite=overwrite)
     finish(run_with_progress(request, as_json, realtime=True), as_json, timing=True)

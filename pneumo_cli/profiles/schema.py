@@ -9,9 +9,9 @@ here and validated against the plugin's own schema when the profile is resolved.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from pneumo_cli.profiles.quantities import (
     Acceleration,
@@ -34,6 +34,28 @@ from pneumo_cli.profiles.quantities import (
 )
 
 
+def plausible(low: float, high: float, unit: str, what: str = ""):
+    """A broad physical range for a value (SI units): outside it the profile is refused, the range
+    in the message. Broad on purpose: it catches a lost unit or a typo (1e-30 kg, 1e12 Pa, 1e-9 K),
+    not an unusual but real design."""
+
+    def check(value):
+        if value is None:
+            return value
+        if not (low <= value <= high):
+            kind = f" for {what}" if what else ""
+            raise ValueError(f"{value:g} {unit} is outside the plausible range{kind}, {low:g} to {high:g} {unit}")
+        return value
+
+    return AfterValidator(check)
+
+
+MASS_RANGE = plausible(1e-3, 1e4, "kg", "a moving mass")
+PRESSURE_RANGE = plausible(1e3, 1e8, "Pa", "an absolute pressure")
+TEMPERATURE_RANGE = plausible(100.0, 1000.0, "K", "a gas temperature")
+RATE_RANGE = plausible(1.0, 1e5, "Hz", "a loop rate")
+
+
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False)
 
@@ -43,11 +65,11 @@ PluginBlocks = dict[str, dict[str, Any]]
 
 class CylinderProfile(Strict):
     model: str = Field("", alias="model", description="manufacturer's model name")
-    bore_m: Length = Field(alias="bore", gt=0)
+    bore_m: Annotated[Length, plausible(1e-4, 2.0, "m", "a bore")] = Field(alias="bore", gt=0)
     rod_m: Length = Field(alias="rod", ge=0, description="0 for a pair of opposed single-acting cylinders")
-    stroke_m: Length = Field(alias="stroke", gt=0)
-    dead_volume_a_m3: Volume = Field(alias="dead_volume_a", gt=0)
-    dead_volume_b_m3: Volume = Field(alias="dead_volume_b", gt=0)
+    stroke_m: Annotated[Length, plausible(1e-4, 20.0, "m", "a stroke")] = Field(alias="stroke", gt=0)
+    dead_volume_a_m3: Annotated[Volume, plausible(1e-12, 1.0, "m^3", "a dead volume")] = Field(alias="dead_volume_a", gt=0)
+    dead_volume_b_m3: Annotated[Volume, plausible(1e-12, 1.0, "m^3", "a dead volume")] = Field(alias="dead_volume_b", gt=0)
 
     @model_validator(mode="after")
     def _rod_inside_bore(self):
@@ -69,9 +91,9 @@ class CylinderProfile(Strict):
 
 
 class LoadProfile(Strict):
-    moving_mass_kg: Mass = Field(alias="moving_mass", gt=0)
+    moving_mass_kg: Annotated[Mass, MASS_RANGE] = Field(alias="moving_mass", gt=0)
     orientation: Literal["horizontal", "vertical"] = Field("horizontal", alias="orientation")
-    gravity_m_per_s2: Acceleration = Field(9.81, alias="gravity", ge=0)
+    gravity_m_per_s2: Annotated[Acceleration, plausible(0.0, 100.0, "m/s^2", "gravity")] = Field(9.81, alias="gravity", ge=0)
 
     @property
     def load_force_N(self) -> float:
@@ -80,11 +102,11 @@ class LoadProfile(Strict):
 
 
 class GasProfile(Strict):
-    supply_pressure_Pa: Pressure = Field(alias="supply_pressure", gt=0)
-    atmospheric_pressure_Pa: Pressure = Field(101325.0, alias="atmospheric_pressure", gt=0)
-    temperature_K: Temperature = Field(293.15, alias="temperature", gt=0)
-    gas_constant_J_per_kgK: GasConstant = Field(287.0, alias="gas_constant", gt=0)
-    heat_capacity_ratio: Number = Field(1.4, alias="heat_capacity_ratio", gt=1)
+    supply_pressure_Pa: Annotated[Pressure, PRESSURE_RANGE] = Field(alias="supply_pressure", gt=0)
+    atmospheric_pressure_Pa: Annotated[Pressure, plausible(1e3, 2e5, "Pa", "the atmospheric pressure")] = Field(101325.0, alias="atmospheric_pressure", gt=0)
+    temperature_K: Annotated[Temperature, TEMPERATURE_RANGE] = Field(293.15, alias="temperature", gt=0)
+    gas_constant_J_per_kgK: Annotated[GasConstant, plausible(10.0, 1e4, "J/(kg K)", "a specific gas constant")] = Field(287.0, alias="gas_constant", gt=0)
+    heat_capacity_ratio: Annotated[Number, plausible(1.0, 1.7, "", "a heat capacity ratio")] = Field(1.4, alias="heat_capacity_ratio", gt=1)
 
     @model_validator(mode="after")
     def _supply_above_atmosphere(self):
@@ -102,7 +124,7 @@ class ValveProfile(Strict):
     model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=False)
 
     dead_zone_V: Voltage = Field(alias="dead_zone", ge=0, le=5)
-    max_flow_kg_per_s: MassFlow = Field(alias="max_flow", gt=0)
+    max_flow_kg_per_s: Annotated[MassFlow, plausible(1e-9, 10.0, "kg/s", "a valve's maximum flow")] = Field(alias="max_flow", gt=0)
     max_voltage_V: Voltage = Field(5.0, alias="max_voltage", gt=0, le=10)
     model: str | None = Field(None, alias="model", description="overrides valves.model for this valve")
 
@@ -140,10 +162,10 @@ class FrictionProfile(Strict):
     model_config = ConfigDict(extra="allow", frozen=True, populate_by_name=False)
 
     model: str = Field("stribeck", alias="model")
-    coulomb_N: Force = Field(alias="coulomb", ge=0)
-    static_N: Force = Field(alias="static", ge=0)
-    viscous_N_s_per_m: Damping = Field(alias="viscous", ge=0)
-    stribeck_velocity_m_per_s: Velocity = Field(alias="stribeck_velocity", gt=0)
+    coulomb_N: Annotated[Force, plausible(0.0, 1e6, "N", "a friction force")] = Field(alias="coulomb", ge=0)
+    static_N: Annotated[Force, plausible(0.0, 1e6, "N", "a friction force")] = Field(alias="static", ge=0)
+    viscous_N_s_per_m: Annotated[Damping, plausible(0.0, 1e7, "N s/m", "a viscous friction")] = Field(alias="viscous", ge=0)
+    stribeck_velocity_m_per_s: Annotated[Velocity, plausible(1e-7, 100.0, "m/s", "a Stribeck velocity")] = Field(alias="stribeck_velocity", gt=0)
     stick_velocity_m_per_s: Velocity = Field(
         1e-6, alias="stick_velocity", gt=0, description="a sliding piston slower than this sticks if it can"
     )
@@ -263,7 +285,7 @@ class RealtimeProfile(Strict):
 
 
 class LoopProfile(Strict):
-    rate_Hz: Frequency = Field(1000.0, alias="rate", gt=0)
+    rate_Hz: Annotated[Frequency, RATE_RANGE] = Field(1000.0, alias="rate", gt=0)
     budget_fraction: float = Field(0.5, alias="budget_fraction", gt=0, le=1)
     overrun: OverrunProfile = Field(default_factory=OverrunProfile)
     missed_ticks: MissedTicksProfile = Field(default_factory=MissedTicksProfile)
@@ -274,8 +296,8 @@ class LoopProfile(Strict):
         0.0, alias="stroke_margin", ge=0,
         description="safe stop when the measured position comes closer than this to either end stop; 0 = off",
     )
-    pressure_limit_Pa: Pressure | None = Field(None, alias="pressure_limit", gt=0)
-    flush_interval_s: Time = Field(0.1, alias="flush_interval", gt=0)
+    pressure_limit_Pa: Annotated[Pressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_limit", gt=0)
+    flush_interval_s: Annotated[Time, plausible(1e-3, 60.0, "s", "a flush interval")] = Field(0.1, alias="flush_interval", gt=0)
 
     @property
     def period_s(self) -> float:
@@ -319,8 +341,8 @@ class InitialState(Strict):
     """Where a simulation starts. Unset values follow DESIGN: the reference's start, mid-range pressures."""
 
     position_m: Length | None = Field(None, alias="position")
-    pressure_a_Pa: Pressure | None = Field(None, alias="pressure_a", gt=0)
-    pressure_b_Pa: Pressure | None = Field(None, alias="pressure_b", gt=0)
+    pressure_a_Pa: Annotated[Pressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_a", gt=0)
+    pressure_b_Pa: Annotated[Pressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_b", gt=0)
 
 
 class SystemProfile(Strict):
