@@ -80,6 +80,7 @@ def test_sim_json_metrics_contract_and_run_folder(tmp_path):
     for name in ("profile.yaml", "log.csv", "log.mat", "metrics.json", "overview.png", "position.png", "error.png",
                  "pressures.png", "valves.png"):
         assert (out / name).is_file(), name
+    assert metrics.pop("run_folder") == str(out)  # --json names the run folder, absolute
     assert json.loads((out / "metrics.json").read_text()) == metrics
     # The resolved profile repeats the run: same controller, gains, trajectory, duration, result.
     again = pneumo("sim", "--profile", str(out), "--json", "--no-plots", "--out", str(tmp_path / "again"), cwd=tmp_path)
