@@ -1,0 +1,76 @@
+"""Identified values as profile blocks (YAML)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+from pneumo_cli.errors import PneumoError
+from pneumo_cli.identify.calibration import SensorCalibration
+from pneumo_cli.identify.friction import FrictionIdentification
+from pneumo_cli.identify.valves import ValveIdentification
+
+
+
+
+def _g(x: float, digits: int = 6) -> str:
+    return f"{x:.{digits}g}"
+
+
+def calibration_block(cal: SensorCalibration) -> dict:
+    """A ``sensors:`` block of the profile (3.2.1: gains per volt, gauge offsets)."""
+    unit, scale = cal.display_unit
+    block = {}
+    for s in cal.sensors:
+        block[s.key] = {"gain": f"{_g(s.gain / scale)} {unit}/V", "offset": f"{_g(s.offset / scale)} {unit}"}
+    return {"sensors": block}
+
+
+def valve_block(result: ValveIdentification) -> dict:
+    """``valves: v<N>: {max_flow, bipolynomial: {coefficients, max_flow}}`` (3.4.9, Table 3.4.2)."""
+    return {"valves": {f"v{result.valve}": {
+        "max_flow": f"{result.max_flow:.4g} kg/s",
+        "bipolynomial": {"coefficients": [float(f"{c:.5g}") for c in result.coefficients], "max_flow": f"{result.fit_max_flow:.4g} kg/s"},
+    }}}
+
+
+def friction_block(result: FrictionIdentification) -> dict:
+    """``friction:`` parameters of 3.5.1."""
+    return {"friction": {
+        "coulomb": f"{result.coulomb:.4g} N",
+        "static": f"{result.static:.4g} N",
+        "viscous": f"{result.viscous:.4g} N*s/m",
+        "stribeck_velocity": f"{result.stribeck_velocity:.4g} m/s",
+    }}
+
+
+def block_yaml(block: dict) -> str:
+    """A profile block as YAML in the shipped profiles' style: nested mappings in block style,
+    leaf mappings of a sensors block and lists in flow style (``{gain: ..., offset: ...}``, ``[a, ..., i]``)."""
+    import yaml
+
+    class _Dumper(yaml.SafeDumper):
+        pass
+
+    def represent_dict(dumper, data):
+        flow = all(not isinstance(v, (dict, list)) for v in data.values()) and set(data) <= {"gain", "offset"}
+        return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
+
+    def represent_list(dumper, data):
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True)
+
+    _Dumper.add_representer(dict, represent_dict)
+    _Dumper.add_representer(list, represent_list)
+    return yaml.dump(block, Dumper=_Dumper, sort_keys=False, width=160, allow_unicode=True)
+
+
+def write_block(path: str | Path, block: dict, comment: str = "") -> Path:
+    """Write a profile block as YAML (a leading ``#`` comment says where it came from)."""
+    path = Path(path)
+    text = "".join(f"# {line}\n" for line in comment.splitlines()) + block_yaml(block)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
+    return path
