@@ -1,19 +1,44 @@
-"""Friction (thesis 3.5): the velocity-friction map from the force balance 3.5.3 and its Stribeck fit (3.5.1)."""
+"""Friction (thesis 3.5): the velocity-friction map from the force balance 3.5.3 and its Stribeck fit (3.5.1).
+
+What the thesis leaves open, decided here (each a keyword argument):
+
+* Which samples. 3.5.3 pairs a filtered friction with a filtered velocity. Wherever the true
+  friction jumps in time — a piston that sticks, breaks away, or reverses without sticking (the
+  friction flips from +F to −F between two samples) — the zero-phase filter spreads the jump over
+  about a period of the cut-off, so the pairs there lie on no friction curve. Samples within
+  ``event_guard`` cut-off periods of a sample slower than ``min_speed`` *or of a sign change of the
+  velocity* are left out, and so are samples within ``stop_guard`` periods of an end stop (an
+  impact) and at the record's ends (the filter's edges).
+* Binning. |v| in bins 1 mm/s wide below 10 mm/s (the thesis's finer low-speed bins), 10 mm/s
+  above; a bin needs ``min_count`` samples (20 by default: 20 ms of sliding at 1 kHz) and holds the
+  *median* of its friction samples (a few poisoned samples do not move it), with a standard error
+  from the median absolute deviation. Bins are weighted by that error in the fit.
+* Initial guess. 3.5.1 is linear in Fc, Fs − Fc and Fv for a given vs: for each vs on a log grid
+  over the measured speeds, a non-negative least-squares solve gives the best linear parameters;
+  the best vs of the grid starts the nonlinear fit. No single bin sets any parameter.
+* Fit. ``scipy.optimize.least_squares`` (3.5's ``lsqnonlin``) with bounds Fc, Fs − Fc, Fv ≥ 0 and
+  vs between half the slowest and twice the fastest binned speed; standard errors (±) from the
+  covariance ``(JᵀJ)⁻¹·s²``. A result with vs at a bound, no Stribeck hump (Fs − Fc within two
+  standard errors of zero: the fit collapsed to a line), or no bin slower than vs is flagged
+  ``degenerate``: the CLI then exits non-zero unless ``--force``.
+* Cut-off. Default 40 Hz, 4th order. The guards scale with the cut-off period, so a lower cut-off
+  (less noise) drops more samples around events rather than keeping spread ones; the CLI repeats
+  the fit at ×0.7 and ×1.4 the cut-off and prints the spread, so a user sees how much the choice
+  matters on their data.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.physics import PlantConstants
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
-
-
+from pneumo_cli.physics import PlantConstants
 
 
 @dataclass
@@ -21,6 +46,9 @@ class FrictionSamples:
     v: np.ndarray        # velocity estimate, m/s
     force: np.ndarray    # friction estimate of 3.5.3, N
     a: np.ndarray        # acceleration estimate, m/s²
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    breakaway_v: np.ndarray = field(default_factory=lambda: np.zeros(0))      # at each breakaway, m/s
+    breakaway_force: np.ndarray = field(default_factory=lambda: np.zeros(0))  # friction there, N
 
 
 def friction_samples(
@@ -28,22 +56,17 @@ def friction_samples(
     constants: PlantConstants,
     cutoff_Hz: float = 40.0,
     order: int = 4,
-    stop_margin_m: float = 0.2e-3,
+    stop_margin_m: float = 0.3e-3,
     min_speed: float = 1e-3,
-    stop_guard_s: float | None = None,
-    stick_guard_s: float | None = None,
+    stop_guard: float = 1.5,
+    event_guard: float = 1.0,
     source: str = "recording",
 ) -> FrictionSamples:
     """Friction from the force balance 3.5.3, ``F_f = P_a·A_a − P_b·A_b − P0·A_rod − F_l − M·â``,
     on zero-phase-filtered position and pressures (the same filter on each, so the balance holds
-    for the filtered signals too), velocity and acceleration by central differences.
-
-    Left out: samples within ``stop_margin_m`` of an end stop and within ``stop_guard_s`` of one
-    (default three periods of the cut-off: the filter spreads an impact's force over about that),
-    samples slower than ``min_speed`` (stuck: 3.5.1's other branches) and within
-    ``stick_guard_s`` of one (default one and a half periods: a piston that stops and sticks
-    changes its acceleration at once, which the filter spreads too), and the first and last ``stop_guard_s`` of
-    the record (the filter's ends).
+    for the filtered signals too), velocity and acceleration by central differences; only samples
+    where the piston slides clear of stops, sticking and reversals (see the module notes).
+    ``stop_guard`` and ``event_guard`` are in periods of the cut-off.
     """
     if isinstance(log, Recording):
         source = log.source
@@ -59,24 +82,44 @@ def friction_samples(
     if t.size < 4 * (2 * order + 1):
         raise PneumoError(f"{source}: {t.size} samples; expected a longer recording")
     y = np.asarray(cols["y"], dtype=float)
+    pa = np.asarray(cols["pa"], dtype=float)
+    pb = np.asarray(cols["pb"], dtype=float)
+    finite = np.isfinite(y) & np.isfinite(pa) & np.isfinite(pb)
+    if not finite.all():
+        raise PneumoError(f"{source}: {np.count_nonzero(~finite)} samples of y, pa or pb are not numbers (first at t = {t[~finite][0]:g} s); expected measured values throughout")
     yf = zero_phase(y, cutoff_Hz, rate, order)
-    paf = zero_phase(np.asarray(cols["pa"], dtype=float), cutoff_Hz, rate, order)
-    pbf = zero_phase(np.asarray(cols["pb"], dtype=float), cutoff_Hz, rate, order)
+    paf = zero_phase(pa, cutoff_Hz, rate, order)
+    pbf = zero_phase(pb, cutoff_Hz, rate, order)
     v = np.gradient(yf, dt)
     a = np.gradient(v, dt)
     c = constants
     force = paf * c.area_a - pbf * c.area_b - c.atmosphere * c.area_rod - c.load_force - c.mass * a  # 3.5.3
-    stop_guard = 3.0 / cutoff_Hz if stop_guard_s is None else stop_guard_s
-    stick_guard = 1.5 / cutoff_Hz if stick_guard_s is None else stick_guard_s
+    period = rate / cutoff_Hz  # samples per cut-off period
     at_stop = (yf <= stop_margin_m) | (yf >= c.stroke - stop_margin_m)
-    stuck = np.abs(v) < min_speed
-    bad = _dilate(at_stop, int(round(stop_guard * rate))) | _dilate(stuck, int(round(stick_guard * rate))) | ~np.isfinite(force)
-    edge = int(round(stop_guard * rate))
+    sliding = np.abs(v) >= min_speed
+    # Where sliding ends: the piston sticks (its acceleration jumps to zero) or reverses between two
+    # samples (the friction flips sign). A breakaway is no such jump (at breakaway F_ext = Fs, the
+    # acceleration starts from zero), so the samples right after one are kept: the slowest sliding.
+    ends = np.zeros_like(sliding)
+    ends[:-1] = sliding[:-1] & (~sliding[1:] | (np.signbit(v[:-1]) != np.signbit(v[1:])))
+    bad = _dilate(at_stop, int(round(stop_guard * period))) | _dilate(ends, int(round(event_guard * period))) | ~sliding
+    edge = int(round(stop_guard * period))
     if edge > 0:
         bad[:edge] = True
         bad[-edge:] = True
     keep = ~bad
-    return FrictionSamples(v[keep], force[keep], a[keep])
+    # Breakaways (3.5.1's stiction branch ends): the first sliding sample after a stick longer than
+    # the guard, clear of the stops. There F_ext has just reached Fs and the acceleration is still
+    # small, so 3.5.3 gives the friction at the slowest sliding speed, one value per event.
+    start = np.nonzero(sliding[1:] & ~sliding[:-1])[0] + 1
+    guard = max(int(round(event_guard * period)), 1)
+    stuck_before = np.array([k >= guard and not sliding[k - guard:k].any() for k in start], dtype=bool)
+    breakaway = start[stuck_before] if start.size else start
+    breakaway = breakaway[~_dilate(at_stop, int(round(stop_guard * period)))[breakaway]] if breakaway.size else breakaway
+    samples = FrictionSamples(v[keep], force[keep], a[keep], t[keep])
+    samples.breakaway_v = v[breakaway]
+    samples.breakaway_force = force[breakaway]
+    return samples
 
 
 def _dilate(mask: np.ndarray, width: int) -> np.ndarray:
@@ -96,25 +139,58 @@ def velocity_bin_edges(v_max: float = 0.4, fine_below: float = 0.01, fine_step: 
 @dataclass
 class FrictionMap:
     v: np.ndarray       # bin mean velocity (signed), m/s
-    force: np.ndarray   # bin mean friction, N
+    force: np.ndarray   # bin median friction, N
     count: np.ndarray
+    error: np.ndarray | None = None   # standard error of each bin's value, N
+    kind: list[str] | None = None     # "bin", or "breakaway" (the median friction at breakaways)
+
+    def __post_init__(self):
+        if self.error is None:
+            self.error = np.full(self.v.size, np.nan)
+        if self.kind is None:
+            self.kind = ["bin"] * self.v.size
 
 
-def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = None, min_count: int = 5) -> FrictionMap:
-    """Average the velocity-friction map over velocity bins, each sign separately (Fig. 3.5.3)."""
+def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = None, min_count: int = 20,
+                 breakaway: tuple[np.ndarray, np.ndarray] | None = None, min_events: int = 5) -> FrictionMap:
+    """The velocity-friction map over velocity bins, each sign separately (Fig. 3.5.3): per bin the
+    mean velocity, the median friction and its standard error (1.2533·1.4826·MAD/√n, the median's
+    error for normal scatter); bins with fewer than ``min_count`` samples are left out."""
     edges = velocity_bin_edges() if edges is None else np.asarray(edges, dtype=float)
-    out_v, out_f, out_n = [], [], []
+    out_v, out_f, out_n, out_e = [], [], [], []
     for sign in (-1.0, 1.0):
         speed = sign * v
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            sel = (speed > lo) & (speed <= hi)
+        index = np.digitize(speed, edges)
+        for k in range(1, edges.size):
+            sel = (index == k) & (speed > edges[0])
             n = int(np.count_nonzero(sel))
-            if n >= min_count:
-                out_v.append(float(np.mean(v[sel])))
-                out_f.append(float(np.mean(force[sel])))
-                out_n.append(n)
+            if n < max(min_count, 2):
+                continue
+            f = force[sel]
+            median = float(np.median(f))
+            mad = float(np.median(np.abs(f - median)))
+            out_v.append(float(np.mean(v[sel])))
+            out_f.append(median)
+            out_n.append(n)
+            out_e.append(1.2533 * 1.4826 * mad / math.sqrt(n))
+    kinds = ["bin"] * len(out_v)
+    if breakaway is not None:
+        bv, bf = (np.asarray(x, dtype=float) for x in breakaway)
+        for sign in (-1.0, 1.0):
+            sel = np.sign(bv) == sign
+            n = int(np.count_nonzero(sel))
+            if n < min_events:
+                continue
+            median = float(np.median(bf[sel]))
+            mad = float(np.median(np.abs(bf[sel] - median)))
+            out_v.append(float(np.mean(bv[sel])))
+            out_f.append(median)
+            out_n.append(n)
+            out_e.append(1.2533 * 1.4826 * mad / math.sqrt(n))
+            kinds.append("breakaway")
     order = np.argsort(out_v)
-    return FrictionMap(np.asarray(out_v)[order], np.asarray(out_f)[order], np.asarray(out_n, dtype=int)[order])
+    return FrictionMap(np.asarray(out_v)[order], np.asarray(out_f)[order], np.asarray(out_n, dtype=int)[order], np.asarray(out_e)[order],
+                       [kinds[i] for i in order])
 
 
 def stribeck(params: Sequence[float], v):
@@ -124,34 +200,45 @@ def stribeck(params: Sequence[float], v):
     return (fc + (fs - fc) * np.exp(-((v / vs) ** 2))) * np.sign(v) + fv * v
 
 
-def initial_guess(fmap: FrictionMap, fine_below: float = 0.01) -> tuple[float, float, float, float]:
-    """The starting point the thesis reads off the averaged map (3.5: Fc = 3.5 N, Fs = 5.6 N,
-    Fv = 6 N·s/m, vs = 0.1 m/s from Fig. 3.5.3), as a rule on the odd-folded map |v| → sgn(v)·F:
+def _weights(fmap: FrictionMap) -> np.ndarray:
+    """1/σ per bin, σ the bin's standard error floored at a tenth of the median error (and at
+    1 mN), so that one bin of nearly identical samples does not dominate the fit."""
+    error = np.asarray(fmap.error, dtype=float)
+    if not np.all(np.isfinite(error)):
+        return np.ones(fmap.v.size)
+    floor = max(0.1 * float(np.median(error)), 1e-3)
+    return 1.0 / np.maximum(error, floor)
 
-    * Fv and Fc: a straight line through the upper third of the speeds (slope, intercept);
-    * Fs: the mean friction of the low-speed bins (below ``fine_below``), at least Fc;
-    * vs: the speed where the friction above the line has fallen to 1/e of Fs − Fc.
-    """
+
+def _speed_bounds(fmap: FrictionMap) -> tuple[float, float]:
     speed = np.abs(fmap.v)
-    folded = np.sign(fmap.v) * fmap.force
-    order = np.argsort(speed)
-    speed, folded = speed[order], folded[order]
-    top = speed >= speed.max() * 2.0 / 3.0
-    if np.count_nonzero(top) >= 2 and np.ptp(speed[top]) > 0:
-        fv, fc = np.polyfit(speed[top], folded[top], 1)
-    else:
-        fv, fc = 0.0, float(np.min(folded))
-    fv = max(float(fv), 0.0)
-    fc = float(np.clip(fc, 0.0, np.max(folded)))
-    low = speed < fine_below
-    fs = float(np.mean(folded[low])) if np.any(low) else float(folded[0])
-    fs = max(fs, fc)
-    excess = folded - (fc + fv * speed)
-    target = (fs - fc) / math.e
-    below = np.nonzero(excess <= target)[0]
-    vs = float(speed[below[0]]) if below.size and fs > fc else float(np.median(speed))
-    vs = max(vs, 1e-3)
-    return fc, fs, fv, vs
+    return max(0.5 * float(speed.min()), 1e-4), 2.0 * float(speed.max())
+
+
+def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray):
+    """For a fixed vs, 3.5.1 is linear in (Fc, Fs − Fc, Fv): a non-negative weighted solve."""
+    from scipy.optimize import nnls
+
+    s = np.sign(fmap.v)
+    design = np.column_stack([s, s * np.exp(-((fmap.v / vs) ** 2)), fmap.v]) * w[:, None]
+    x, norm = nnls(design, fmap.force * w)
+    return x, norm
+
+
+def initial_guess(fmap: FrictionMap, w: np.ndarray | None = None) -> tuple[float, float, float, float]:
+    """The starting point: the best of a log-spaced grid of Stribeck velocities over the measured
+    speeds, each with its best non-negative (Fc, Fs − Fc, Fv) by linear least squares. Returns
+    (Fc, Fs, Fv, vs). (The thesis read its start off the averaged map by eye: Fc = 3.5 N,
+    Fs = 5.6 N, Fv = 6 N·s/m, vs = 0.1 m/s from Fig. 3.5.3.)"""
+    w = _weights(fmap) if w is None else w
+    lo, hi = _speed_bounds(fmap)
+    best = None
+    for vs in np.geomspace(lo, hi, 60):
+        x, norm = _linear_fit(fmap, float(vs), w)
+        if best is None or norm < best[0]:
+            best = (norm, x, float(vs))
+    _, (fc, dfs, fv), vs = best
+    return float(fc), float(fc + dfs), float(fv), vs
 
 
 @dataclass
@@ -167,31 +254,73 @@ class FrictionIdentification:
     sources: list[str]
     success: bool = True
     message: str = ""
+    errors: tuple[float, float, float, float] = (math.nan,) * 4   # standard errors of Fc, Fs, Fv, vs
+    problems: list[str] = field(default_factory=list)             # why the result is degenerate
+    cutoff_Hz: float = math.nan
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         return self.coulomb, self.static, self.viscous, self.stribeck_velocity
 
+    @property
+    def degenerate(self) -> bool:
+        return bool(self.problems)
+
 
 def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
-    """Nonlinear least squares (``scipy.optimize.least_squares``, the ``lsqnonlin`` of 3.5) of the
-    sliding branch of 3.5.1 on the binned map, both signs jointly. Parametrised with
-    Fs = Fc + ΔF, ΔF ≥ 0, so the result always satisfies Fs ≥ Fc. Returns (params, rmse, result)."""
+    """Bounded nonlinear least squares (``scipy.optimize.least_squares``, the ``lsqnonlin`` of 3.5)
+    of the sliding branch of 3.5.1 on the binned map, both signs jointly, each bin weighted by its
+    standard error. Parametrised with Fs = Fc + ΔF, ΔF ≥ 0. Returns (params, rmse, result, errors)
+    with ``errors`` the standard errors of (Fc, Fs, Fv, vs) from the covariance."""
     from scipy.optimize import least_squares
 
     if fmap.v.size < 5:
         raise PneumoError(f"friction fit: {fmap.v.size} velocity bins with data; expected at least 5 (the model has 4 parameters)")
-    fc0, fs0, fv0, vs0 = initial if initial is not None else initial_guess(fmap)
-    x0 = np.array([max(fc0, 0.0), max(fs0 - fc0, 0.0), max(fv0, 0.0), max(vs0, 1e-3)])
-    scale = np.array([max(abs(fc0), 1.0), max(abs(fs0 - fc0), 0.1), max(abs(fv0), 1.0), max(vs0, 1e-2)])
+    w = _weights(fmap)
+    fc0, fs0, fv0, vs0 = initial if initial is not None else initial_guess(fmap, w)
+    lo, hi = _speed_bounds(fmap)
+    x0 = np.array([max(fc0, 0.0), max(fs0 - fc0, 0.0), max(fv0, 0.0), min(max(vs0, lo), hi)])
+    scale = np.array([max(abs(fc0), 1.0), max(abs(fs0 - fc0), 0.1), max(abs(fv0), 1.0), max(vs0, 1e-3)])
 
     def residual(x):
         fc, dfs, fv, vs = x
-        return stribeck((fc, fc + dfs, fv, vs), fmap.v) - fmap.force
+        return (stribeck((fc, fc + dfs, fv, vs), fmap.v) - fmap.force) * w
 
-    result = least_squares(residual, x0, bounds=([0.0, 0.0, 0.0, 1e-4], [np.inf, np.inf, np.inf, 10.0]), x_scale=scale)
+    result = least_squares(residual, x0, bounds=([0.0, 0.0, 0.0, lo], [np.inf, np.inf, np.inf, hi]), x_scale=scale)
     fc, dfs, fv, vs = (float(x) for x in result.x)
-    rmse = float(np.sqrt(np.mean(result.fun**2)))
-    return (fc, fc + dfs, fv, vs), rmse, result
+    params = (fc, fc + dfs, fv, vs)
+    unweighted = stribeck(params, fmap.v) - fmap.force
+    rmse = float(np.sqrt(np.mean(unweighted**2)))
+    dof = max(fmap.v.size - 4, 1)
+    s2 = float(np.sum(result.fun**2)) / dof
+    try:
+        jac = result.jac
+        cov = np.linalg.pinv(jac.T @ jac) * s2
+        var = np.diag(cov)
+        var_fs = cov[0, 0] + cov[1, 1] + 2 * cov[0, 1]
+        errors = tuple(float(math.sqrt(max(x, 0.0))) for x in (var[0], var_fs, var[2], var[3]))
+        dfs_error = float(math.sqrt(max(cov[1, 1], 0.0)))
+    except np.linalg.LinAlgError:
+        errors, dfs_error = (math.inf,) * 4, math.inf
+    result.dfs_error = dfs_error
+    result.bounds_vs = (lo, hi)
+    return params, rmse, result, errors
+
+
+def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
+    fc, fs, fv, vs = params
+    lo, hi = result.bounds_vs
+    out = []
+    if vs <= lo * 1.001:
+        out.append(f"vs = {vs:.3g} m/s is at its lower bound (half the slowest binned speed): the data do not resolve it")
+    if vs >= hi * 0.999:
+        out.append(f"vs = {vs:.3g} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
+    if not fs - fc > 2.0 * result.dfs_error:
+        out.append(f"Fs − Fc = {fs - fc:.3g} ± {result.dfs_error:.2g} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
+    if not np.any(np.abs(fmap.v) < vs):
+        out.append(f"no velocity bin slower than vs = {vs:.3g} m/s: Fs is an extrapolation")
+    if not result.success:
+        out.append(f"the fit did not converge: {result.message}")
+    return out
 
 
 def identify_friction(
@@ -199,18 +328,20 @@ def identify_friction(
     constants: PlantConstants | None = None,
     cutoff_Hz: float = 40.0,
     order: int = 4,
-    stop_margin_m: float = 0.2e-3,
+    stop_margin_m: float = 0.3e-3,
     min_speed: float = 1e-3,
-    stop_guard_s: float | None = None,
-    stick_guard_s: float | None = None,
+    stop_guard: float = 1.5,
+    event_guard: float = 1.0,
     edges: np.ndarray | None = None,
-    min_count: int = 5,
+    min_count: int = 20,
     system=None,
     signals: str = "auto",
+    skip_bad_rows: bool = False,
 ) -> FrictionIdentification:
-    """Stribeck friction parameters Fc, Fs, Fv, vs (3.5.1) from open-loop recordings (3.5):
-    friction samples by 3.5.3 (:func:`friction_samples`), averaged in velocity bins
-    (:func:`bin_friction`), then fitted from the thesis's initial-guess rule (:func:`initial_guess`).
+    """Stribeck friction parameters Fc, Fs, Fv, vs (3.5.1) from recordings where the piston slides:
+    open-loop runs (3.5) and closed-loop constant-velocity runs (6.3(1)) alike. Friction samples by
+    3.5.3 (:func:`friction_samples`), binned (:func:`bin_friction`), fitted from a grid start
+    (:func:`initial_guess`, :func:`fit_stribeck`); see the module notes for each choice.
 
     ``logs``: recordings (dicts of columns or :class:`Recording`) or run folders / CSV paths.
     ``constants``: the plant's geometry and mass (default: from ``system``, or the first run's profile).
@@ -220,7 +351,7 @@ def identify_friction(
     recordings, sources = [], []
     for item in logs:
         if isinstance(item, (str, Path)):
-            rec = load_recording(item, system, signals)
+            rec = load_recording(item, system, signals, skip_bad_rows)
             recordings.append(rec)
             sources.append(rec.source)
         else:
@@ -229,19 +360,27 @@ def identify_friction(
     if constants is None:
         first = next((r.system for r in recordings if isinstance(r, Recording) and r.system is not None), None)
         constants = PlantConstants(resolve_system(system if system is not None else first))
-    vs_, fs_ = [], []
+    vs_, fs_, bv_, bf_ = [], [], [], []
     for rec, src in zip(recordings, sources):
-        s = friction_samples(rec, constants, cutoff_Hz, order, stop_margin_m, min_speed, stop_guard_s, stick_guard_s, source=src)
+        s = friction_samples(rec, constants, cutoff_Hz, order, stop_margin_m, min_speed, stop_guard, event_guard, source=src)
         vs_.append(s.v)
         fs_.append(s.force)
+        bv_.append(s.breakaway_v)
+        bf_.append(s.breakaway_force)
     v = np.concatenate(vs_)
     force = np.concatenate(fs_)
-    fmap = bin_friction(v, force, edges, min_count)
+    fmap = bin_friction(v, force, edges, min_count, (np.concatenate(bv_), np.concatenate(bf_)))
     if fmap.v.size < 5:
         raise PneumoError(
-            f"{', '.join(sources)}: {v.size} sliding samples in {fmap.v.size} velocity bins; expected runs where the piston "
+            f"{_sources(sources)}: {v.size} sliding samples in {fmap.v.size} velocity bins; expected runs where the piston "
             f"slides in mid-stroke at a range of speeds (at least 5 bins of {min_count} samples)"
         )
     initial = initial_guess(fmap)
-    params, rmse, result = fit_stribeck(fmap, initial)
-    return FrictionIdentification(*params, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message))
+    params, rmse, result, errors = fit_stribeck(fmap, initial)
+    problems = _problems(params, errors, result, fmap)
+    return FrictionIdentification(*params, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
+                                  errors, problems, cutoff_Hz)
+
+
+def _sources(sources: Sequence[str]) -> str:
+    return sources[0] if len(sources) == 1 else f"{sources[0]} (and {len(sources) - 1} more)"

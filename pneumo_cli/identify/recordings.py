@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import csv
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
 
 
@@ -24,6 +26,7 @@ class Recording:
     pb: np.ndarray | None
     u: dict[int, np.ndarray]
     system: Any = None    # the SystemProfile the run was recorded with, when known
+    notes: list[str] = field(default_factory=list)  # rows skipped, a cut last line
 
     @property
     def rate(self) -> float:
@@ -47,21 +50,122 @@ def _log_file(path: Path) -> Path:
     return path / "log.csv" if path.is_dir() else path
 
 
-def read_log(path: str | Path) -> dict[str, np.ndarray]:
-    """A tick log (a run folder or a CSV with a header of column names) as numpy columns."""
-    from pneumo_cli.recorder import read_csv
+RECORDING_FORMAT = (
+    "a run folder, or a CSV with a header such as 't [s], u1 [V], u2 [V], u3 [V], u4 [V], y [mm], pa_abs [kPa], pb_abs [kPa]' "
+    "(pressures pa_abs/pb_abs or pa_gauge/pb_gauge, or raw sensor volts 'pa [V]' through the profile's calibration)"
+)
 
+_ABS = ("abs", "absolute", "a")
+_GAUGE = ("gauge", "g", "rel")
+
+
+@dataclass
+class Table:
+    """A CSV table's columns as floats, with the lines they came from (for error messages)."""
+
+    source: str
+    header: list[str]
+    data: np.ndarray
+    lines: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+    def column(self, index: int) -> np.ndarray:
+        return self.data[:, index]
+
+
+def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_line: bool = False) -> Table:
+    """Read a CSV table of numbers: one header line, then rows of numbers (comma or tab separated;
+    blank lines and ``#`` comments skipped). A malformed row is an error naming the file, the line
+    and the column, unless ``skip_bad_rows`` (then it is skipped and counted in ``notes``).
+    ``tolerate_cut_last_line``: a last line cut short (a run's log after a crash) is dropped with a note.
+    """
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PneumoError(f"{source}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    numbered = [(n + 1, line) for n, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise PneumoError(f"{source}: empty; expected a header line and rows of numbers")
+    header_line, first = numbered[0]
+    delimiter = "\t" if "\t" in first and "," not in first else ","
+    header = [h.strip() for h in next(csv.reader([first], delimiter=delimiter))]
+    width = len(header)
+    rows, lines, skipped, first_bad = [], [], 0, None
+    last_line = numbered[-1][0]
+    ends_with_newline = text.endswith("\n")
+    for n, line in numbered[1:]:
+        cells = line.split(delimiter)
+        problem = None
+        values = None
+        if len(cells) != width:
+            problem = f"{len(cells)} values; expected {width} (one per column of the header)"
+        else:
+            try:
+                values = [float(c) for c in cells]
+            except ValueError:
+                for c, h in zip(cells, header):
+                    try:
+                        float(c)
+                    except ValueError:
+                        problem = f"column {h!r}: {c.strip()!r} is not a number; expected a number in every cell"
+                        break
+        if problem is None:
+            rows.append(values)
+            lines.append(n)
+            continue
+        if tolerate_cut_last_line and n == last_line and not ends_with_newline:
+            return _table(source, header, rows, lines, [f"line {n}: the last line is cut short (a run that stopped while writing); dropped"])
+        if not skip_bad_rows:
+            raise PneumoError(f"{source}: line {n}: {problem} (or skip such rows with --skip-bad-rows)")
+        skipped += 1
+        first_bad = first_bad or n
+    notes = [f"skipped {skipped} malformed rows (the first at line {first_bad})"] if skipped else []
+    return _table(source, header, rows, lines, notes)
+
+
+def _table(source, header, rows, lines, notes) -> Table:
+    data = np.array(rows, dtype=float).reshape(-1, len(header))
+    return Table(source, header, data, np.asarray(lines, dtype=int), notes)
+
+
+def _split_header(header: str) -> tuple[str, str | None]:
+    """``'pa_abs [kPa]'`` -> ('pa_abs', 'kPa'); ``'pa'`` -> ('pa', None)."""
+    import re
+
+    match = re.match(r"^\s*(?P<name>[^\[\(]*?)\s*(?:[\[\(]\s*(?P<unit>[^\]\)]*?)\s*[\]\)])?\s*$", header)
+    if not match:
+        return header.strip(), None
+    return match.group("name").strip(), match.group("unit")
+
+
+def _pressure_reference(name: str, unit: str) -> tuple[str, str, str | None]:
+    """(base name, unit without qualifier, 'abs' | 'gauge' | None) from e.g. 'pa_gauge', 'kPa' or 'pa', 'kPa, abs'."""
+    base, reference = name.lower(), None
+    for suffix, kind in [(s, "abs") for s in ("_abs", "_absolute")] + [(s, "gauge") for s in ("_gauge", "_g")]:
+        if base.endswith(suffix):
+            base, reference = base[: -len(suffix)], kind
+            break
+    words = unit.replace(",", " ").split()
+    if len(words) > 1 and words[-1].lower() in _ABS + _GAUGE + ("absolute",):
+        reference = "abs" if words[-1].lower() in _ABS + ("absolute",) else "gauge"
+        words = words[:-1]
+    return base, " ".join(words), reference
+
+
+def read_log(path: str | Path, skip_bad_rows: bool = False) -> dict[str, np.ndarray]:
+    """A tick log (a run folder or a CSV with a header of column names) as numpy columns, as written."""
     path = Path(path)
     file = _log_file(path)
     if not file.is_file():
         what = "no log.csv in this folder" if path.is_dir() else "no such file"
-        raise PneumoError(f"{path}: {what}; expected a run folder or a CSV tick log")
-    try:
-        log = read_csv(file)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise PneumoError(f"{file}: cannot read the tick log: {exc}") from None
-    if "t" not in log:
-        raise PneumoError(f"{file}: no column 't'; expected a tick log with columns t, y, pa, pb, u1..u4 (or y_V, pa_V, pb_V)")
+        raise PneumoError(f"{path}: {what}; expected {RECORDING_FORMAT}")
+    table = read_table(file, skip_bad_rows, tolerate_cut_last_line=path.is_dir() or file.name == "log.csv")
+    log = {name: table.column(i) for i, name in enumerate(table.header)}
+    if "t" not in log and not any(_split_header(h)[0].lower() == "t" for h in table.header):
+        raise PneumoError(f"{file}: no column 't'; expected {RECORDING_FORMAT}")
+    log["__notes__"] = table.notes  # type: ignore[assignment]
     return log
 
 
@@ -76,45 +180,149 @@ def _run_system(path: Path):
     return loader.load_system(str(profile))[0]
 
 
-def load_recording(path: str | Path, system=None, signals: str = "auto") -> Recording:
-    """A run folder (or log CSV) as a :class:`Recording` in SI units.
+def _with_units(source: str, log: dict, system, atmosphere: float | None):
+    """Columns of a recording whose headers carry units, in SI: (t, y, pa, pb, u, raw volts {name: column})."""
+    out: dict[str, np.ndarray] = {}
+    raw: dict[str, np.ndarray] = {}
+    for header, values in log.items():
+        if header == "__notes__":
+            continue
+        name, unit = _split_header(header)
+        key = name.lower()
+        if key.startswith(("pa", "pb")) and unit is not None:
+            key, unit, reference = _pressure_reference(name, unit)
+        else:
+            reference = None
+        if key not in ("t", "y", "pa", "pb", "u1", "u2", "u3", "u4"):
+            continue
+        if unit is None:
+            raise PneumoError(f"{source}: column {header!r} has no unit; expected a header like '{key} [{_EXAMPLE_UNIT[key]}]'")
+        try:
+            scale, dim = units.parse_unit(unit)
+        except units.UnitError as exc:
+            raise PneumoError(f"{source}: column {header!r}: {exc}; expected e.g. '{key} [{_EXAMPLE_UNIT[key]}]'") from None
+        if key in out or key in raw:
+            raise PneumoError(f"{source}: column {header!r}: a second {key} column; expected one column per signal")
+        allowed = {"t": (units.TIME,), "u1": (units.VOLTAGE,), "u2": (units.VOLTAGE,), "u3": (units.VOLTAGE,), "u4": (units.VOLTAGE,),
+                   "y": (units.LENGTH, units.VOLTAGE), "pa": (units.PRESSURE, units.VOLTAGE), "pb": (units.PRESSURE, units.VOLTAGE)}[key]
+        if dim not in allowed:
+            wanted = " or ".join(units.dimension_name(d) for d in allowed)
+            raise PneumoError(f"{source}: column {header!r}: unit {unit!r} is {units.dimension_name(dim)}; expected {wanted}")
+        if dim == units.VOLTAGE and key in ("y", "pa", "pb"):
+            raw[key] = values * scale
+            continue
+        if dim == units.PRESSURE:
+            if reference is None:
+                raise PneumoError(
+                    f"{source}: column {header!r}: absolute or gauge? expected '{key}_abs [{unit}]' or '{key}_gauge [{unit}]'"
+                )
+            values = values * scale
+            if reference == "gauge":
+                if atmosphere is None:
+                    raise PneumoError(f"{source}: column {header!r} is gauge; expected a profile for the atmospheric pressure")
+                values = values + atmosphere
+            out[key] = values
+            continue
+        out[key] = values * scale
+    if "t" not in out:
+        raise PneumoError(f"{source}: no column 't [s]'; expected {RECORDING_FORMAT}")
+    return out, raw
 
+
+_EXAMPLE_UNIT = {"t": "s", "y": "mm", "pa": "kPa", "pb": "kPa", "u1": "V", "u2": "V", "u3": "V", "u4": "V"}
+
+
+def _check_ranges(source: str, y, pa, pb, u, system) -> None:
+    """Values no actuator of this kind produces: almost always a wrong unit or gauge taken as absolute."""
+    for name, p in (("pa", pa), ("pb", pb)):
+        if p is None:
+            continue
+        finite = p[np.isfinite(p)]
+        if finite.size and float(np.min(finite)) < 30e3:
+            raise PneumoError(
+                f"{source}: {name} reaches {np.min(finite) / 1e3:.3g} kPa absolute, below any chamber pressure; "
+                f"expected absolute pressure in the stated unit (is the column gauge, or in another unit?)"
+            )
+        if finite.size and float(np.max(finite)) > 5e6:
+            raise PneumoError(f"{source}: {name} reaches {np.max(finite) / 1e6:.3g} MPa; expected chamber pressures below a few MPa (check the unit)")
+    if y is not None and system is not None:
+        stroke = system.cylinder.stroke_m
+        finite = y[np.isfinite(y)]
+        if finite.size and (float(np.min(finite)) < -0.2 * stroke or float(np.max(finite)) > 1.2 * stroke):
+            raise PneumoError(
+                f"{source}: y spans {np.min(finite) * 1e3:.4g} to {np.max(finite) * 1e3:.4g} mm, outside the {stroke * 1e3:g} mm stroke; "
+                f"expected positions from the retracted end stop (check the unit)"
+            )
+    for i, values in u.items():
+        finite = values[np.isfinite(values)]
+        if finite.size and (float(np.min(finite)) < -0.5 or float(np.max(finite)) > 10.5):
+            raise PneumoError(f"{source}: u{i} spans {np.min(finite):.3g} to {np.max(finite):.3g} V; expected valve voltages in 0–5 V")
+
+
+def load_recording(path: str | Path, system=None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
+    """A run folder, a run's log CSV, or a CSV recording with units in its header, as a
+    :class:`Recording` in SI units (absolute pressures).
+
+    A run folder's ``log.csv`` (column names without units, SI, absolute pressures) is read with
     ``signals``: ``raw`` (sensor volts through the calibration of the run's own profile, else of
     ``system``), ``estimate`` (the ``y``, ``pa``, ``pb`` columns), ``true`` (a simulator's
     ``*_true`` columns) or ``auto`` (raw when the volts and a calibration are there, else estimate).
+    A recording with units (``t [s]``, ``u1 [V]``, ``y [mm]``, ``pa_abs [kPa]``, ``pb_gauge [bar]``,
+    or raw ``pa [V]``) is converted by its units; raw volts go through the calibration of ``system``.
     """
     from pneumo_cli.signals import Calibration
 
     if signals not in ("auto", "raw", "estimate", "true"):
         raise PneumoError(f"signals: expected auto, raw, estimate or true, got {signals!r}")
     path = Path(path)
-    log = read_log(path)
+    log = read_log(path, skip_bad_rows)
+    notes = list(log.pop("__notes__", []))  # type: ignore[arg-type]
     source = str(_log_file(path))
     own = _run_system(path)
     profile = own if own is not None else system
-    if isinstance(profile, str):
+    if isinstance(profile, (str, Path)):
         from pneumo_cli.profiles import loader
 
-        profile = loader.load_system(profile)[0]
-    has_volts = all(k in log for k in ("y_V", "pa_V", "pb_V"))
-    if signals == "auto":
-        signals = "raw" if has_volts and profile is not None else "estimate"
-    if signals == "raw":
-        if not has_volts:
-            raise PneumoError(f"{source}: no raw sensor columns y_V, pa_V, pb_V; expected them for signals=raw (or use signals=estimate)")
-        if profile is None:
-            raise PneumoError(f"{source}: no profile.yaml beside the log; expected a system profile to convert the sensor volts")
-        cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
-        y = cal.y_gain * log["y_V"] + cal.y_offset
-        pa = cal.pa_gain * log["pa_V"] + cal.pa_offset
-        pb = cal.pb_gain * log["pb_V"] + cal.pb_offset
+        profile = loader.load_system(str(profile))[0]
+    atmosphere = profile.gas.atmospheric_pressure_Pa if profile is not None else None
+    if any(_split_header(h)[1] is not None for h in log):
+        cols, raw = _with_units(source, log, profile, atmosphere)
+        if raw:
+            if profile is None:
+                raise PneumoError(f"{source}: raw sensor volts ({', '.join(raw)}); expected --profile for their calibration")
+            cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
+            conversions = {"y": (cal.y_gain, cal.y_offset), "pa": (cal.pa_gain, cal.pa_offset), "pb": (cal.pb_gain, cal.pb_offset)}
+            for key, volts in raw.items():
+                if key in cols:
+                    continue  # the physical column wins over the raw one
+                gain, offset = conversions[key]
+                cols[key] = gain * volts + offset
+        t, y, pa, pb = cols["t"], cols.get("y"), cols.get("pa"), cols.get("pb")
+        u = {i: cols[f"u{i}"] for i in range(1, 5) if f"u{i}" in cols}
     else:
-        suffix = "_true" if signals == "true" else ""
-        y, pa, pb = (log.get(name + suffix) for name in ("y", "pa", "pb"))
-        if signals == "true" and pa is None and pb is None:
-            raise PneumoError(f"{source}: no columns y_true, pa_true, pb_true; expected a simulator's log for signals=true")
-    u = {i: log[f"u{i}"] for i in range(1, 5) if f"u{i}" in log}
-    return Recording(source, log["t"], y, pa, pb, u, profile)
+        has_volts = all(k in log for k in ("y_V", "pa_V", "pb_V"))
+        if signals == "auto":
+            signals = "raw" if has_volts and profile is not None else "estimate"
+        if signals == "raw":
+            if not has_volts:
+                raise PneumoError(f"{source}: no raw sensor columns y_V, pa_V, pb_V; expected them for signals=raw (or use signals=estimate)")
+            if profile is None:
+                raise PneumoError(f"{source}: no profile.yaml beside the log; expected a system profile to convert the sensor volts")
+            cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
+            y = cal.y_gain * log["y_V"] + cal.y_offset
+            pa = cal.pa_gain * log["pa_V"] + cal.pa_offset
+            pb = cal.pb_gain * log["pb_V"] + cal.pb_offset
+        else:
+            suffix = "_true" if signals == "true" else ""
+            y, pa, pb = (log.get(name + suffix) for name in ("y", "pa", "pb"))
+            if signals == "true" and pa is None and pb is None:
+                raise PneumoError(f"{source}: no columns y_true, pa_true, pb_true; expected a simulator's log for signals=true")
+        t = log["t"]
+        u = {i: log[f"u{i}"] for i in range(1, 5) if f"u{i}" in log}
+    if t.size < 2:
+        raise PneumoError(f"{source}: {t.size} data rows; expected a recording of many samples")
+    _check_ranges(source, y, pa, pb, u, profile)
+    return Recording(source, t, y, pa, pb, u, profile, notes)
 
 
 def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) -> np.ndarray:
