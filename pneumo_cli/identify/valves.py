@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -70,7 +70,7 @@ def measure_valve_flow(
     constants: PlantConstants,
     chamber: str | None = None,
     valve_index: int = 1,
-    cutoff_Hz: float = 40.0,
+    cutoff_Hz: float = 20.0,
     order: int = 6,
     dead_zone_V: float = 1.6,
     position: float | None = None,
@@ -230,64 +230,210 @@ def bipolynomial(coefficients: Sequence[float], u, p):
 
 
 @dataclass
+class ModelFit:
+    """One flow model fitted to the mesh and evaluated as the valve model plugin evaluates it
+    (dead zone, pressure limits, the cap): the comparison of Tables 3.4.1–3.4.2."""
+
+    name: str                   # "bipolynomial" or "sectional"
+    block: dict                 # the profile block (valves.v<N>.<name>)
+    rmse: float                 # eq. 3.4.10 over the mesh, kg/s
+    max_flow: float             # the model's largest flow over the mesh, kg/s
+    max_error: float            # eq. 3.4.11 at the maximum: |model max − measured max| / measured max
+    model: Any = None           # the plugin instance
+
+    def flow(self, u, p) -> np.ndarray:
+        return np.array([self.model.flow(float(a), float(b)) for a, b in zip(np.ravel(u), np.ravel(p))])
+
+
+@dataclass
 class ValveIdentification:
     valve: int
     coefficients: list[float]
-    rmse: float                 # eq. 3.4.10 over the mesh, kg/s
-    max_flow: float             # the largest measured (mesh) flow, kg/s (Table 3.4.2, "measurement")
-    fit_max_flow: float         # the fit's largest value over the measured mesh, kg/s (Table 3.4.2)
+    rmse: float                 # eq. 3.4.10 of the raw bipolynomial over the mesh, kg/s
+    max_flow: float             # the measured maximum flow (Table 3.4.2, "measurement"): the cap, kg/s
+    fit_max_flow: float         # the raw bipolynomial's largest value over the mesh, kg/s
     voltages: list[float]
     pressure_range: tuple[float, float]
     mesh: FlowSamples
     samples: FlowSamples
     sources: list[str]
+    models: dict[str, ModelFit] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def model_flow(self, u, p, name: str = "bipolynomial") -> np.ndarray:
+        """The identified model's flow as the plant and the back-solve will use it."""
+        return self.models[name].flow(u, p)
+
+
+def _smoothed_maximum(mesh: FlowSamples) -> float:
+    """The measured maximum flow: per segment, the largest of the flows averaged over three
+    neighbouring mesh points (a noise spike in the differentiated pressure is no maximum)."""
+    best = 0.0
+    for seg in np.unique(mesh.segment):
+        f = mesh.flow[mesh.segment == seg]
+        if f.size >= 3:
+            f = np.convolve(f, np.ones(3) / 3.0, mode="valid")
+        if f.size:
+            best = max(best, float(np.max(f)))
+    return best
+
+
+def _plugin(name: str, block: dict, valve_profile, gas, charging: bool):
+    from pneumo_cli import registry
+
+    cls = registry.load("valve_models", name)
+    return cls(valve_profile, cls.Params.model_validate(block), gas, charging)
+
+
+def _evaluate(name, block, mesh, measured_max, valve_profile, gas, charging) -> ModelFit:
+    model = _plugin(name, block, valve_profile, gas, charging)
+    fit = ModelFit(name, block, 0.0, 0.0, 0.0, model)
+    flows = fit.flow(mesh.u, mesh.p)
+    fit.rmse = float(np.sqrt(np.mean((flows - mesh.flow) ** 2)))
+    fit.max_flow = float(np.max(flows))
+    fit.max_error = abs(fit.max_flow - measured_max) / measured_max
+    return fit
+
+
+def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, supply: float, atmosphere: float,
+                  limit_margin: float = 10e3, min_flow: float = 0.0) -> dict:
+    """The sectional model of 3.4.2.1 (eqs. 3.4.5–3.4.8), fitted as the thesis does it:
+
+    * charging, low openings (segments whose pressure settles below Ps: the final pressure P_f of
+      3.4.6): P_f(u) a line through the settled pressures; per segment the area A11 of
+      ``A11·(P_f − P)^1.5`` by least squares (the thesis used a golden-section search; the problem
+      is linear in A11), then A11(u) a cubic (3.4.7, lower order with fewer segments);
+    * charging, high openings (segments reaching Ps): per segment A12 of ``A12·√(Ps − P)``, then
+      A12(u) a line (3.4.8); the breakpoint halfway between the two groups' voltages;
+    * exhausting (the thesis fitted valve 1 only; pneumo's sectional plugin uses
+      ``A12(u)·√(P − P0)`` over the whole open range): A12 per segment, then a line.
+
+    Returns the profile block (``final_pressure``, ``low_area``, ``high_area``, ``breakpoint``)."""
+    voltages = np.array(sorted(set(np.round(mesh.u, 6))))
+    low, high, settled = [], [], []
+    for u in voltages:
+        seg_ids = np.unique(samples.segment[np.isclose(samples.u, u)])
+        final = max(float(samples.p[samples.segment == s][-1]) for s in seg_ids) if charging else atmosphere
+        if charging and final < supply - 3 * limit_margin:
+            low.append(u)
+            settled.append(final)
+        else:
+            high.append(u)
+    if len(high) < 2:
+        raise PneumoError(f"sectional fit: {len(high)} voltages where the chamber reaches the end pressure; expected at least 2")
+
+    def area(u, x_of_p):
+        sel = np.isclose(mesh.u, u)
+        x = x_of_p(mesh.p[sel])
+        return float(np.sum(mesh.flow[sel] * x) / max(float(np.sum(x * x)), 1e-300))
+
+    if charging:
+        high_x = lambda p: np.sqrt(np.maximum(supply - p, 0.0))  # noqa: E731
+    else:
+        high_x = lambda p: np.sqrt(np.maximum(p - atmosphere, 0.0))  # noqa: E731
+    a12 = [area(u, high_x) for u in high]
+    slope, intercept = np.polyfit(high, a12, 1)
+    if not slope > 0:
+        raise PneumoError(f"sectional fit: the high-opening area A12 falls with the voltage (slope {slope:.3g}); expected it to grow")
+    block: dict = {"high_area": [float(f"{slope:.5g}"), float(f"{intercept:.5g}")]}
+    if charging and len(low) >= 2:
+        pf_slope, pf_intercept = np.polyfit(low, settled, 1)
+        if not pf_slope > 0:
+            pf_slope, pf_intercept = (supply - atmosphere) / (max(high[0], low[-1] + 0.1) - low[0]), atmosphere
+        a11 = [area(u, lambda p, u=u: np.maximum(pf_slope * u + pf_intercept - p, 0.0) ** 1.5) for u in low]
+        degree = min(3, len(low) - 1)
+        cubic = [0.0] * (3 - degree) + [float(x) for x in np.polyfit(low, a11, degree)]
+        block.update({
+            "final_pressure": [float(f"{pf_slope:.5g}"), float(f"{pf_intercept:.5g}")],
+            "low_area": [float(f"{c:.5g}") for c in cubic],
+            "breakpoint": f"{0.5 * (low[-1] + high[0]):.3g} V",
+        })
+    else:
+        # No low-opening law measured (an exhaust valve, or every segment reached Ps): the
+        # breakpoint below the lowest voltage, so the high-opening law covers the open range.
+        block.update({
+            "final_pressure": [float(f"{(supply - atmosphere) / 5.0:.5g}"), float(f"{atmosphere:.5g}")],
+            "low_area": [0.0, 0.0, 0.0, 0.0],
+            "breakpoint": f"{max(0.01, float(high[0]) - 0.1):.3g} V",
+        })
+    return block
+
+
+def coverage_warnings(mesh: FlowSamples, charging: bool, supply: float, atmosphere: float, dead_zone: float,
+                      max_voltage: float = 5.0) -> list[str]:
+    """Where the mesh leaves the working region (dead zone to 5 V, P0 to Ps) uncovered: there the
+    valve model extrapolates."""
+    out = []
+    voltages = np.array(sorted(set(np.round(mesh.u, 4))))
+    if voltages.max() < max_voltage - 0.25:
+        out.append(f"the highest voltage measured is {voltages.max():.3g} V; the model extrapolates up to {max_voltage:g} V")
+    if voltages.min() > dead_zone + 0.6:
+        out.append(f"the lowest open voltage measured is {voltages.min():.3g} V; the model extrapolates down to the {dead_zone:g} V dead zone")
+    gaps = np.diff(voltages)
+    if gaps.size and gaps.max() > 1.0:
+        k = int(np.argmax(gaps))
+        out.append(f"no voltage between {voltages[k]:.3g} and {voltages[k + 1]:.3g} V")
+    pressures = mesh.p
+    if charging and pressures.min() > atmosphere + 50e3:
+        out.append(f"the lowest chamber pressure measured is {pressures.min() / 1e3:.0f} kPa; the largest flows (near P0) are extrapolated")
+    if not charging and pressures.max() < supply - 50e3:
+        out.append(f"the highest chamber pressure measured is {pressures.max() / 1e3:.0f} kPa; the largest flows (near Ps) are extrapolated")
+    return out
 
 
 def identify_valve(
     run_folders: Sequence[str | Path],
     system=None,
     valve: int = 1,
-    cutoff_Hz: float = 40.0,
+    cutoff_Hz: float = 20.0,
     order: int = 6,
     pressure_step: float = 10e3,
     min_flow_fraction: float = 0.02,
     limit_margin: float = 10e3,
     signals: str = "auto",
+    skip_bad_rows: bool = False,
+    models: Sequence[str] = ("bipolynomial", "sectional"),
 ) -> ValveIdentification:
-    """Identify one valve's bipolynomial flow surface (3.4.1–3.4.2) from a valve experiment: a set
-    of runs, one per voltage (steps (1)–(5) of 3.4.1), each holding the piston at an end stop.
+    """Identify one valve's flow (3.4.1–3.4.2) from a valve experiment: a set of recordings, one
+    per voltage (steps (1)–(5) of 3.4.1), each holding the piston at an end stop; any of the four
+    valves (1 and 3 charge, 2 and 4 exhaust).
 
     ``system`` (a SystemProfile, a profile name or path; default: the first run's own profile,
     else 3sd-t) gives the chamber geometry, the gas constants and the valve's dead zone.
 
-    The mesh leaves out pressures within ``limit_margin`` of the pressure the valve drives the
-    chamber towards (Ps for a charging valve, P0 for an exhaust valve): there the flow collapses
-    to zero (DESIGN: no charging at P ≥ Ps, no exhausting at P ≤ P0), which a second-order surface
-    cannot follow, and the zero-phase filter spreads that collapse over the last few kPa.
+    The flow mesh (3.4.2.2) leaves out pressures within ``limit_margin`` of the pressure the valve
+    drives the chamber towards (Ps charging, P0 exhausting: there the flow collapses to zero, which
+    the valve models do themselves) and flows below ``min_flow_fraction`` of the largest. The cap
+    of each model is the *measured* maximum flow, not the fit's own (the thesis's bipolynomial
+    missed valve 2's measured maximum by 13 %, Table 3.4.2). Each model is then evaluated through
+    its plugin, as the plant and the back-solve will use it.
 
-    On experiments simulated with the shipped 3sd-t profile, valve 1 comes back to 0.1 % of its
-    largest flow. Valves 2–4 come back to 9–14 %: their physical model is flat where it reaches
-    the max_flow cap of Table 3.4.2 (valve 3 below 0.44 MPa, valves 2 and 4 near Ps) and zero on
-    the falling branch, a clipped surface no second-order bipolynomial follows.
+    Cut-off: 20 Hz by default. On recordings with the sensor noise of 3.2.3 (12-bit ADC, the
+    270 Hz tone), the largest flow comes back within 2 % of the truth at 15–25 Hz and 1–3 % high
+    at 30 Hz: a maximum of a noisy derivative is biased upwards, more so the higher the cut-off.
     """
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
     folders = [Path(f) for f in run_folders]
     if not folders:
-        raise PneumoError("valve identification: no runs given; expected one run folder per voltage (3.4.1)")
+        raise PneumoError("valve identification: no runs given; expected one recording per voltage (3.4.1)")
     system = resolve_system(system, folders[0])
     constants = PlantConstants(system)
-    dead_zone = system.valves.as_list[valve - 1].dead_zone_V
-    parts, sources = [], []
+    valve_profile = system.valves.as_list[valve - 1]
+    dead_zone = valve_profile.dead_zone_V
+    parts, sources, notes = [], [], []
     for folder in folders:
-        rec = load_recording(folder, system, signals)
+        rec = load_recording(folder, system, signals, skip_bad_rows)
         parts.append(measure_valve_flow(rec, constants, None, valve, cutoff_Hz, order, dead_zone))
         sources.append(rec.source)
+        notes += [f"{rec.source}: {note}" for note in rec.notes]
     samples = FlowSamples.concat(parts)
     top = float(np.max(samples.flow)) if samples.flow.size else 0.0
     if not top > 0:
         raise PneumoError(f"{sources[0]}: no positive flow through valve {valve}; expected the chamber pressure to {'rise' if CHARGING[valve] else 'fall'}")
-    if CHARGING[valve]:
+    charging = CHARGING[valve]
+    if charging:
         p_min, p_max = -math.inf, constants.supply - limit_margin
     else:
         p_min, p_max = constants.atmosphere + limit_margin, math.inf
@@ -295,10 +441,59 @@ def identify_valve(
     try:
         coefficients, rmse = fit_bipolynomial(mesh.u, mesh.p, mesh.flow)
     except PneumoError as exc:
-        raise PneumoError(f"{', '.join(sources)}: {exc}") from None
+        raise PneumoError(f"{sources[0]}{' (and more)' if len(sources) > 1 else ''}: {exc}") from None
     fitted = bipolynomial(coefficients, mesh.u, mesh.p)
-    return ValveIdentification(
-        valve, coefficients, rmse, float(np.max(mesh.flow)), float(np.max(fitted)),
+    measured_max = _smoothed_maximum(mesh)
+    result = ValveIdentification(
+        valve, coefficients, rmse, measured_max, float(np.max(fitted)),
         sorted(set(float(x) for x in np.round(mesh.u, 4))),
         (float(np.min(mesh.p)), float(np.max(mesh.p))), mesh, samples, sources,
+        warnings=coverage_warnings(mesh, charging, constants.supply, constants.atmosphere, dead_zone, valve_profile.max_voltage_V),
+        notes=notes,
     )
+    cap = f"{measured_max:.4g} kg/s"
+    gas = system.gas
+    if "bipolynomial" in models:
+        block = {"coefficients": [float(f"{c:.5g}") for c in coefficients], "max_flow": cap}
+        result.models["bipolynomial"] = _evaluate("bipolynomial", block, mesh, measured_max, valve_profile, gas, charging)
+    if "sectional" in models:
+        try:
+            block = {**fit_sectional(mesh, samples, charging, constants.supply, constants.atmosphere, limit_margin), "max_flow": cap}
+            result.models["sectional"] = _evaluate("sectional", block, mesh, measured_max, valve_profile, gas, charging)
+        except (PneumoError, ValueError) as exc:
+            result.warnings.append(f"sectional model not fitted: {str(exc).splitlines()[0]}")
+    return result
+
+
+def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
+    """Measured flow mesh (points) and each fitted model's surface (wireframe), as Figs. 3.4.5,
+    3.4.9 and 3.4.10, one panel per model."""
+    from pneumo_cli.plots import _pyplot
+
+    plt = _pyplot()
+    path = Path(path)
+    names = list(result.models) or ["bipolynomial"]
+    fig = plt.figure(figsize=(6 * len(names), 5))
+    u = np.linspace(min(result.voltages), max(result.voltages), 25)
+    p = np.linspace(*result.pressure_range, 25)
+    uu, pp = np.meshgrid(u, p)
+    for k, name in enumerate(names, 1):
+        ax = fig.add_subplot(1, len(names), k, projection="3d")
+        ax.scatter(result.mesh.u, result.mesh.p / 1e6, result.mesh.flow * 1e4, s=4, color="C0", label="measured (3.4.2)")
+        if name in result.models:
+            fit = result.models[name]
+            ax.plot_wireframe(uu, pp / 1e6, fit.flow(uu, pp).reshape(uu.shape) * 1e4, color="C3", linewidth=0.5, label=name)
+            ax.set_title(f"valve {result.valve}: {name}, RMSE {fit.rmse * 1e5:.2f}e-5 kg/s")
+        ax.set_xlabel("u [V]")
+        ax.set_ylabel("P [MPa]")
+        ax.set_zlabel("flow [1e-4 kg/s]")
+        ax.legend(loc="upper left", fontsize=7)
+    fig.tight_layout()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise PneumoError(f"--plot {path}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+    return path
