@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import identify_cmd, log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, tune_cmd
+from pneumo_cli.cli import identify_cmd, log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, tune_cmd, validate_cmd
 
 app = typer.Typer(
     name="pneumo",
@@ -26,6 +26,7 @@ app.add_typer(identify_cmd.app, name="identify")
 calibrate = typer.Typer(help="Sensor calibration (3.2.2).", no_args_is_help=True)
 calibrate.command("sensors")(identify_cmd.sensors)
 app.add_typer(calibrate, name="calibrate")
+app.command("validate")(validate_cmd.validate)
 
 
 def _version(value: bool) -> None:

@@ -1,8 +1,9 @@
 """`pneumo identify sensors|valve|friction`: identify the plant from recordings (thesis chapter 3).
 
 Thin commands over :mod:`pneumo_cli.identify`: each prints the identified values next to the
-profile's current ones (a rich table, or ``--json``) and can write a YAML block ready to paste
-into a profile (``--write PATH``).
+profile's current ones (a rich table, or ``--json``) and can write them as a profile overlay
+(``--write PATH``: ``extends: <the profile>`` plus the identified keys) that loads as it stands.
+The recording format is in ``docs/identification.md``.
 """
 
 from __future__ import annotations
@@ -30,9 +31,12 @@ ProfileOpt = Annotated[
     typer.Option("--profile", "-p", help="System profile to compare with (and for the geometry): a shipped name or a YAML path. Default: the first run's own profile, else 3sd-t."),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
-WriteOpt = Annotated[Optional[Path], typer.Option("--write", "-w", help="Write the identified values as a YAML profile block to this file.")]
-RunsArg = Annotated[Optional[list[Path]], typer.Argument(help="Run folders (or log CSV files) of the experiment.", show_default=False)]
-CutoffOpt = Annotated[float, typer.Option("--cutoff", help="Cut-off of the zero-phase Butterworth low-pass, Hz (tune it per data set, as the thesis does).")]
+WriteOpt = Annotated[Optional[Path], typer.Option("--write", "-w", help="Write a profile overlay to this file: 'extends: <profile>' plus the identified values (never over the input).")]
+RunsArg = Annotated[Optional[list[Path]], typer.Argument(help="Recordings: run folders, or CSV files with units in the header (t [s], u1..u4 [V], y [mm], pa_abs/pa_gauge [kPa] or raw pa [V]); see docs/identification.md.", show_default=False)]
+SkipOpt = Annotated[bool, typer.Option("--skip-bad-rows", help="Skip malformed rows of a recording (and say how many) instead of refusing the file.")]
+BackendOpt = Annotated[Optional[str], typer.Option("--backend", help="Run the experiment on this backend (sim, nidaqmx, ...) through the run loop, then identify from it.")]
+PlotOpt = Annotated[Optional[Path], typer.Option("--plot", help="Write a plot (PNG) of the measured data and the fit.")]
+CutoffOpt = Annotated[Optional[float], typer.Option("--cutoff", help="Cut-off of the zero-phase Butterworth low-pass, Hz (default 20 for valves, 40 for friction; see docs/identification.md).")]
 SignalsOpt = Annotated[str, typer.Option("--signals", help="auto, raw (sensor volts through the run's calibration), estimate (the loop's y, pa, pb) or true (a simulator's true state).")]
 SimulateOpt = Annotated[bool, typer.Option("--simulate", help="First run the experiment on the simulator (a demo; the runs go to --out), then identify from it.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simulate: folder for the experiment's runs (default: a new folder under runs/).")]
@@ -58,14 +62,32 @@ def _emit(as_json: bool, payload: dict, table: Table) -> None:
         console.print(table)
 
 
-def _write(write: Path | None, block: dict, comment: str, as_json: bool) -> None:
+def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs=()) -> None:
     if write is None:
         return
     from pneumo_cli import identify
 
-    path = identify.write_block(write, block, comment)
+    path = identify.write_overlay(write, base, block, comment, inputs)
     if not as_json:
-        info(f"wrote {path}")
+        info(f"wrote {path} (extends {base})")
+
+
+def _base(profile: str | None, runs) -> str:
+    """The profile the overlay extends: --profile, else the first run folder's own profile, else 3sd-t."""
+    if profile:
+        return profile
+    first = Path(runs[0]) if runs else None
+    if first is not None:
+        folder = first if first.is_dir() else first.parent
+        if (folder / "profile.yaml").is_file():
+            return str(folder / "profile.yaml")
+    return "3sd-t"
+
+
+def _warn(lines, as_json: bool) -> None:
+    if not as_json:
+        for line in lines:
+            info(f"warning: {line}")
 
 
 def _stamp_folder(kind: str) -> Path:
@@ -141,8 +163,23 @@ def sensors(
         })
     for name, cells in rows.items():
         table.add_row(name, *cells)
+    points = Table(title="residual per point (reference − fit)", title_justify="left")
+    points.add_column("line", justify="right")
+    points.add_column(f"reference {unit}", justify="right")
+    for s in cal.sensors:
+        points.add_column(f"{s.column} {unit}", justify="right")
+    for k, (line, ref) in enumerate(zip(cal.lines, cal.reference_values)):
+        cells = ["pinned" if math.isnan(s.residuals[k]) else f"{s.residuals[k] / scale:+.3g}" for s in cal.sensors]
+        points.add_row(str(line), f"{ref / scale:.4g}", *cells)
+    for s, entry in zip(cal.sensors, payload["sensors"]):
+        entry["residuals_SI"] = s.residuals
+        entry["flags"] = s.flags
+    payload["lines"] = cal.lines
     _emit(as_json, payload, table)
-    _write(write, identify.calibration_block(cal), f"pneumo identify sensors {table_path}\n3.2.1: gauge offsets, the profile adds P0", as_json)
+    if not as_json:
+        console.print(points)
+    _warn([f"{s.column}: {flag}" for s in cal.sensors for flag in s.flags], as_json)
+    _write(write, profile, identify.calibration_block(cal), f"pneumo identify sensors {table_path}\n3.2.1: gauge offsets, the profile adds P0", as_json, [table_path])
 
 
 # --------------------------------------------------------------------------------------------
@@ -154,22 +191,26 @@ def valve(
     runs: RunsArg = None,
     valve_index: Annotated[int, typer.Option("--valve", help="Which valve: 1 charges A, 2 exhausts A, 3 charges B, 4 exhausts B.")] = 1,
     profile: ProfileOpt = None,
-    cutoff: CutoffOpt = 40.0,
+    cutoff: CutoffOpt = None,
     pressure_step: Annotated[str, typer.Option("--pressure-step", help="Spacing of the pressure points the flow is interpolated at (3.4.2.2).")] = "10 kPa",
     signals: SignalsOpt = "auto",
     simulate: SimulateOpt = False,
-    voltages: Annotated[Optional[str], typer.Option("--voltages", help="With --simulate: the step voltages, comma-separated (default 1.8,2,2.2,2.5,3,3.5,4,4.5,5).")] = None,
+    backend: BackendOpt = None,
+    voltages: Annotated[Optional[str], typer.Option("--voltages", help="With --simulate/--backend: the step voltages, comma-separated (default 1.8,2,2.2,2.5,3,3.5,4,4.5,5).")] = None,
     out: OutOpt = None,
     sensors_mode: SensorsOpt = None,
+    skip_bad_rows: SkipOpt = False,
+    plot: PlotOpt = None,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
-    """Identify a valve's bipolynomial flow surface (3.4.1, 3.4.9) from a valve experiment.
+    """Identify a valve's flow (3.4.1–3.4.2): bipolynomial (3.4.9) and sectional (3.4.5–3.4.8) fits.
 
-    The experiment is one run per voltage with the piston held at an end stop: the valve stepped
-    to the voltage, the chamber's other valve closed. The flow is eq. 3.4.2 (chamber volume over
-    K·R·T times the derivative of the zero-phase-filtered pressure), interpolated at fixed pressure
-    points, then fitted by linear least squares. RMSE is eq. 3.4.10.
+    The experiment is one recording per voltage with the piston held at an end stop: the valve
+    stepped to the voltage, the chamber's other valve closed. The flow is eq. 3.4.2 (chamber volume
+    over K·R·T times the derivative of the zero-phase-filtered pressure), interpolated at fixed
+    pressure points. Each model is capped at the measured maximum flow and evaluated as the valve
+    model plugin evaluates it; the table compares them as Tables 3.4.1–3.4.2 do.
     """
     from pneumo_cli import identify, units
 
@@ -182,8 +223,8 @@ def valve(
     if not step > 0:
         raise PneumoError(f"--pressure-step: {pressure_step!r}; expected a positive pressure, e.g. 10 kPa")
     _check_outputs(out, write)
-    folders = _runs_or_simulate(runs, simulate, "valve")
-    if simulate:
+    folders = _runs_or_simulate(runs, simulate or backend is not None, "valve")
+    if simulate or backend is not None:
         volts = identify.DEFAULT_VOLTAGES
         if voltages:
             try:
@@ -191,46 +232,54 @@ def valve(
             except ValueError:
                 raise PneumoError(f"--voltages: {voltages!r}; expected comma-separated numbers of volts, e.g. 2,3,4,5") from None
         target = out or _stamp_folder(f"valve{valve_index}")
-        folders = identify.simulate_valve_experiment(target, valve_index, volts, profile or "3sd-t", sensors=sensors_mode)
+        folders = identify.simulate_valve_experiment(target, valve_index, volts, profile or "3sd-t", sensors=sensors_mode, backend=backend)
         if not as_json:
-            info(f"simulated {len(folders)} runs in {target}")
+            info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
-    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff, pressure_step=step, signals=signals)
+    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff or 20.0, pressure_step=step, signals=signals,
+                                     skip_bad_rows=skip_bad_rows)
     valve_profile = system.valves.as_list[valve_index - 1]
+    table = Table(title=f"valve {valve_index} · {len(folders)} recordings · Tables 3.4.1–3.4.2", title_justify="left")
+    table.add_column("", style="bold")
+    table.add_column("measurement", justify="right")
+    for name in result.models:
+        table.add_column(name, justify="right")
+    table.add_column(f"profile {system.name}", justify="right")
+    models = list(result.models.values())
+    table.add_row("RMSE (3.4.10) 1e-5 kg/s", "", *[f"{m.rmse * 1e5:.3g}" for m in models], "")
+    table.add_row("max flow 1e-4 kg/s", f"{result.max_flow * 1e4:.4g}", *[f"{m.max_flow * 1e4:.4g} ({100 * m.max_error:.2f} %)" for m in models],
+                  _g(valve_profile.max_flow_kg_per_s * 1e4, 4))
+    table.add_row("voltages", f"{len(result.voltages)}: {result.voltages[0]:g}–{result.voltages[-1]:g} V", *[""] * len(models), "")
+    table.add_row("pressures", f"{result.pressure_range[0] / 1e6:.3f}–{result.pressure_range[1] / 1e6:.3f} MPa", *[""] * len(models), "")
+    table.add_row("mesh points", str(result.mesh.u.size), *[""] * len(models), "")
+    coefficients = Table(title="bipolynomial 3.4.9 (u in V, P in Pa, flow in kg/s)", title_justify="left")
+    coefficients.add_column("", style="bold")
+    coefficients.add_column("identified", justify="right")
+    coefficients.add_column(f"profile {system.name}", justify="right")
     block = valve_profile.model_blocks.get("bipolynomial")
     current = list(block["coefficients"]) if block and "coefficients" in block else None
-    current_cap = None
-    if block and "max_flow" in block:
-        current_cap = units.parse_quantity(block["max_flow"], units.MASS_FLOW)
-    difference = None
-    if current is not None:
-        import numpy as np
-
-        diff = identify.bipolynomial(result.coefficients, result.mesh.u, result.mesh.p) - identify.bipolynomial(current, result.mesh.u, result.mesh.p)
-        difference = float(np.max(np.abs(diff)) / result.max_flow)
-    table = Table(title=f"valve {valve_index} · bipolynomial 3.4.9 · {len(folders)} runs", title_justify="left")
-    table.add_column("", style="bold")
-    table.add_column("identified", justify="right")
-    table.add_column(f"profile {system.name}", justify="right")
     for name, value, now in zip("abcdefghi", result.coefficients, current or [None] * 9):
-        table.add_row(name, f"{value:.5g}", _g(now, 5))
-    table.add_row("RMSE (3.4.10)", f"{result.rmse:.3g} kg/s", "")
-    table.add_row("max flow, measured", f"{result.max_flow:.4g} kg/s", _g(valve_profile.max_flow_kg_per_s, 4, " kg/s"))
-    table.add_row("max flow, fit", f"{result.fit_max_flow:.4g} kg/s", _g(current_cap, 4, " kg/s"))
-    if difference is not None:
-        table.add_row("max |fit − profile|", f"{100 * difference:.2f} % of max flow", "")
-    table.add_row("mesh", f"{result.mesh.u.size} points", "")
-    table.add_row("voltages", f"{len(result.voltages)}: {result.voltages[0]:g}–{result.voltages[-1]:g} V", "")
-    table.add_row("pressures", f"{result.pressure_range[0] / 1e6:.3f}–{result.pressure_range[1] / 1e6:.3f} MPa", "")
+        coefficients.add_row(name, f"{value:.5g}", _g(now, 5))
     payload = {
         "valve": valve_index, "coefficients": result.coefficients, "rmse_kg_per_s": result.rmse,
         "max_flow_kg_per_s": result.max_flow, "fit_max_flow_kg_per_s": result.fit_max_flow,
+        "models": {name: {"rmse_kg_per_s": m.rmse, "max_flow_kg_per_s": m.max_flow, "max_error_fraction": m.max_error, "block": m.block}
+                   for name, m in result.models.items()},
         "voltages_V": result.voltages, "pressure_range_Pa": list(result.pressure_range), "mesh_points": int(result.mesh.u.size),
+        "warnings": result.warnings, "notes": result.notes,
         "runs": [str(f) for f in folders], "profile": system.name, "profile_coefficients": current,
-        "profile_max_flow_kg_per_s": valve_profile.max_flow_kg_per_s, "max_difference_fraction": difference,
+        "profile_max_flow_kg_per_s": valve_profile.max_flow_kg_per_s,
     }
     _emit(as_json, payload, table)
-    _write(write, identify.valve_block(result), f"pneumo identify valve --valve {valve_index}: {len(folders)} runs\n3.4.9: u in V, P in Pa, flow in kg/s", as_json)
+    if not as_json:
+        console.print(coefficients)
+    _warn(result.notes + result.warnings, as_json)
+    if plot is not None:
+        identify.plot_valve(result, plot)
+        if not as_json:
+            info(f"wrote {plot}")
+    _write(write, _base(profile, folders), identify.valve_block(result),
+           f"pneumo identify valve --valve {valve_index}: {len(folders)} recordings\n3.4.9: u in V, P in Pa, flow in kg/s; max_flow: the measured maximum", as_json, folders)
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,54 +290,84 @@ def valve(
 def friction(
     runs: RunsArg = None,
     profile: ProfileOpt = None,
-    cutoff: CutoffOpt = 40.0,
+    cutoff: CutoffOpt = None,
     signals: SignalsOpt = "auto",
     simulate: SimulateOpt = False,
+    backend: BackendOpt = None,
     out: OutOpt = None,
     sensors_mode: SensorsOpt = None,
+    skip_bad_rows: SkipOpt = False,
+    force: Annotated[bool, typer.Option("--force", help="Accept (exit 0) and write a degenerate result: vs at a bound, no Stribeck hump, Fs extrapolated.")] = False,
+    plot: PlotOpt = None,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
-    """Identify the Stribeck friction Fc, Fs, Fv, vs (3.5.1) from open-loop runs (3.5).
+    """Identify the Stribeck friction Fc, Fs, Fv, vs (3.5.1) from runs where the piston slides.
 
-    Friction samples by eq. 3.5.3 on zero-phase-filtered signals with central-difference velocity
-    and acceleration (sliding, away from the end stops), averaged in velocity bins (finer below
-    0.01 m/s), then fitted by nonlinear least squares on both signs of velocity.
+    Open-loop runs (3.5) and closed-loop constant-velocity runs (6.3(1)) alike: friction by eq.
+    3.5.3 on zero-phase-filtered signals, clear of end stops, sticks and reversals; the median per
+    velocity bin (finer below 0.01 m/s) and at breakaways; a bounded weighted least-squares fit with
+    standard errors. A degenerate result exits 1 unless --force. The fit is repeated at 0.7× and
+    1.4× the cut-off to show how much it matters.
     """
     from pneumo_cli import identify
 
     _check_outputs(out, write)
-    folders = _runs_or_simulate(runs, simulate, "friction")
-    if simulate:
+    folders = _runs_or_simulate(runs, simulate or backend is not None, "friction")
+    if simulate or backend is not None:
         target = out or _stamp_folder("friction")
-        folders = identify.simulate_friction_experiment(target, profile or "3sd-t", sensors=sensors_mode)
+        folders = identify.simulate_friction_experiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend)
         if not as_json:
-            info(f"simulated {len(folders)} runs in {target}")
+            info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
     from pneumo_cli.physics import PlantConstants
 
-    result = identify.identify_friction(folders, PlantConstants(system), cutoff_Hz=cutoff, system=system, signals=signals)
+    constants = PlantConstants(system)
+    cut = cutoff or 40.0
+    recordings = [identify.load_recording(f, system, signals, skip_bad_rows) for f in folders]
+    result = identify.identify_friction(recordings, constants, cutoff_Hz=cut, system=system)
+    spread = {}
+    for factor in (0.7, 1.4):
+        try:
+            other = identify.identify_friction(recordings, constants, cutoff_Hz=cut * factor, system=system)
+            spread[cut * factor] = other.as_tuple()
+        except PneumoError:
+            spread[cut * factor] = None
     f = system.friction
     current = (f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
-    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs", title_justify="left")
+    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {cut:g} Hz", title_justify="left")
     table.add_column("", style="bold")
-    table.add_column("identified", justify="right")
-    table.add_column("initial guess", justify="right")
+    table.add_column("identified ± std. error", justify="right")
+    for c in spread:
+        table.add_column(f"at {c:.3g} Hz", justify="right")
     table.add_column(f"profile {system.name}", justify="right")
     names = (("Fc coulomb", "N"), ("Fs static", "N"), ("Fv viscous", "N·s/m"), ("vs stribeck_velocity", "m/s"))
-    for (name, unit), value, guess, now in zip(names, result.as_tuple(), result.initial, current):
-        table.add_row(name, f"{value:.4g} {unit}", f"{guess:.3g} {unit}", f"{now:.4g} {unit}")
-    table.add_row("fit RMSE", f"{result.rmse:.3g} N", "", "")
+    for k, ((name, unit), value, error, now) in enumerate(zip(names, result.as_tuple(), result.errors, current)):
+        others = [("—" if s is None else f"{s[k]:.4g}") for s in spread.values()]
+        table.add_row(name, f"{value:.4g} ± {error:.2g} {unit}", *others, f"{now:.4g} {unit}")
+    table.add_row("fit RMSE", f"{result.rmse:.3g} N", *[""] * len(spread), "")
     speeds = abs(result.map.v)
-    table.add_row("velocity bins", str(result.map.v.size), "", "")
-    table.add_row("speeds", f"{speeds.min():.3g}–{speeds.max():.3g} m/s", "", "")
-    table.add_row("samples", str(result.n_samples), "", "")
+    table.add_row("velocity bins", f"{result.map.v.size} ({result.map.kind.count('breakaway')} breakaway)", *[""] * len(spread), "")
+    table.add_row("speeds", f"{speeds.min():.3g}–{speeds.max():.3g} m/s", *[""] * len(spread), "")
+    table.add_row("samples", str(result.n_samples), *[""] * len(spread), "")
+    notes = [f"{r.source}: {n}" for r in recordings for n in r.notes]
     payload = {
         "coulomb_N": result.coulomb, "static_N": result.static, "viscous_N_s_per_m": result.viscous,
         "stribeck_velocity_m_per_s": result.stribeck_velocity, "rmse_N": result.rmse,
+        "standard_errors": dict(zip(("coulomb_N", "static_N", "viscous_N_s_per_m", "stribeck_velocity_m_per_s"), result.errors)),
         "initial_guess": list(result.initial), "bins": int(result.map.v.size), "samples": result.n_samples,
-        "converged": result.success, "runs": [str(p) for p in folders], "profile": system.name,
+        "converged": result.success, "degenerate": result.degenerate, "problems": result.problems, "cutoff_Hz": cut,
+        "cutoff_sensitivity": {f"{c:g}": s for c, s in spread.items()}, "notes": notes,
+        "runs": [str(p) for p in folders], "profile": system.name,
         "profile_values": {"coulomb_N": current[0], "static_N": current[1], "viscous_N_s_per_m": current[2], "stribeck_velocity_m_per_s": current[3]},
     }
     _emit(as_json, payload, table)
-    _write(write, identify.friction_block(result), f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json)
+    _warn(notes, as_json)
+    if plot is not None:
+        identify.plot_friction(result, plot)
+        if not as_json:
+            info(f"wrote {plot}")
+    if result.degenerate and not force:
+        raise PneumoError(f"friction fit is degenerate: {'; '.join(result.problems)} (--force accepts it)")
+    _write(write, _base(profile, folders), identify.friction_block(result),
+           f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json, folders)

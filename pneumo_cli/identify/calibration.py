@@ -82,6 +82,8 @@ class SensorFit:
     max_residual: float  # SI
     rms_residual: float  # SI
     n: int
+    residuals: list[float] = field(default_factory=list)   # per table row, SI (NaN: left out)
+    flags: list[str] = field(default_factory=list)         # points pinned at the ADC rail or off the line
 
 
 @dataclass
@@ -91,6 +93,8 @@ class SensorCalibration:
     quantity: str                # "pressure" or "position"
     dimension: tuple
     sensors: list[SensorFit] = field(default_factory=list)
+    lines: list[int] = field(default_factory=list)              # each point's line in the table
+    reference_values: list[float] = field(default_factory=list)  # SI
 
     @property
     def display_unit(self) -> tuple[str, float]:
@@ -149,7 +153,7 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
             f"{source}: column {header[ref]!r}: unit {parsed[ref][3]!r} is {units.dimension_name(ref_dim)}; "
             f"expected a pressure (e.g. MPa) or a length (e.g. mm)"
         )
-    data = []
+    data, lines = [], []
     for n, row in rows[1:]:
         if len(row) != len(header):
             raise PneumoError(f"{source}: line {n}: {len(row)} values; expected {len(header)} (one per column of the header)")
@@ -160,6 +164,7 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
             except ValueError:
                 raise PneumoError(f"{source}: line {n}: column {h!r}: {cell.strip()!r} is not a number; expected a number in every cell") from None
         data.append(values)
+        lines.append(n)
     if len(data) < 3:
         raise PneumoError(f"{source}: {len(data)} data rows; expected at least 3 calibration points")
     table = np.array(data, dtype=float)
@@ -169,7 +174,20 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
         raise PneumoError(
             f"{source}: column {header[ref]!r} looks absolute; expected gauge pressure (the profile adds the atmospheric pressure, 3.2.1)"
         )
+    if np.unique(ref_values).size < 2:
+        raise PneumoError(f"{source}: column {header[ref]!r} holds one value ({table[0, ref]:g}) on every row; expected at least two distinct reference points")
+    seen: dict[str, str] = {}
+    for i in sensors:
+        norm = parsed[i][0].strip().lower()
+        if norm in seen:
+            raise PneumoError(f"{source}: columns {seen[norm]!r} and {header[i]!r} name the same sensor; expected one column per sensor")
+        seen[norm] = header[i]
+    for i in sensors:
+        for j in sensors:
+            if i < j and np.array_equal(table[:, i], table[:, j]):
+                raise PneumoError(f"{source}: columns {header[i]!r} and {header[j]!r} are identical; expected each sensor's own readings (a duplicated column?)")
     out = [(header[i], parsed[i][0], table[:, i] * parsed[i][1]) for i in sensors]
+    read_calibration_table.lines = lines  # the data rows' line numbers, for naming points
     return header[ref], ref_dim, ref_values, out
 
 
@@ -183,21 +201,47 @@ def _sensor_key(name: str, quantity: str) -> str:
     return key or name
 
 
-def calibrate_sensors(path: str | Path) -> SensorCalibration:
+ADC_RAIL_V = 5.0          # the ±5 V input range of the board (3.2.1's sensors and the profile's adc_range)
+RAIL_TOLERANCE_V = 0.01   # a reading this close to a rail is pinned there, not measured
+
+
+def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigmas: float = 4.0) -> SensorCalibration:
     """Fit each sensor column of a calibration table against its reference column (3.2.2).
 
     The table is a CSV with a header: one reference column with a unit (``gauge_pressure [MPa]``,
     ``position [mm]``) and one column per sensor in volts (``pa [V]``, ``pb [V]``). Gains and
     offsets come back in SI; a pressure offset is gauge (the profile adds P0), as in 3.2.1.
+
+    Readings within 10 mV of the ADC rail (±``rail_V``) are pinned there, not measured: they are
+    left out of the fit and flagged. A point whose residual exceeds ``outlier_sigmas`` times the
+    residuals' robust spread (and a thousandth of the reference span) is flagged as off the line.
     """
     source = str(path)
     ref_header, ref_dim, reference, sensors = read_calibration_table(path)
+    lines = read_calibration_table.lines
     quantity = "pressure" if ref_dim == units.PRESSURE else "position"
     result = SensorCalibration(source, ref_header, quantity, ref_dim)
+    span = float(np.ptp(reference))
     for header, name, volts in sensors:
+        pinned = np.abs(np.abs(volts) - rail_V) <= RAIL_TOLERANCE_V
+        flags = [f"line {lines[k]}: {volts[k]:g} V is pinned at the ADC rail; left out of the fit" for k in np.nonzero(pinned)[0]]
+        keep = ~pinned
         try:
-            fit = calibrate_linear(reference, volts)
+            if np.unique(reference[keep]).size < 2:
+                raise PneumoError(f"{int(np.count_nonzero(keep))} readings off the ADC rail at fewer than two distinct reference points; expected readings inside the ±{rail_V:g} V range")
+            fit = calibrate_linear(reference[keep], volts[keep])
         except PneumoError as exc:
             raise PneumoError(f"{source}: column {header!r}: {str(exc).split(': ', 1)[-1]}") from None
-        result.sensors.append(SensorFit(header, _sensor_key(name, quantity), fit.gain, fit.offset, *fit.stats))
+        residuals = np.full(reference.size, np.nan)
+        residuals[keep] = reference[keep] - (fit.gain * volts[keep] + fit.offset)
+        used = residuals[keep]
+        spread = 1.4826 * float(np.median(np.abs(used - np.median(used))))
+        threshold = max(outlier_sigmas * spread, 1e-3 * span)
+        for k in np.nonzero(keep)[0]:
+            if abs(residuals[k]) > threshold and used.size > 3:
+                flags.append(f"line {lines[k]}: the point at {reference[k]:g} (SI) is {residuals[k]:+.3g} off the line ({abs(residuals[k]) / max(spread, 1e-300):.1f}× the spread of the others)")
+        result.sensors.append(SensorFit(header, _sensor_key(name, quantity), fit.gain, fit.offset, *fit.stats,
+                                        [float(r) for r in residuals], flags))
+    result.lines = list(lines)
+    result.reference_values = [float(r) for r in reference]
     return result

@@ -384,3 +384,37 @@ def identify_friction(
 
 def _sources(sources: Sequence[str]) -> str:
     return sources[0] if len(sources) == 1 else f"{sources[0]} (and {len(sources) - 1} more)"
+
+
+def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
+    """The averaged velocity-friction map and the fitted model, as Fig. 3.5.3 (bins with their
+    standard errors, breakaway points marked)."""
+    from pneumo_cli.plots import _pyplot
+
+    plt = _pyplot()
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fmap = result.map
+    kind = np.array(fmap.kind)
+    bins = kind == "bin"
+    ax.errorbar(fmap.v[bins], fmap.force[bins], yerr=fmap.error[bins], fmt="o", ms=3, color="C0", label="binned map (median)")
+    if (~bins).any():
+        ax.plot(fmap.v[~bins], fmap.force[~bins], "s", color="C2", label="breakaways")
+    speed = max(float(np.max(np.abs(fmap.v))), 1e-3)
+    v = np.concatenate([np.linspace(-speed, -1e-5, 200), np.linspace(1e-5, speed, 200)])
+    fc, fs, fv, vs = result.as_tuple()
+    ax.plot(v, stribeck(result.as_tuple(), v), color="C3",
+            label=f"fit: Fc {fc:.3g} N, Fs {fs:.3g} N, Fv {fv:.3g} N·s/m, vs {vs:.3g} m/s")
+    ax.set_xlabel("velocity [m/s]")
+    ax.set_ylabel("friction [N]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise PneumoError(f"--plot {path}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        plt.close(fig)
+    return path

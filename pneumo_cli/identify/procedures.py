@@ -15,16 +15,22 @@ from pneumo_cli.identify.valves import CHAMBER_OF_VALVE, CHARGING
 DEFAULT_VOLTAGES = (1.8, 2.0, 2.2, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)
 
 
-def _run(profile: str, sets: list, duration: float, out: Path, ctrl: str = "open-loop", note: dict | None = None, sensors: str | None = None) -> Path:
+def _run(profile: str, sets: list, duration: float, out: Path, ctrl: str = "open-loop", note: dict | None = None,
+         sensors: str | None = None, backend: str | None = None, traj: str | None = None) -> Path:
+    """One experiment run through the run machinery of ``pneumo run`` (``session.prepare`` and
+    ``execute``): the backend's safety, the safe state at the end, every sample logged. On a
+    backend other than the simulator the loop is paced in real time."""
     from pneumo_cli.session import RunRequest, execute, prepare
 
-    request = RunRequest(profile=profile, ctrl=ctrl, set=list(sets), duration=duration, out=out, plots=False, sensors=sensors)
+    request = RunRequest(profile=profile, ctrl=ctrl, traj=traj, set=list(sets), duration=duration, out=out, plots=False,
+                         sensors=sensors, backend=backend)
     prepared = prepare(request)
     if note:
         prepared.resolved["experiment"] = note
-    outcome = execute(prepared, out, plots=False)
+    realtime = (backend or prepared.system.backend.name) != "sim"
+    outcome = execute(prepared, out, realtime=realtime, plots=False)
     if outcome.result.stop_reason is not None:
-        raise PneumoError(f"{out}: the simulated experiment stopped early: {outcome.result.stop_reason}")
+        raise PneumoError(f"{out}: the experiment stopped early: {outcome.result.stop_reason} (the valves are in the safe state; the samples so far are in {out / 'log.csv'})")
     return outcome.folder
 
 
@@ -37,8 +43,9 @@ def simulate_valve_experiment(
     step_at: float = 0.1,
     sets: Sequence[tuple[str, Any]] = (),
     sensors: str | None = None,
+    backend: str | None = None,
 ) -> list[Path]:
-    """The valve experiment of 3.4.1 on the simulator, one run folder per voltage under ``out``.
+    """The valve experiment of 3.4.1 (on the simulator unless ``backend`` names another), one run folder per voltage under ``out``.
 
     The piston is held at an end stop by the chamber pressures: valves 1 and 2 (chamber A) at the
     extended stop y = L, valves 3 and 4 (chamber B) at the retracted stop y = 0 (the force pushes
@@ -64,7 +71,7 @@ def simulate_valve_experiment(
         note = {"kind": "valve", "valve": valve, "voltage": float(u), "step_at": step_at,
                 "description": "3.4.1: piston held at an end stop, one valve stepped, the others closed"}
         step = [("controllers.valve-step.settings", {"valve": valve, "voltage": float(u), "step_at": step_at})]
-        folders.append(_run(profile, [*base, *step], duration, folder, "valve-step", note, sensors))
+        folders.append(_run(profile, [*base, *step], duration, folder, "valve-step", note, sensors, backend))
     return folders
 
 
@@ -74,6 +81,8 @@ def simulate_valve_experiment(
 # of the way from P0 to Ps, or None for the balanced mid-range start). Chosen on the 3sd-t profile
 # so that the piston slides in mid-stroke from a few mm/s to about 0.28 m/s (the thesis mapped
 # 0–0.4 m/s; this 25.4 mm stroke leaves no room to slide much faster away from the end stops).
+CONSTANT_SPEEDS = (0.005, 0.01, 0.02, 0.05, 0.1)  # m/s, the closed-loop runs of 6.3(1)
+
 FRICTION_RUNS = (
     (1.0, 0.5, 2.0, 12.7, None),
     (2.0, 1.0, 1.0, 12.7, (0.3, 0.3)),
@@ -90,8 +99,10 @@ def simulate_friction_experiment(
     duration: float = 3.0,
     sets: Sequence[tuple[str, Any]] = (),
     sensors: str | None = None,
+    backend: str | None = None,
+    speeds: Sequence[float] = CONSTANT_SPEEDS,
 ) -> list[Path]:
-    """The friction experiment of 3.5 on the simulator: open-loop runs (the clipped-sine
+    """The friction experiment of 3.5 (on the simulator unless ``backend`` names another): open-loop runs (the clipped-sine
     ``open-loop`` controller) with different valve signals and start pressures, one run folder
     each under ``out``. ``runs``: (amplitude V, frequency Hz, offset V, start position mm,
     None or (a, b) start pressures as fractions from P0 to Ps)."""
@@ -114,5 +125,13 @@ def simulate_friction_experiment(
             run_sets += [("initial.pressure_a", c.atmosphere + pressures[0] * span), ("initial.pressure_b", c.atmosphere + pressures[1] * span)]
         note = {"kind": "friction", "amplitude": amplitude, "frequency": frequency, "offset": offset,
                 "description": "3.5: open-loop run for the velocity-friction map"}
-        folders.append(_run(profile, run_sets, duration, out / f"friction-{n}", None, note, sensors))
+        folders.append(_run(profile, run_sets, duration, out / f"friction-{n}", None, note, sensors, backend))
+    # 6.3(1): closed-loop constant-velocity strokes, data at chosen speeds over the short stroke.
+    for n, speed in enumerate(speeds, 1):
+        travel = 0.8 * c.stroke
+        start = 0.1 * c.stroke
+        run_sets = [*sets, ("trajectory.start", start), ("trajectory.speed", float(speed)), ("trajectory.duration", travel / float(speed))]
+        note = {"kind": "friction-constant-velocity", "speed": float(speed),
+                "description": "6.3(1): closed-loop constant-velocity run for the velocity-friction map"}
+        folders.append(_run(profile, run_sets, travel / float(speed), out / f"constant-velocity-{n}", "pva", note, sensors, backend, "ramp-5mms"))
     return folders

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 
 from pneumo_cli.errors import PneumoError
@@ -27,15 +28,18 @@ def calibration_block(cal: SensorCalibration) -> dict:
 
 
 def valve_block(result: ValveIdentification) -> dict:
-    """``valves: v<N>: {max_flow, bipolynomial: {coefficients, max_flow}}`` (3.4.9, Table 3.4.2)."""
-    return {"valves": {f"v{result.valve}": {
-        "max_flow": f"{result.max_flow:.4g} kg/s",
-        "bipolynomial": {"coefficients": [float(f"{c:.5g}") for c in result.coefficients], "max_flow": f"{result.fit_max_flow:.4g} kg/s"},
-    }}}
+    """``valves: v<N>: {max_flow, bipolynomial: {coefficients, max_flow}}`` (3.4.9, Table 3.4.2): the
+    measured maximum flow is the valve's and the fit's cap; a sectional fit (3.4.5–3.4.8) comes along."""
+    block = {"max_flow": f"{result.max_flow:.4g} kg/s"}
+    for name, fit in result.models.items():
+        block[name] = dict(fit.block)
+    if not result.models:
+        block["bipolynomial"] = {"coefficients": [float(f"{c:.5g}") for c in result.coefficients], "max_flow": f"{result.max_flow:.4g} kg/s"}
+    return {"valves": {f"v{result.valve}": block}}
 
 
 def friction_block(result: FrictionIdentification) -> dict:
-    """``friction:`` parameters of 3.5.1."""
+    """``friction:`` parameters of 3.5.1 (the profile's model and stick_velocity are kept)."""
     return {"friction": {
         "coulomb": f"{result.coulomb:.4g} N",
         "static": f"{result.static:.4g} N",
@@ -73,4 +77,50 @@ def write_block(path: str | Path, block: dict, comment: str = "") -> Path:
         path.write_text(text, encoding="utf-8")
     except OSError as exc:
         raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
+    return path
+
+
+def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", inputs: Sequence[str | Path] = ()) -> Path:
+    """Write ``block`` as a profile overlay, ``extends: <base>`` and the identified keys, that
+    ``pneumo profiles validate`` and ``pneumo sim --profile`` load as the base with the new values.
+
+    The file is checked (loaded, plugins built) before it replaces anything at ``path``, so a bad
+    result leaves nothing behind; ``path`` may not be the base profile or one of the ``inputs``.
+    """
+    import os
+    import tempfile
+
+    from pneumo_cli.build import check_system
+    from pneumo_cli.profiles import loader
+
+    path = Path(path)
+    base_ref = str(base)
+    base_path = Path(base_ref)
+    if base_path.is_dir():
+        base_path = base_path / "profile.yaml"
+    protected = [base_path, *(Path(i) / "log.csv" if Path(i).is_dir() else Path(i) for i in inputs)]
+    for other in protected:
+        if other.exists() and path.exists() and path.resolve() == other.resolve():
+            raise PneumoError(f"--write {path}: that is an input ({other}); expected a new file for the overlay")
+    if base_path.exists():
+        # Relative to the overlay's own folder, which is how the loader resolves it.
+        base_ref = os.path.relpath(base_path.resolve(), path.resolve().parent)
+        if not base_ref.startswith("."):
+            base_ref = f"./{base_ref}"
+    header = "".join(f"# {line}\n" for line in comment.splitlines())
+    text = header + block_yaml({"extends": base_ref}) + block_yaml(block)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".yaml", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+    except OSError as exc:
+        raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
+    try:
+        system, source = loader.load_system(temporary)
+        check_system(system, source)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
     return path
