@@ -29,23 +29,11 @@ TABLE = ROOT / "examples" / "calibration" / "pressure-3.2.1.csv"
 runner = CliRunner()
 
 
-def flatten(block: dict, prefix: str = "") -> list[tuple[str, object]]:
-    """A profile block as --set style (dotted key, value) overrides."""
-    out = []
-    for key, value in block.items():
-        path = f"{prefix}.{key}" if prefix else key
-        if isinstance(value, dict):
-            out += flatten(value, path)
-        else:
-            out.append((path, value))
-    return out
-
-
-def load_block(text: str):
-    """The 3sd-t profile with a written YAML block applied: it must validate, plugins included."""
-    import yaml
-
-    system, source = load_system("3sd-t", flatten(yaml.safe_load(text)))
+def load_block(path):
+    """A written overlay (``extends: 3sd-t`` + the identified keys): it must load and validate, plugins included."""
+    text = Path(path).read_text()
+    assert "extends:" in text
+    system, source = load_system(str(path))
     check_system(system, source)
     return system
 
@@ -95,7 +83,7 @@ def test_sensors_cli_json_and_block(tmp_path):
     data = json.loads(result.stdout)
     assert [s["key"] for s in data["sensors"]] == ["pressure_a", "pressure_b"]
     assert data["sensors"][0]["profile_gain_SI_per_V"] == pytest.approx(-0.3352e6)
-    system = load_block(block.read_text())
+    system = load_block(block)
     cal = Calibration(system.sensors, system.gas.atmospheric_pressure_Pa)
     assert cal.pa_gain == pytest.approx(-0.3352e6, abs=50) and cal.pb_gain == pytest.approx(-0.3352e6, abs=50)
     assert cal.pa_offset - 101325 == pytest.approx(0.7771e6, abs=50)
@@ -152,8 +140,8 @@ def test_valve_cli_block_loads_into_a_profile(valve_experiment, tmp_path):
     result = runner.invoke(identify_app, ["valve", *map(str, valve_experiment), "--valve", "1", "--json", "--write", str(block)])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    assert len(data["coefficients"]) == 9 and data["max_difference_fraction"] < 0.03
-    system = load_block(block.read_text())
+    assert len(data["coefficients"]) == 9 and data["models"]["bipolynomial"]["max_error_fraction"] < 0.03
+    system = load_block(block)
     written = system.valves.v1.model_blocks["bipolynomial"]["coefficients"]
     assert np.allclose(written, data["coefficients"], rtol=1e-4)
 
@@ -214,7 +202,7 @@ def test_friction_cli_json_and_block(friction_experiment, tmp_path):
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["static_N"] == pytest.approx(5.66, rel=0.02)
-    system = load_block(block.read_text())
+    system = load_block(block)
     assert system.friction.model == "stribeck" and system.friction.static_N == pytest.approx(data["static_N"], rel=1e-3)
 
 

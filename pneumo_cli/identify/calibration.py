@@ -234,12 +234,19 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
             raise PneumoError(f"{source}: column {header!r}: {str(exc).split(': ', 1)[-1]}") from None
         residuals = np.full(reference.size, np.nan)
         residuals[keep] = reference[keep] - (fit.gain * volts[keep] + fit.offset)
-        used = residuals[keep]
-        spread = 1.4826 * float(np.median(np.abs(used - np.median(used))))
-        threshold = max(outlier_sigmas * spread, 1e-3 * span)
-        for k in np.nonzero(keep)[0]:
-            if abs(residuals[k]) > threshold and used.size > 3:
-                flags.append(f"line {lines[k]}: the point at {reference[k]:g} (SI) is {residuals[k]:+.3g} off the line ({abs(residuals[k]) / max(spread, 1e-300):.1f}× the spread of the others)")
+        # Off the line: each point against the line through the others (a leave-one-out residual,
+        # so that a wrong point cannot hide by pulling the line towards itself).
+        index = np.nonzero(keep)[0]
+        if index.size > 3:
+            for k in index:
+                others = index[index != k]
+                g, o, _ = calibrate_linear(reference[others], volts[others])
+                rest = reference[others] - (g * volts[others] + o)
+                spread = float(np.sqrt(np.sum(rest**2) / (rest.size - 2)))
+                deleted = reference[k] - (g * volts[k] + o)
+                if abs(deleted) > max(outlier_sigmas * spread, 1e-3 * span):
+                    flags.append(f"line {lines[k]}: the point at {reference[k]:g} (SI) is {deleted:+.3g} off the line through the others "
+                                 f"({abs(deleted) / max(spread, 1e-300):.1f}× their scatter)")
         result.sensors.append(SensorFit(header, _sensor_key(name, quantity), fit.gain, fit.offset, *fit.stats,
                                         [float(r) for r in residuals], flags))
     result.lines = list(lines)

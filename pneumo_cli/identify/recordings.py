@@ -92,6 +92,9 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     delimiter = "\t" if "\t" in first and "," not in first else ","
     header = [h.strip() for h in next(csv.reader([first], delimiter=delimiter))]
     width = len(header)
+    for k, name in enumerate(header):
+        if name in header[:k]:
+            raise PneumoError(f"{source}: line {header_line}: columns {header.index(name) + 1} and {k + 1} are both {name!r}; expected one column per signal")
     rows, lines, skipped, first_bad = [], [], 0, None
     last_line = numbered[-1][0]
     ends_with_newline = text.endswith("\n")
