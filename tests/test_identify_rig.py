@@ -347,3 +347,15 @@ def test_friction_samples_round_trip_is_robust_to_constants():
     rig = Rig()
     assert c.area_a == pytest.approx(rig.area_a) and c.area_b == pytest.approx(rig.area_b) and c.mass == rig.mass
     assert Sensors().pa_gain == pytest.approx(load_system("3sd-t")[0].sensors.pressure_a.gain_Pa_per_V)
+
+
+def test_the_example_recordings_load_and_validate():
+    root = Path(__file__).parents[1] / "examples" / "recordings"
+    physical = identify.load_recording(root / "open-loop-4Hz.csv", "3sd-t")
+    raw = identify.load_recording(root / "open-loop-4Hz-raw.csv", "3sd-t")
+    assert physical.t.size == raw.t.size == 1000
+    assert np.allclose(physical.pa, raw.pa, atol=1.0) and np.allclose(physical.y, raw.y, atol=1e-8)
+    valve = identify.load_recording(root / "valve1-3.00V.csv", "3sd-t")
+    assert valve.pa[-1] > valve.pa[0] + 3e5 and set(valve.u) == {1, 2, 3, 4}
+    result = runner.invoke(app, ["validate", str(root / "open-loop-4Hz.csv"), "--json"])
+    assert result.exit_code == 0, result.output
