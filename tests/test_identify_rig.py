@@ -195,7 +195,7 @@ def test_units_gauge_and_raw_volts_read_alike(one_run, tmp_path):
 def test_run_folder_log_keeps_working(tmp_path):
     folders = identify.simulate_valve_experiment(tmp_path / "sim", 1, (5.0,), duration=0.5)
     rec = identify.load_recording(folders[0])
-    assert rec.t.size == 500 and rec.pa.max() > 5e5
+    assert rec.t.size == 2500 and rec.pa.max() > 5e5  # 0.5 s extend, 1.5 s at most to vent, 0.5 s step
 
 
 def bad_file(tmp_path, one_run, name, edit):
@@ -319,16 +319,19 @@ def test_valve_experiment_on_the_ni_stand_in(tmp_path, monkeypatch):
     import nidaqmx
 
     assert getattr(nidaqmx, "FAKE", False)
-    # The stand-in's plant starts where the procedure's first step (3.4.1 (1)-(2)) leaves it:
-    # piston extended, chamber A at P0.
-    nidaqmx.rig.reset(overrides=[("initial.position", 0.0254), ("initial.pressure_a", 101325.0), ("initial.pressure_b", 101325.0)])
+    # The stand-in's plant starts in mid-stroke at balanced pressures: the procedure itself drives
+    # the piston to the extended stop and vents chamber A (3.4.1 (1)-(2)) before the step.
+    nidaqmx.rig.reset()
     try:
         folders = identify.simulate_valve_experiment(tmp_path / "ni", 1, (5.0,), duration=0.6, backend="nidaqmx", sensors="observer")
         assert len(folders) == 1 and (folders[0] / "log.csv").is_file()
         writes = np.array(nidaqmx.rig.writes)
         assert tuple(writes[-1]) == (0.0, 5.0, 0.0, 5.0)  # the safe state at the end (vent)
-        assert np.any(writes[:, 0] == 5.0)
+        assert np.any((writes[:, 0] == 5.0) & (writes[:, 3] == 5.0))  # step (1): extend
         assert nidaqmx.rig.open_tasks() == []
+        assert nidaqmx.rig.plant.plant.y == pytest.approx(0.0254, abs=1e-4)
+        samples = identify.measure_valve_flow(identify.load_recording(folders[0]), PlantConstants(load_system("3sd-t")[0]), valve_index=1)
+        assert samples.flow.max() == pytest.approx(2.46e-4, rel=0.05)  # the stand-in's plant is 3sd-t
     finally:
         for name in [n for n in sys.modules if n == "nidaqmx" or n.startswith("nidaqmx.")]:
             del sys.modules[name]

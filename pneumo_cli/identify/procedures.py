@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.physics import PlantConstants
-from pneumo_cli.identify.valves import CHAMBER_OF_VALVE, CHARGING
+from pneumo_cli.identify.valves import CHAMBER_OF_VALVE
 
 
 
@@ -40,38 +40,36 @@ def simulate_valve_experiment(
     voltages: Sequence[float] = DEFAULT_VOLTAGES,
     profile: str = "3sd-t",
     duration: float = 2.0,
-    step_at: float = 0.1,
+    extend: float = 0.5,
+    prepare: float = 0.3,
+    prepare_timeout: float = 1.5,
     sets: Sequence[tuple[str, Any]] = (),
     sensors: str | None = None,
     backend: str | None = None,
 ) -> list[Path]:
-    """The valve experiment of 3.4.1 (on the simulator unless ``backend`` names another), one run folder per voltage under ``out``.
+    """The valve experiment of 3.4.1, one run folder per voltage under ``out``, on the simulator
+    unless ``backend`` names another (``nidaqmx``: a rig, paced in real time).
 
-    The piston is held at an end stop by the chamber pressures: valves 1 and 2 (chamber A) at the
-    extended stop y = L, valves 3 and 4 (chamber B) at the retracted stop y = 0 (the force pushes
-    into the stop throughout). The measured chamber starts at P0 for a charging valve and at Ps for
-    an exhaust valve, the other chamber at P0 (steps (1)–(2)); the valve under test is stepped to
-    each voltage at ``step_at`` with the other three closed, for ``duration`` seconds (steps (3)–(5)).
+    Each run is the ``valve-experiment`` controller through the run loop: the piston driven to the
+    test's end stop for ``extend`` s (valves 1 and 2, chamber A: extended; valves 3 and 4: retracted),
+    the measured chamber vented to P0 (charging valve) or charged to Ps (exhaust valve) until it
+    gets there (``prepare`` to ``prepare_timeout`` s; steps (1)–(2)); then the valve under test at
+    the voltage, the others closed, until the pressure settles (steps (3)–(4)); ``duration`` s are
+    left for that. The run's profile.yaml records the earliest step time; the identification uses
+    the samples after it.
     """
-    from pneumo_cli.profiles import loader
-
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
-    system, _ = loader.load_system(profile, list(sets))
-    c = PlantConstants(system)
-    chamber = CHAMBER_OF_VALVE[valve]
-    start = c.supply if not CHARGING[valve] else c.atmosphere
-    held = c.stroke if chamber == "a" else 0.0
-    pa, pb = (start, c.atmosphere) if chamber == "a" else (c.atmosphere, start)
-    base = [*sets, ("initial.position", held), ("initial.pressure_a", pa), ("initial.pressure_b", pb)]
     out = Path(out)
     folders = []
+    step_at = extend + prepare
     for u in voltages:
         folder = out / f"v{valve}-{u:.2f}V"
         note = {"kind": "valve", "valve": valve, "voltage": float(u), "step_at": step_at,
                 "description": "3.4.1: piston held at an end stop, one valve stepped, the others closed"}
-        step = [("controllers.valve-step.settings", {"valve": valve, "voltage": float(u), "step_at": step_at})]
-        folders.append(_run(profile, [*base, *step], duration, folder, "valve-step", note, sensors, backend))
+        settings = {"valve": valve, "voltage": float(u), "extend": extend, "prepare": prepare, "prepare_timeout": prepare_timeout}
+        step = [("controllers.valve-experiment.settings", settings)]
+        folders.append(_run(profile, [*sets, *step], extend + prepare_timeout + duration, folder, "valve-experiment", note, sensors, backend))
     return folders
 
 

@@ -27,6 +27,7 @@ class Recording:
     u: dict[int, np.ndarray]
     system: Any = None    # the SystemProfile the run was recorded with, when known
     notes: list[str] = field(default_factory=list)  # rows skipped, a cut last line
+    experiment: dict | None = None  # a run folder's ``experiment`` note (kind, valve, step_at, ...)
 
     @property
     def rate(self) -> float:
@@ -325,7 +326,23 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     if t.size < 2:
         raise PneumoError(f"{source}: {t.size} data rows; expected a recording of many samples")
     _check_ranges(source, y, pa, pb, u, profile)
-    return Recording(source, t, y, pa, pb, u, profile, notes)
+    return Recording(source, t, y, pa, pb, u, profile, notes, _experiment(path))
+
+
+def _experiment(path: Path) -> dict | None:
+    """The ``experiment`` note an identification procedure left in a run folder's profile.yaml."""
+    import yaml
+
+    folder = path if path.is_dir() else path.parent
+    profile = folder / "profile.yaml"
+    if not profile.is_file():
+        return None
+    try:
+        data = yaml.safe_load(profile.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return None
+    note = data.get("experiment") if isinstance(data, dict) else None
+    return note if isinstance(note, dict) else None
 
 
 def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) -> np.ndarray:

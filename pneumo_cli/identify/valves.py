@@ -95,9 +95,13 @@ def measure_valve_flow(
         raise PneumoError(f"chamber: {chamber!r}; expected a or b")
     if chamber != own:
         raise PneumoError(f"chamber {chamber.upper()}: valve {valve_index} is on chamber {own.upper()}")
+    after = -math.inf
     if isinstance(log, Recording):
         source = log.source
         cols = {"t": log.t, "y": log.y, "pa": log.pa, "pb": log.pb, **{f"u{i}": v for i, v in log.u.items()}}
+        note = log.experiment or {}
+        if note.get("kind") == "valve" and isinstance(note.get("step_at"), (int, float)):
+            after = float(note["step_at"]) - 0.5 * (float(log.t[1] - log.t[0]) if log.t.size > 1 else 0.0)
     else:
         cols = log
     p_name, u_name, other_name = f"p{chamber}", f"u{valve_index}", f"u{PARTNER[valve_index]}"
@@ -115,6 +119,7 @@ def measure_valve_flow(
     if other is not None:
         mask &= np.asarray(other, dtype=float) <= dead_zone_V
     mask &= np.isfinite(p)
+    mask &= t >= after  # a procedure's preparation (drive to the stop, vent) is no measurement
     parts = []
     for start, stop in _segments(mask, u):
         if stop - start < min_samples:
