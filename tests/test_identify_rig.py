@@ -362,3 +362,70 @@ def test_the_example_recordings_load_and_validate():
     assert valve.pa[-1] > valve.pa[0] + 3e5 and set(valve.u) == {1, 2, 3, 4}
     result = runner.invoke(app, ["validate", str(root / "open-loop-4Hz.csv"), "--json"])
     assert result.exit_code == 0, result.output
+
+
+@pytest.fixture
+def stand_in(monkeypatch):
+    for name in [n for n in sys.modules if n == "nidaqmx" or n.startswith("nidaqmx.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.syspath_prepend(str(FAKE))
+    import nidaqmx
+
+    assert getattr(nidaqmx, "FAKE", False)
+    nidaqmx.rig.reset()
+    yield nidaqmx
+    for name in [n for n in sys.modules if n == "nidaqmx" or n.startswith("nidaqmx.")]:
+        del sys.modules[name]
+
+
+def test_calibration_measured_on_the_ni_stand_in(stand_in, tmp_path):
+    """3.2.2 on a backend: the user sets each tank pressure (here: the stand-in's plant), the
+    procedure averages the raw channels; the fit gives back the calibration the stand-in's sensors
+    have (the 3sd-t profile's, eq. 3.2.1)."""
+    from pneumo_cli.build import build_backend
+
+    # The sensors of the stand-in sit on the chambers, so the valves hold (all closed) while it reads:
+    # the 'hold' safe state; on a rig the sensors sit on the calibration tank.
+    hold = [("loop.safe_state", "hold")]
+    stand_in.rig.reset(overrides=hold)
+    system, source = load_system("3sd-t", [("backend.name", "nidaqmx"), *hold])
+    device = build_backend(system, None, None, source)
+    plant = stand_in.rig.plant.plant
+    p0 = 101325.0
+
+    def points():
+        for gauge in (0.0, 0.1e6, 0.2e6, 0.3e6, 0.4e6, 0.5e6):
+            plant.reset(0.0127, p0 + gauge, p0 + gauge)
+            yield gauge
+
+    device.open()
+    try:
+        refs, means = identify.read_sensor_points(device, points(), "pressure", readings=50)
+    finally:
+        device.close()
+    table = identify.write_calibration_table(tmp_path / "cal.csv", "pressure", refs, means)
+    cal = identify.calibrate_sensors(table)
+    by_key = {s.key: s for s in cal.sensors}
+    assert round(by_key["pressure_a"].gain / 1e6, 4) == -0.3352 and round(by_key["pressure_a"].offset / 1e6, 4) == 0.7771
+    assert round(by_key["pressure_b"].offset / 1e6, 4) == 0.7738
+    assert tuple(stand_in.rig.writes[-1]) == (0.0, 0.0, 0.0, 0.0)  # valves left in the (hold) safe state
+    assert stand_in.rig.open_tasks() == []
+
+
+def test_calibration_on_the_simulator_refuses_a_tank_that_does_not_change(tmp_path):
+    # The simulated cylinder is no tank: every point reads the same, which the fit refuses in one line.
+    result = runner.invoke(app, ["calibrate", "sensors", str(tmp_path / "t.csv"), "--backend", "sim", "--readings", "5"],
+                           input="0 MPa\n0.1 MPa\nnonsense\n0.2 MPa\n\n")
+    assert result.exit_code == 1
+    assert "every voltage is the same" in result.stderr.strip().splitlines()[-1]
+    assert "not read" in result.stderr  # the bad entry was asked again, not taken
+    assert (tmp_path / "t.csv").read_text().count("\n") == 5  # note, header, three points
+
+
+def test_friction_experiment_on_the_ni_stand_in(stand_in, tmp_path):
+    folders = identify.simulate_friction_experiment(tmp_path / "ni", runs=identify.FRICTION_RUNS[:1], speeds=(0.02,), duration=0.5,
+                                                    backend="nidaqmx", sensors="observer")
+    assert [f.name for f in folders] == ["friction-1", "constant-velocity-1"]
+    assert all((f / "log.csv").is_file() for f in folders)
+    assert tuple(stand_in.rig.writes[-1]) == (0.0, 5.0, 0.0, 5.0)
+    assert stand_in.rig.open_tasks() == []

@@ -116,24 +116,71 @@ def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> lis
     return list(runs or [])
 
 
+def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int) -> Path:
+    """Prompt for reference points on stdin, average the backend's raw readings at each, write the table."""
+    from pneumo_cli import identify, units
+    from pneumo_cli.build import build_backend, check_system
+    from pneumo_cli.profiles import loader
+
+    if quantity not in ("pressure", "position"):
+        raise PneumoError(f"--quantity: {quantity!r}; expected pressure or position")
+    dim, example = (units.PRESSURE, "0.2 MPa") if quantity == "pressure" else (units.LENGTH, "5 mm")
+    system, source = loader.load_system(profile, [("backend.name", backend_name)])
+    check_system(system, source)
+    device = build_backend(system, None, None, source)
+    target = table_path or _stamp_folder("calibration") / f"{quantity}.csv"
+
+    def ask():
+        n = 0
+        while True:
+            text = typer.prompt(f"reference {n + 1} ({'gauge pressure' if quantity == 'pressure' else 'position'}, e.g. {example}; empty to finish)",
+                                default="", show_default=False, err=True).strip()
+            if not text:
+                return
+            try:
+                value = units.parse_quantity(text, dim)
+            except units.UnitError as exc:
+                info(f"not read: {exc}; try again")
+                continue
+            n += 1
+            yield value
+
+    device.open()
+    try:
+        references, means = identify.read_sensor_points(device, ask(), quantity, readings)
+    finally:
+        device.close()
+    return identify.write_calibration_table(target, quantity, references, means,
+                                            f"measured with pneumo calibrate sensors --backend {backend_name}: the mean of {readings} readings per point")
+
+
 # --------------------------------------------------------------------------------------------
 
 
 @app.command("sensors")
 @handled
 def sensors(
-    table_path: Annotated[Path, typer.Argument(metavar="TABLE", help="Calibration table (CSV): a reference column with a unit, e.g. 'gauge_pressure [MPa]', and one column per sensor in volts, e.g. 'pa [V]'.")],
+    table_path: Annotated[Optional[Path], typer.Argument(metavar="TABLE", help="Calibration table (CSV): a reference column with a unit, e.g. 'gauge_pressure [MPa]', and one column per sensor in volts, e.g. 'pa [V]'. With --backend: where to write the measured table.", show_default=False)] = None,
     profile: Annotated[str, typer.Option("--profile", "-p", help="System profile to compare with: a shipped name or a YAML path.")] = "3sd-t",
+    backend: Annotated[Optional[str], typer.Option("--backend", help="Measure the table on this backend (sim, nidaqmx, ...): for each reference point you set, the mean of --readings raw readings.")] = None,
+    quantity: Annotated[str, typer.Option("--quantity", help="With --backend: pressure (both chamber sensors against a gauge pressure) or position (the LVDT against gauge blocks).")] = "pressure",
+    readings: Annotated[int, typer.Option("--readings", help="With --backend: readings averaged per point (3.2.2: 1000).")] = 1000,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
     """Fit sensor calibrations (3.2.2): one straight line per sensor column, by least squares.
 
-    Pressure offsets are gauge (the profile adds the atmospheric pressure, as eq. 3.2.1 does).
+    Pressure offsets are gauge (the profile adds the atmospheric pressure, as eq. 3.2.1 does). With
+    --backend the table is measured first, interactively: set each reference (a tank's gauge
+    pressure, a gauge block), type its value with a unit (e.g. '0.2 MPa', '5 mm'), an empty line ends.
     """
     from pneumo_cli import identify
 
     _check_outputs(None, write)
+    if backend is not None:
+        table_path = _measure_table(table_path, profile, backend, quantity, readings)
+    elif table_path is None:
+        raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
     cal = identify.calibrate_sensors(table_path)
     system = _system(profile)
     unit, scale = cal.display_unit

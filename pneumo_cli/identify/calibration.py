@@ -6,7 +6,7 @@ import csv
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
@@ -252,3 +252,46 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     result.lines = list(lines)
     result.reference_values = [float(r) for r in reference]
     return result
+
+
+def read_sensor_points(backend, references: Iterable[float], quantity: str, readings: int = 1000) -> tuple[list[float], list[tuple[float, ...]]]:
+    """The calibration experiment of 3.2.2 on a backend: for each reference value (SI: gauge Pa or
+    m, as the user set it: a tank pressure, a gauge-block position) the mean of ``readings`` reads
+    of the raw channels (1000, as the thesis). Pressure: (pa_V, pb_V) per point; position: (y_V,).
+    The valves are held in the profile's safe state throughout (written after every read).
+    ``references`` may be a generator that asks the user (it is consumed point by point)."""
+    if quantity not in ("pressure", "position"):
+        raise PneumoError(f"quantity: {quantity!r}; expected pressure or position")
+    if readings < 1:
+        raise PneumoError(f"--readings: {readings}; expected at least 1")
+    refs, means = [], []
+    backend.safe()
+    for reference in references:
+        sums = [0.0, 0.0, 0.0]
+        for _ in range(readings):
+            raw = backend.read()
+            sums[0] += raw.pa_V
+            sums[1] += raw.pb_V
+            sums[2] += raw.y_V
+            backend.safe()
+        mean = [s / readings for s in sums]
+        refs.append(float(reference))
+        means.append((mean[0], mean[1]) if quantity == "pressure" else (mean[2],))
+    return refs, means
+
+
+def write_calibration_table(path: str | Path, quantity: str, references: Sequence[float], means: Sequence[tuple[float, ...]], note: str = "") -> Path:
+    """A calibration table in the documented format (``gauge_pressure [MPa],pa [V],pb [V]`` or ``position [mm],y [V]``)."""
+    path = Path(path)
+    if quantity == "pressure":
+        header, scale = "gauge_pressure [MPa],pa [V],pb [V]", 1e-6
+    else:
+        header, scale = "position [mm],y [V]", 1e3
+    lines = [f"# {line}" for line in note.splitlines()] + [header]
+    lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise PneumoError(f"--table {path}: cannot write: {exc.strerror or exc}") from None
+    return path
