@@ -1,43 +1,58 @@
 """Identification of the plant from recordings (thesis chapter 3): sensor calibration (3.2.2),
 valve mass flow (3.4.1–3.4.2) with its bipolynomial surface (3.4.9), and friction (3.5).
 
-Every function here works on plain numpy columns (a run folder's ``log.csv`` read back, or any
-recording with the same column names), is callable from a notebook, and raises a one-line
-:class:`~pneumo_cli.errors.PneumoError` naming the file and what was expected on bad input. The
-``pneumo identify`` commands are thin layers on top.
+Every function here works on plain numpy columns (a run folder's ``log.csv`` read back, or a
+recording with units in its header: ``docs/identification.md``), is callable from a notebook, and
+raises a one-line :class:`~pneumo_cli.errors.PneumoError` naming the file and what was expected on
+bad input. The ``pneumo identify``, ``pneumo calibrate`` and ``pneumo validate`` commands are thin
+layers on top. Modules: :mod:`.recordings` (input, the zero-phase filter), :mod:`.calibration`
+(3.2.2), :mod:`.valves` (3.4), :mod:`.friction` (3.5), :mod:`.validate` (3.6), :mod:`.procedures`
+(the experiments through the run loop), :mod:`.writing` (profile overlays).
 
-Decisions on what the thesis leaves open (each is a keyword argument):
+Decisions on what the thesis leaves open are keyword arguments, documented where they act:
 
 * Signals. The thesis differentiates the *raw* measurements, filtered offline with a zero-phase
   Butterworth filter (``filtfilt``). A run folder records both the raw sensor volts (``y_V``,
-  ``pa_V``, ``pb_V``) and the loop's estimate (``y``, ``pa``, ``pb``: after the causal low-pass
-  in ``sensors.mode: full``). ``signals="raw"`` (the default when the volts are there) converts the
-  volts with the calibration of the profile the run was recorded with (its ``profile.yaml``);
-  ``"estimate"`` takes the estimate columns, ``"true"`` a simulator's true state.
-* Filtering. ``scipy.signal.butter`` in second-order sections and ``sosfiltfilt`` (filtfilt
-  without the round-off of the transfer-function form at low cut-offs), odd extension at the ends
-  (a ramp continues as a ramp, so a segment that starts with a steep rise is not bent over) about
-  a fitted end value (see :func:`zero_phase`). 6th order for the valve pressures, as 3.4.1; 4th
-  for the friction signals (3.5 gives no order).
-  The cut-off is a parameter, as the thesis tuned it per data set.
-* Valve flow mesh. 3.4.2.2 fits the surface after "down-sampling at a series of fixed pressure
-  points by linear interpolation": each constant-voltage segment is interpolated at pressure
-  points ``pressure_step`` apart, so that a slow approach to the final pressure does not outweigh
-  the fast start. Samples with a flow below ``min_flow_fraction`` of the experiment's largest flow
-  are left out: there the valve has shut (the final pressure P_f of 3.4.6) and the physical model
-  is the clipped surface (zero), which a polynomial cannot follow.
-* Friction. 3.5.3 holds while the piston slides and is not touching an end stop: samples within
-  ``stop_margin`` of an end stop or slower than ``min_speed`` are left out, and so are their
-  neighbours within three (end stop) and one and a half (stuck) periods of the cut-off: the
-  zero-phase filter spreads an impact's force, and the step in acceleration when the piston
-  sticks, over about that. Default cut-off 40 Hz: on the simulator it recovers the parameters both
-  from exact signals and with the sensor noise of 3.2.3 (``sensors.mode: full``). Velocity bins: 1 mm/s wide below 0.01 m/s (the thesis's "smaller interval size ... for a
-  better Stribeck velocity estimation"), 10 mm/s above, up to 0.4 m/s, on both signs.
+  ``pa_V``, ``pb_V``) and the loop's estimate; ``signals="raw"`` (the default when the volts are
+  there) converts the volts with the calibration of the run's own profile; ``"estimate"`` takes
+  the loop's ``y``, ``pa``, ``pb``, ``"true"`` a simulator's true state.
+* Filtering: :func:`~pneumo_cli.identify.recordings.zero_phase` (second-order sections, odd
+  extension about fitted end values). Valves: 6th order (3.4.1), 20 Hz by default; friction: 4th
+  order, 40 Hz (see :mod:`pneumo_cli.identify.valves` and :mod:`pneumo_cli.identify.friction`).
+* Valve mesh, caps and the models compared: :func:`~pneumo_cli.identify.valves.identify_valve`.
+* Friction samples, bins, start and degeneracy: the notes of :mod:`pneumo_cli.identify.friction`.
 """
 
-from pneumo_cli.identify.calibration import *  # noqa: F401,F403
-from pneumo_cli.identify.recordings import *  # noqa: F401,F403
-from pneumo_cli.identify.valves import *  # noqa: F401,F403
-from pneumo_cli.identify.friction import *  # noqa: F401,F403
-from pneumo_cli.identify.procedures import *  # noqa: F401,F403
-from pneumo_cli.identify.writing import *  # noqa: F401,F403
+from pneumo_cli.identify.calibration import (
+    ADC_RAIL_V, FitStats, LinearFit, SensorCalibration, SensorFit, calibrate_linear, calibrate_sensors,
+    read_calibration_table, read_sensor_points, write_calibration_table,
+)
+from pneumo_cli.identify.friction import (
+    FrictionIdentification, FrictionMap, FrictionSamples, bin_friction, fit_stribeck, friction_samples,
+    identify_friction, initial_guess, plot_friction, stribeck, velocity_bin_edges,
+)
+from pneumo_cli.identify.procedures import (
+    CONSTANT_SPEEDS, DEFAULT_VOLTAGES, FRICTION_RUNS, simulate_friction_experiment, simulate_valve_experiment,
+)
+from pneumo_cli.identify.recordings import (
+    RECORDING_FORMAT, Recording, Table, load_recording, read_log, read_table, resolve_system, sample_rate, zero_phase,
+)
+from pneumo_cli.identify.validate import Validation, plot_validation, validate_model
+from pneumo_cli.identify.valves import (
+    CHAMBER_OF_VALVE, CHARGING, PARTNER, FlowSamples, ModelFit, ValveIdentification, bipolynomial, coverage_warnings,
+    fit_bipolynomial, fit_sectional, flow_mesh, identify_valve, measure_valve_flow, plot_valve,
+)
+from pneumo_cli.identify.writing import block_yaml, calibration_block, friction_block, valve_block, write_block, write_overlay
+
+__all__ = [
+    "ADC_RAIL_V", "FitStats", "LinearFit", "SensorCalibration", "SensorFit", "calibrate_linear", "calibrate_sensors",
+    "read_calibration_table", "read_sensor_points", "write_calibration_table",
+    "FrictionIdentification", "FrictionMap", "FrictionSamples", "bin_friction", "fit_stribeck", "friction_samples",
+    "identify_friction", "initial_guess", "plot_friction", "stribeck", "velocity_bin_edges",
+    "CONSTANT_SPEEDS", "DEFAULT_VOLTAGES", "FRICTION_RUNS", "simulate_friction_experiment", "simulate_valve_experiment",
+    "RECORDING_FORMAT", "Recording", "Table", "load_recording", "read_log", "read_table", "resolve_system", "sample_rate", "zero_phase",
+    "Validation", "plot_validation", "validate_model",
+    "CHAMBER_OF_VALVE", "CHARGING", "PARTNER", "FlowSamples", "ModelFit", "ValveIdentification", "bipolynomial", "coverage_warnings",
+    "fit_bipolynomial", "fit_sectional", "flow_mesh", "identify_valve", "measure_valve_flow", "plot_valve",
+    "block_yaml", "calibration_block", "friction_block", "valve_block", "write_block", "write_overlay",
+]

@@ -121,6 +121,11 @@ def _parse_header(source: str, header: str, index: int) -> tuple[str, float, tup
 def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, list[tuple[str, str, np.ndarray]]]:
     """Read a calibration table: (reference header, reference dimension, reference values in SI,
     [(sensor header, sensor name, volts)]). Blank lines and ``#`` comments are skipped."""
+    return _read_calibration_table(path)[:4]
+
+
+def _read_calibration_table(path: str | Path):
+    """:func:`read_calibration_table` and the line number of each data row."""
     path = Path(path)
     source = str(path)
     if not path.is_file():
@@ -187,8 +192,7 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
             if i < j and np.array_equal(table[:, i], table[:, j]):
                 raise PneumoError(f"{source}: columns {header[i]!r} and {header[j]!r} are identical; expected each sensor's own readings (a duplicated column?)")
     out = [(header[i], parsed[i][0], table[:, i] * parsed[i][1]) for i in sensors]
-    read_calibration_table.lines = lines  # the data rows' line numbers, for naming points
-    return header[ref], ref_dim, ref_values, out
+    return header[ref], ref_dim, ref_values, out, lines
 
 
 def _sensor_key(name: str, quantity: str) -> str:
@@ -217,8 +221,7 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     residuals' robust spread (and a thousandth of the reference span) is flagged as off the line.
     """
     source = str(path)
-    ref_header, ref_dim, reference, sensors = read_calibration_table(path)
-    lines = read_calibration_table.lines
+    ref_header, ref_dim, reference, sensors, lines = _read_calibration_table(path)
     quantity = "pressure" if ref_dim == units.PRESSURE else "position"
     result = SensorCalibration(source, ref_header, quantity, ref_dim)
     span = float(np.ptp(reference))
