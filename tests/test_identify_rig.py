@@ -95,10 +95,14 @@ def test_an_overlay_runs_in_sim(valve_recordings, tmp_path):
     overlay = tmp_path / "v1.yaml"
     assert runner.invoke(app, ["identify", "valve", *map(str, files[1]), "--write", str(overlay)]).exit_code == 0
     result = runner.invoke(app, ["sim", "--profile", str(overlay), "--duration", "0.3", "--out", str(tmp_path / "run"), "--no-plots"])
-    if result.exit_code != 0 and "--no-plots" in result.output:
-        result = runner.invoke(app, ["sim", "--profile", str(overlay), "--duration", "0.3", "--out", str(tmp_path / "run")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "run" / "log.csv").is_file()
+    ran, _ = load_system(str(tmp_path / "run"))  # the run's resolved profile holds the identified valve
+    written, _ = load_system(str(overlay))
+    coefficients = ran.valves.v1.model_blocks["bipolynomial"]["coefficients"]
+    assert list(coefficients) == list(written.valves.v1.model_blocks["bipolynomial"]["coefficients"])
+    assert list(coefficients) != list(load_system("3sd-t")[0].valves.v1.model_blocks["bipolynomial"]["coefficients"])
+    assert ran.valves.v1.max_flow_kg_per_s == pytest.approx(written.valves.v1.max_flow_kg_per_s)
 
 
 def test_write_never_overwrites_the_input(valve_recordings, tmp_path):
