@@ -10,8 +10,8 @@ What the thesis leaves open, decided here (each a keyword argument):
   velocity* are left out, and so are samples within ``stop_guard`` periods of an end stop (an
   impact) and at the record's ends (the filter's edges).
 * Binning. |v| in bins 1 mm/s wide below 10 mm/s (the thesis's finer low-speed bins), 10 mm/s
-  above; a bin needs ``min_count`` samples (20 by default: 20 ms of sliding at 1 kHz) and holds the
-  *median* of its friction samples (a few poisoned samples do not move it), with a standard error
+  above; a bin needs ``min_count`` samples (20 by default: 20 ms of sliding at 1 kHz; a sparser bin
+  is merged with its faster neighbours, up to 10 mm/s wide) and holds the *median* of its friction samples (a few poisoned samples do not move it), with a standard error
   from the median absolute deviation. Bins are weighted by that error in the fit.
 * Initial guess. 3.5.1 is linear in Fc, Fs − Fc and Fv for a given vs: for each vs on a log grid
   over the measured speeds, a non-negative least-squares solve gives the best linear parameters;
@@ -19,8 +19,10 @@ What the thesis leaves open, decided here (each a keyword argument):
 * Fit. ``scipy.optimize.least_squares`` (3.5's ``lsqnonlin``) with bounds Fc, Fs − Fc, Fv ≥ 0 and
   vs between half the slowest and twice the fastest binned speed; standard errors (±) from the
   covariance ``(JᵀJ)⁻¹·s²``. A result with vs at a bound, no Stribeck hump (Fs − Fc within two
-  standard errors of zero: the fit collapsed to a line), or no bin slower than vs is flagged
-  ``degenerate``: the CLI then exits non-zero unless ``--force``.
+  standard errors of zero: the fit collapsed to a line), a standard error of vs above 25 % of vs,
+  or no bin slower than vs is flagged ``degenerate``: the CLI then exits non-zero unless
+  ``--force``. (On the test rig's open-loop runs that slam from stop to stop, the error of vs
+  followed its standard error; above 25 % the estimate was off by 17–240 %.)
 * Cut-off. Default 40 Hz, 4th order. The guards scale with the cut-off period, so a lower cut-off
   (less noise) drops more samples around events rather than keeping spread ones; the CLI repeats
   the fit at ×0.7 and ×1.4 the cut-off and prints the spread, so a user sees how much the choice
@@ -152,20 +154,27 @@ class FrictionMap:
 
 
 def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = None, min_count: int = 20,
-                 breakaway: tuple[np.ndarray, np.ndarray] | None = None, min_events: int = 5) -> FrictionMap:
+                 breakaway: tuple[np.ndarray, np.ndarray] | None = None, min_events: int = 3,
+                 max_merge: float = 0.01) -> FrictionMap:
     """The velocity-friction map over velocity bins, each sign separately (Fig. 3.5.3): per bin the
     mean velocity, the median friction and its standard error (1.2533·1.4826·MAD/√n, the median's
-    error for normal scatter); bins with fewer than ``min_count`` samples are left out."""
+    error for normal scatter). A bin with fewer than ``min_count`` samples is merged with its faster
+    neighbours until they hold that many, up to ``max_merge`` wide (the slow bins, which a
+    breakaway crosses in a few milliseconds, then still count); a sparser run is left out."""
     edges = velocity_bin_edges() if edges is None else np.asarray(edges, dtype=float)
     out_v, out_f, out_n, out_e = [], [], [], []
     for sign in (-1.0, 1.0):
         speed = sign * v
         index = np.digitize(speed, edges)
+        first = 1  # the first bin of a run of neighbours merged until they hold min_count samples
         for k in range(1, edges.size):
-            sel = (index == k) & (speed > edges[0])
+            if edges[k] - edges[first - 1] > max_merge + 1e-12:
+                first = k  # too wide to be one point of the map: drop the sparse run
+            sel = (index >= first) & (index <= k) & (speed > edges[0])
             n = int(np.count_nonzero(sel))
             if n < max(min_count, 2):
                 continue
+            first = k + 1
             f = force[sel]
             median = float(np.median(f))
             mad = float(np.median(np.abs(f - median)))
@@ -306,6 +315,9 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
     return params, rmse, result, errors
 
 
+VS_UNCERTAINTY = 0.25  # a standard error of vs above this fraction of vs makes the result degenerate
+
+
 def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
     fc, fs, fv, vs = params
     lo, hi = result.bounds_vs
@@ -316,6 +328,8 @@ def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
         out.append(f"vs = {vs:.3g} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
     if not fs - fc > 2.0 * result.dfs_error:
         out.append(f"Fs − Fc = {fs - fc:.3g} ± {result.dfs_error:.2g} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
+    if errors[3] > VS_UNCERTAINTY * vs and not (vs <= lo * 1.001 or vs >= hi * 0.999):
+        out.append(f"vs = {vs:.3g} ± {errors[3]:.2g} m/s: the data do not pin it down (more sliding below vs would: constant-velocity runs)")
     if not np.any(np.abs(fmap.v) < vs):
         out.append(f"no velocity bin slower than vs = {vs:.3g} m/s: Fs is an extrapolation")
     if not result.success:
