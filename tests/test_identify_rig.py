@@ -433,3 +433,11 @@ def test_friction_experiment_on_the_ni_stand_in(stand_in, tmp_path):
     assert all((f / "log.csv").is_file() for f in folders)
     assert tuple(stand_in.rig.writes[-1]) == (0.0, 5.0, 0.0, 5.0)
     assert stand_in.rig.open_tasks() == []
+
+
+def test_sectional_block_written_only_when_both_laws_were_measured(valve_recordings, tmp_path):
+    _, files = valve_recordings
+    charging = identify.valve_block(identify.identify_valve(files[1], "3sd-t", 1))["valves"]["v1"]
+    exhausting = identify.valve_block(identify.identify_valve(files[2], "3sd-t", 2))["valves"]["v2"]
+    assert {"bipolynomial", "sectional"} <= set(charging) and float(charging["sectional"]["breakpoint"].split()[0]) > 1.6
+    assert "sectional" not in exhausting and "bipolynomial" in exhausting

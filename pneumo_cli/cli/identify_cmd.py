@@ -310,7 +310,7 @@ def valve(
     payload = {
         "valve": valve_index, "coefficients": result.coefficients, "rmse_kg_per_s": result.rmse,
         "max_flow_kg_per_s": result.max_flow, "fit_max_flow_kg_per_s": result.fit_max_flow,
-        "models": {name: {"rmse_kg_per_s": m.rmse, "max_flow_kg_per_s": m.max_flow, "max_error_fraction": m.max_error, "block": m.block}
+        "models": {name: {"rmse_kg_per_s": m.rmse, "max_flow_kg_per_s": m.max_flow, "max_error_fraction": m.max_error, "block": m.block, "written": m.complete}
                    for name, m in result.models.items()},
         "voltages_V": result.voltages, "pressure_range_Pa": list(result.pressure_range), "mesh_points": int(result.mesh.u.size),
         "warnings": result.warnings, "notes": result.notes,

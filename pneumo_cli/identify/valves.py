@@ -245,6 +245,7 @@ class ModelFit:
     max_flow: float             # the model's largest flow over the mesh, kg/s
     max_error: float            # eq. 3.4.11 at the maximum: |model max − measured max| / measured max
     model: Any = None           # the plugin instance
+    complete: bool = True       # False: some keys of the block are placeholders the plugin ignores
 
     def flow(self, u, p) -> np.ndarray:
         return np.array([self.model.flow(float(a), float(b)) for a, b in zip(np.ravel(u), np.ravel(p))])
@@ -355,12 +356,15 @@ def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, suppl
             "breakpoint": f"{0.5 * (low[-1] + high[0]):.3g} V",
         })
     else:
-        # No low-opening law measured (an exhaust valve, or every segment reached Ps): the
-        # breakpoint below the lowest voltage, so the high-opening law covers the open range.
+        # No low-opening law measured (an exhaust valve, or every segment reached Ps): the plugin
+        # still wants the region-1 keys, so they get values it never uses (the breakpoint below
+        # every measured voltage). The block is then only for evaluating the fit here; it is not
+        # written into a profile (ModelFit.complete is False).
         block.update({
             "final_pressure": [float(f"{(supply - atmosphere) / 5.0:.5g}"), float(f"{atmosphere:.5g}")],
             "low_area": [0.0, 0.0, 0.0, 0.0],
             "breakpoint": f"{max(0.01, float(high[0]) - 0.1):.3g} V",
+            "complete": False,
         })
     return block
 
@@ -464,7 +468,9 @@ def identify_valve(
     if "sectional" in models:
         try:
             block = {**fit_sectional(mesh, samples, charging, constants.supply, constants.atmosphere, limit_margin), "max_flow": cap}
+            complete = block.pop("complete", True)
             result.models["sectional"] = _evaluate("sectional", block, mesh, measured_max, valve_profile, gas, charging)
+            result.models["sectional"].complete = complete
         except (PneumoError, ValueError) as exc:
             result.warnings.append(f"sectional model not fitted: {str(exc).splitlines()[0]}")
     return result

@@ -29,10 +29,12 @@ def calibration_block(cal: SensorCalibration) -> dict:
 
 def valve_block(result: ValveIdentification) -> dict:
     """``valves: v<N>: {max_flow, bipolynomial: {coefficients, max_flow}}`` (3.4.9, Table 3.4.2): the
-    measured maximum flow is the valve's and the fit's cap; a sectional fit (3.4.5–3.4.8) comes along."""
+    measured maximum flow is the valve's and the fit's cap; a sectional fit (3.4.5–3.4.8) comes along
+    when both its laws were measured (a charging valve with voltages that settle below Ps)."""
     block = {"max_flow": f"{result.max_flow:.4g} kg/s"}
     for name, fit in result.models.items():
-        block[name] = dict(fit.block)
+        if fit.complete:
+            block[name] = dict(fit.block)
     if not result.models:
         block["bipolynomial"] = {"coefficients": [float(f"{c:.5g}") for c in result.coefficients], "max_flow": f"{result.max_flow:.4g} kg/s"}
     return {"valves": {f"v{result.valve}": block}}
