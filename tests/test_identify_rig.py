@@ -220,7 +220,32 @@ def test_a_bad_cell_is_an_error_naming_the_line_or_skipped_on_request(one_run, t
     with pytest.raises(PneumoError, match="line 302"):
         identify.load_recording(path, "3sd-t")
     rec = identify.load_recording(path, "3sd-t", skip_bad_rows=True)
-    assert rec.t.size == 999 and rec.notes == ["skipped 1 malformed rows (the first at line 302)"]
+    assert rec.notes[0] == "skipped 1 malformed rows (the first at line 302)"
+    assert rec.t.size == 1000 and "filled in by linear interpolation" in rec.notes[1]  # the fixed rate kept
+    assert np.allclose(np.diff(rec.t), 1e-3)
+    skipped = runner.invoke(app, ["validate", str(path), "--skip-bad-rows"])
+    assert skipped.exit_code == 0 and "skipped 1 malformed rows" in skipped.stderr
+
+
+def test_a_nan_in_a_signal_is_an_error_naming_the_line(one_run, tmp_path):
+    def spoil(lines):
+        cells = lines[101].split(",")
+        cells[5] = "nan"
+        lines[101] = ",".join(cells)
+        return lines
+
+    path = bad_file(tmp_path, one_run, "nan.csv", spoil)
+    one_line_error(runner.invoke(app, ["validate", str(path)]), str(path), "line 102: y is nan")
+    one_line_error(runner.invoke(app, ["identify", "friction", str(path)]), str(path), "line 102: y is nan")
+    rec = identify.load_recording(path, "3sd-t", skip_bad_rows=True)
+    assert rec.t.size == 1000 and np.all(np.isfinite(rec.y))
+
+
+def test_semicolons_separate_too(one_run, tmp_path):
+    path = write_recording(tmp_path / "comma.csv", one_run)
+    semi = tmp_path / "semi.csv"
+    semi.write_text(path.read_text().replace(",", ";"))
+    assert np.array_equal(identify.load_recording(semi, "3sd-t").pa, identify.load_recording(path, "3sd-t").pa)
 
 
 @pytest.mark.parametrize("header, expected", [

@@ -37,9 +37,12 @@ def validate(
         unit, scale = units[name]
         table.add_row(name, f"{m['rmse'] * scale:.3g} {unit}", f"{m['max_error'] * scale:.3g} {unit}", f"{m['range'] * scale:.3g} {unit}", f"{100 * m['nrmse']:.1f} %")
     if as_json:
-        print(json.dumps({"source": result.source, "profile": result.profile, "samples": int(result.t.size), "metrics": result.metrics}))
+        print(json.dumps({"source": result.source, "profile": result.profile, "samples": int(result.t.size), "metrics": result.metrics,
+                          "notes": result.notes}))
     else:
         console.print(table)
+        for note in result.notes:
+            info(f"warning: {result.source}: {note}")
     if plot is not None:
         plot_validation(result, plot)
         if not as_json:

@@ -90,7 +90,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     if not numbered:
         raise PneumoError(f"{source}: empty; expected a header line and rows of numbers")
     header_line, first = numbered[0]
-    delimiter = "\t" if "\t" in first and "," not in first else ","
+    delimiter = "," if "," in first else "\t" if "\t" in first else ";" if ";" in first else ","
     header = [h.strip() for h in next(csv.reader([first], delimiter=delimiter))]
     width = len(header)
     for k, name in enumerate(header):
@@ -170,6 +170,7 @@ def read_log(path: str | Path, skip_bad_rows: bool = False) -> dict[str, np.ndar
     if "t" not in log and not any(_split_header(h)[0].lower() == "t" for h in table.header):
         raise PneumoError(f"{file}: no column 't'; expected {RECORDING_FORMAT}")
     log["__notes__"] = table.notes  # type: ignore[assignment]
+    log["__lines__"] = table.lines
     return log
 
 
@@ -281,6 +282,7 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     path = Path(path)
     log = read_log(path, skip_bad_rows)
     notes = list(log.pop("__notes__", []))  # type: ignore[arg-type]
+    lines = log.pop("__lines__", None)
     source = str(_log_file(path))
     own = _run_system(path)
     profile = own if own is not None else system
@@ -325,8 +327,39 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
         u = {i: log[f"u{i}"] for i in range(1, 5) if f"u{i}" in log}
     if t.size < 2:
         raise PneumoError(f"{source}: {t.size} data rows; expected a recording of many samples")
+    if skip_bad_rows:
+        t, y, pa, pb, u, filled = _fill_skipped(t, y, pa, pb, u)
+        if filled:
+            notes.append(f"{filled} rows missing or not numbers; filled in by linear interpolation to keep the fixed sample rate")
+    for name, column in [("t", t), ("y", y), ("pa", pa), ("pb", pb), *((f"u{i}", c) for i, c in u.items())]:
+        if column is not None and not np.all(np.isfinite(column)):
+            row = int(np.nonzero(~np.isfinite(column))[0][0])
+            where = f"line {int(lines[row])}" if lines is not None and row < len(lines) else f"t = {t[row]:g} s"
+            raise PneumoError(f"{source}: {where}: {name} is {column[row]}; expected a measured value in every row (or skip such rows with --skip-bad-rows)")
     _check_ranges(source, y, pa, pb, u, profile)
     return Recording(source, t, y, pa, pb, u, profile, notes, _experiment(path))
+
+
+def _fill_skipped(t, y, pa, pb, u):
+    """Rows dropped (``--skip-bad-rows``) or holding NaN in a signal, put back on the fixed time
+    grid by linear interpolation: the filters and the derivatives need evenly spaced samples."""
+    columns = {"y": y, "pa": pa, "pb": pb, **{f"u{i}": c for i, c in u.items()}}
+    good = np.isfinite(t)
+    for c in columns.values():
+        if c is not None:
+            good &= np.isfinite(c)
+    t_good = t[good]
+    if t_good.size < 2:
+        return t, y, pa, pb, u, 0
+    step = float(np.median(np.diff(t_good)))
+    if not step > 0:
+        return t, y, pa, pb, u, 0
+    grid = t_good[0] + step * np.arange(int(round((t_good[-1] - t_good[0]) / step)) + 1)
+    filled = int(grid.size - t_good.size)
+    if filled <= 0 and good.all():
+        return t, y, pa, pb, u, 0
+    out = {k: (None if c is None else np.interp(grid, t_good, c[good])) for k, c in columns.items()}
+    return grid, out["y"], out["pa"], out["pb"], {i: out[f"u{i}"] for i in u}, max(filled, int(np.count_nonzero(~good)))
 
 
 def _experiment(path: Path) -> dict | None:

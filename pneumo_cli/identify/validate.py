@@ -21,6 +21,7 @@ class Validation:
     measured: dict[str, np.ndarray]
     simulated: dict[str, np.ndarray]
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # signal -> rmse, max_error, range, nrmse
+    notes: list[str] = field(default_factory=list)  # from reading the recording (rows skipped, ...)
 
 
 def _initial_pressure(p: np.ndarray, k: int) -> float:
@@ -66,7 +67,7 @@ def validate_model(recording: str | Path | Recording, profile: str | Path = "3sd
     finally:
         backend.close()
     measured = {"y": rec.y, "pa": rec.pa, "pb": rec.pb}
-    result = Validation(src, model.name, rec.t, measured, sim)
+    result = Validation(src, model.name, rec.t, measured, sim, notes=list(rec.notes))
     for name in ("y", "pa", "pb"):
         error = sim[name] - measured[name]
         if not np.all(np.isfinite(error)):
