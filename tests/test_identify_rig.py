@@ -224,7 +224,7 @@ def test_a_bad_cell_is_an_error_naming_the_line_or_skipped_on_request(one_run, t
     assert rec.t.size == 1000 and "filled in by linear interpolation" in rec.notes[1]  # the fixed rate kept
     assert np.allclose(np.diff(rec.t), 1e-3)
     skipped = runner.invoke(app, ["validate", str(path), "--skip-bad-rows"])
-    assert skipped.exit_code == 0 and "skipped 1 malformed rows" in skipped.stderr
+    assert skipped.exit_code == 0 and "skipped 1 malformed rows" in " ".join(skipped.stderr.split())
 
 
 def test_a_nan_in_a_signal_is_an_error_naming_the_line(one_run, tmp_path):
