@@ -181,8 +181,9 @@ def sensors(
         table_path = _measure_table(table_path, profile, backend, quantity, readings)
     elif table_path is None:
         raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
-    cal = identify.calibrate_sensors(table_path)
     system = _system(profile)
+    # The ADC's rails: the profile's input range, symmetric about 0 V (adc_range 10 V: ±5 V).
+    cal = identify.calibrate_sensors(table_path, rail_V=0.5 * system.sensors.noise.adc_range_V)
     unit, scale = cal.display_unit
     current = {}
     for key in ("pressure_a", "pressure_b"):
