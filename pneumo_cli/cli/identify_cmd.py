@@ -36,7 +36,7 @@ RunsArg = Annotated[Optional[list[Path]], typer.Argument(help="Recordings: run f
 SkipOpt = Annotated[bool, typer.Option("--skip-bad-rows", help="Skip malformed rows of a recording (and say how many) instead of refusing the file.")]
 BackendOpt = Annotated[Optional[str], typer.Option("--backend", help="Run the experiment on this backend (sim, nidaqmx, ...) through the run loop, then identify from it.")]
 PlotOpt = Annotated[Optional[Path], typer.Option("--plot", help="Write a plot (PNG) of the measured data and the fit.")]
-CutoffOpt = Annotated[Optional[float], typer.Option("--cutoff", help="Cut-off of the zero-phase Butterworth low-pass, Hz (default 20 for valves, 40 for friction; see docs/identification.md).")]
+CutoffOpt = Annotated[Optional[float], typer.Option("--cutoff", help="Cut-off of the zero-phase Butterworth low-pass, Hz (default 25 for valves, 40 for friction; see docs/identification.md).")]
 SignalsOpt = Annotated[str, typer.Option("--signals", help="auto, raw (sensor volts through the run's calibration), estimate (the loop's y, pa, pb) or true (a simulator's true state).")]
 SimulateOpt = Annotated[bool, typer.Option("--simulate", help="First run the experiment on the simulator (a demo; the runs go to --out), then identify from it.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simulate: folder for the experiment's runs (default: a new folder under runs/).")]
@@ -284,7 +284,7 @@ def valve(
         if not as_json:
             info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
-    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff or 20.0, pressure_step=step, signals=signals,
+    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff or 25.0, pressure_step=step, signals=signals,
                                      skip_bad_rows=skip_bad_rows)
     valve_profile = system.valves.as_list[valve_index - 1]
     table = Table(title=f"valve {valve_index} · {len(folders)} recordings · Tables 3.4.1–3.4.2", title_justify="left")

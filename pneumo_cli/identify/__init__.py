@@ -17,7 +17,7 @@ Decisions on what the thesis leaves open are keyword arguments, documented where
   there) converts the volts with the calibration of the run's own profile; ``"estimate"`` takes
   the loop's ``y``, ``pa``, ``pb``, ``"true"`` a simulator's true state.
 * Filtering: :func:`~pneumo_cli.identify.recordings.zero_phase` (second-order sections, odd
-  extension about fitted end values). Valves: 6th order (3.4.1), 20 Hz by default; friction: 4th
+  extension about fitted end values). Valves: 6th order (3.4.1), 25 Hz by default; friction: 4th
   order, 40 Hz (see :mod:`pneumo_cli.identify.valves` and :mod:`pneumo_cli.identify.friction`).
 * Valve mesh, caps and the models compared: :func:`~pneumo_cli.identify.valves.identify_valve`.
 * Friction samples, bins, start and degeneracy: the notes of :mod:`pneumo_cli.identify.friction`.

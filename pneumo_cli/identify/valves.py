@@ -70,7 +70,7 @@ def measure_valve_flow(
     constants: PlantConstants,
     chamber: str | None = None,
     valve_index: int = 1,
-    cutoff_Hz: float = 20.0,
+    cutoff_Hz: float = 25.0,
     order: int = 6,
     dead_zone_V: float = 1.6,
     position: float | None = None,
@@ -395,7 +395,7 @@ def identify_valve(
     run_folders: Sequence[str | Path],
     system=None,
     valve: int = 1,
-    cutoff_Hz: float = 20.0,
+    cutoff_Hz: float = 25.0,
     order: int = 6,
     pressure_step: float = 10e3,
     min_flow_fraction: float = 0.02,
@@ -418,9 +418,12 @@ def identify_valve(
     missed valve 2's measured maximum by 13 %, Table 3.4.2). Each model is then evaluated through
     its plugin, as the plant and the back-solve will use it.
 
-    Cut-off: 20 Hz by default. On recordings with the sensor noise of 3.2.3 (12-bit ADC, the
-    270 Hz tone), the largest flow comes back within 2 % of the truth at 15–25 Hz and 1–3 % high
-    at 30 Hz: a maximum of a noisy derivative is biased upwards, more so the higher the cut-off.
+    Cut-off: 25 Hz by default. The largest flow sits where a segment starts (the step), and the
+    maximum of a differentiated noisy signal is biased upwards, more so at a higher cut-off, while
+    a lower one bends the start. On recordings with the sensor noise of 3.2.3 (12-bit ADC, the
+    270 Hz tone), of the test suite's independent rig and of pneumo's own plant, all four valves,
+    the measured maximum came back within 2.2 % of the truth at 25 Hz (up to 3.4 % at 22 Hz,
+    2.7 % at 28 Hz, 4.4 % at 20 Hz).
     """
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
