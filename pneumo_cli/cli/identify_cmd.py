@@ -31,7 +31,7 @@ ProfileOpt = Annotated[
     typer.Option("--profile", "-p", help="System profile to compare with (and for the geometry): a shipped name or a YAML path. Default: the first run's own profile, else 3sd-t."),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
-WriteOpt = Annotated[Optional[Path], typer.Option("--write", "-w", help="Write a profile overlay to this file: 'extends: <profile>' plus the identified values (never over the input).")]
+WriteOpt = Annotated[Optional[Path], typer.Option("--write", "-w", help="Write a profile overlay to this file: 'extends: PROFILE' plus the identified values (never over the input).")]
 RunsArg = Annotated[Optional[list[Path]], typer.Argument(help="Recordings: run folders, or CSV files with units in the header (t [s], u1..u4 [V], y [mm], pa_abs/pa_gauge [kPa] or raw pa [V]); see docs/identification.md.", show_default=False)]
 SkipOpt = Annotated[bool, typer.Option("--skip-bad-rows", help="Skip malformed rows of a recording (and say how many) instead of refusing the file.")]
 BackendOpt = Annotated[Optional[str], typer.Option("--backend", help="Run the experiment on this backend (sim, nidaqmx, ...) through the run loop, then identify from it.")]
@@ -39,8 +39,8 @@ PlotOpt = Annotated[Optional[Path], typer.Option("--plot", help="Write a plot (P
 CutoffOpt = Annotated[Optional[float], typer.Option("--cutoff", help="Cut-off of the zero-phase Butterworth low-pass, Hz (default 25 for valves, 40 for friction; see docs/identification.md).")]
 SignalsOpt = Annotated[str, typer.Option("--signals", help="auto, raw (sensor volts through the run's calibration), estimate (the loop's y, pa, pb) or true (a simulator's true state).")]
 SimulateOpt = Annotated[bool, typer.Option("--simulate", help="First run the experiment on the simulator (a demo; the runs go to --out), then identify from it.")]
-OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simulate: folder for the experiment's runs (default: a new folder under runs/).")]
-SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="With --simulate: sensors.mode of the simulated runs (ideal, observer, full: with noise).")]
+OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simulate or --backend: folder for the experiment's runs (default: a new folder under runs/).")]
+SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="With --simulate or --backend: sensors.mode of the runs (ideal, observer, full: with noise).")]
 
 
 def _g(x: float | None, digits: int = 4, unit: str = "") -> str:
