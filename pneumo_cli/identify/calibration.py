@@ -137,7 +137,8 @@ def _read_calibration_table(path: str | Path):
     lines = [(n + 1, line) for n, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")]
     if not lines:
         raise PneumoError(f"{source}: empty; expected a header line and rows of numbers")
-    dialect = "\t" if "\t" in lines[0][1] and "," not in lines[0][1] else ","
+    first = lines[0][1]
+    dialect = "," if "," in first else "\t" if "\t" in first else ";" if ";" in first else ","
     rows = [(n, next(csv.reader([line], delimiter=dialect))) for n, line in lines]
     header_line, header = rows[0]
     header = [h.strip() for h in header]
