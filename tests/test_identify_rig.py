@@ -466,3 +466,24 @@ def test_sectional_block_written_only_when_both_laws_were_measured(valve_recordi
     exhausting = identify.valve_block(identify.identify_valve(files[2], "3sd-t", 2))["valves"]["v2"]
     assert {"bipolynomial", "sectional"} <= set(charging) and float(charging["sectional"]["breakpoint"].split()[0]) > 1.6
     assert "sectional" not in exhausting and "bipolynomial" in exhausting
+
+
+def test_one_file_with_several_steps_and_the_drive_to_the_stop(tmp_path):
+    """A lab's single recording: for each voltage, extend (V1 + V4), vent A (V2), step V1. The
+    drives to the stop are left out (named in the notes), the steps measured."""
+    rig = Rig(seed=5)
+    parts, t0 = [], 0.0
+    for u in (2.5, 3.5, 5.0):
+        def command(t, *_, u=u):
+            return [5.0, 0.0, 0.0, 5.0] if t < 0.5 else [0.0, 5.0, 0.0, 0.0] if t < 1.0 else [u, 0.0, 0.0, 0.0]
+        d = rig.measure(rig.simulate(command, 2.5, 0.5 * rig.stroke, 3e5, 3e5))
+        d["t"] = d["t"] + t0
+        t0 = d["t"][-1] + 1e-3
+        parts.append(d)
+    path = write_recording(tmp_path / "steps.csv", {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
+    rec = identify.load_recording(path, "3sd-t")
+    samples = identify.measure_valve_flow(rec, PlantConstants(load_system("3sd-t")[0]), valve_index=1)
+    assert sorted(set(samples.u)) == [2.5, 3.5, 5.0]
+    assert len(samples.notes) == 3 and all("left out: the piston moved" in n for n in samples.notes)
+    top = samples.flow[samples.u == 5.0].max()
+    assert top == pytest.approx(rig.true_flow(1, [5.0], [rig.atmosphere + 5e3])[0], rel=0.05)

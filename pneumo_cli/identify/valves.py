@@ -30,6 +30,7 @@ class FlowSamples:
     flow: np.ndarray
     t: np.ndarray
     segment: np.ndarray
+    notes: list[str] = field(default_factory=list)  # segments left out, and why
 
     @classmethod
     def empty(cls) -> "FlowSamples":
@@ -45,7 +46,8 @@ class FlowSamples:
         for part in parts:
             seg.append(part.segment + offset)
             offset += int(part.segment.max()) + 1 if part.segment.size else 0
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("u", "p", "flow", "t")), np.concatenate(seg))
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("u", "p", "flow", "t")), np.concatenate(seg),
+                   [note for part in parts for note in part.notes])
 
 
 def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 1e-3) -> list[tuple[int, int]]:
@@ -120,7 +122,7 @@ def measure_valve_flow(
         mask &= np.asarray(other, dtype=float) <= dead_zone_V
     mask &= np.isfinite(p)
     mask &= t >= after  # a procedure's preparation (drive to the stop, vent) is no measurement
-    parts = []
+    parts, moved = [], []
     for start, stop in _segments(mask, u):
         if stop - start < min_samples:
             continue
@@ -133,10 +135,13 @@ def measure_valve_flow(
             ends = np.array([np.median(seg_y[:fifth]), np.median(seg_y[-fifth:]), np.median(seg_y)])
             motion = float(np.ptp(ends))
             if motion > max_motion_m:
-                raise PneumoError(
-                    f"{source}: the piston moved {motion * 1e3:.3f} mm while valve {valve_index} was at {u[start]:.3g} V "
-                    f"(t = {t[start]:.3f}–{t[stop - 1]:.3f} s); expected it held at an end stop (3.4.1)"
+                # Not a measurement (e.g. step (1) of 3.4.1, driving the piston to the stop, in
+                # the same file): left out, and an error only if nothing else is left.
+                moved.append(
+                    f"the piston moved {motion * 1e3:.3f} mm while valve {valve_index} was at {u[start]:.3g} V "
+                    f"(t = {t[start]:.3f}–{t[stop - 1]:.3f} s)"
                 )
+                continue
             held = float(np.median(seg_y)) if position is None else position
         else:
             held = position if position is not None else (constants.stroke if chamber == "a" else 0.0)
@@ -148,12 +153,16 @@ def measure_valve_flow(
             flow = -flow
         n = stop - start
         parts.append(FlowSamples(np.full(n, float(np.median(u[start:stop]))), smooth, flow, t[start:stop], np.zeros(n, dtype=int)))
+    if not parts and moved:
+        raise PneumoError(f"{source}: {moved[0]}; expected it held at an end stop (3.4.1)")
     if not parts:
         raise PneumoError(
             f"{source}: valve {valve_index} is never open (above {dead_zone_V:g} V for {min_samples} samples) with valve "
             f"{PARTNER[valve_index]} closed; expected a valve {valve_index} step experiment (3.4.1)"
         )
-    return FlowSamples.concat(parts)
+    samples = FlowSamples.concat(parts)
+    samples.notes = [f"{source}: left out: {m}" for m in moved]
+    return samples
 
 
 def flow_mesh(
@@ -437,9 +446,10 @@ def identify_valve(
     parts, sources, notes = [], [], []
     for folder in folders:
         rec = load_recording(folder, system, signals, skip_bad_rows)
-        parts.append(measure_valve_flow(rec, constants, None, valve, cutoff_Hz, order, dead_zone))
+        flows = measure_valve_flow(rec, constants, None, valve, cutoff_Hz, order, dead_zone)
+        parts.append(flows)
         sources.append(rec.source)
-        notes += [f"{rec.source}: {note}" for note in rec.notes]
+        notes += [f"{rec.source}: {note}" for note in rec.notes] + flows.notes
     samples = FlowSamples.concat(parts)
     top = float(np.max(samples.flow)) if samples.flow.size else 0.0
     if not top > 0:
