@@ -487,3 +487,17 @@ def test_one_file_with_several_steps_and_the_drive_to_the_stop(tmp_path):
     assert len(samples.notes) == 3 and all("left out: the piston moved" in n for n in samples.notes)
     top = samples.flow[samples.u == 5.0].max()
     assert top == pytest.approx(rig.true_flow(1, [5.0], [rig.atmosphere + 5e3])[0], rel=0.05)
+
+
+def test_recorded_valve_voltages_with_noise_still_make_segments(valve_recordings):
+    rig, files = valve_recordings
+    rng = np.random.default_rng(0)
+    recs = []
+    for f in files[3]:
+        rec = identify.load_recording(f, "3sd-t")
+        rec.u[3] = rec.u[3] + np.where(rec.u[3] > 0, 0.005 * rng.standard_normal(rec.t.size), 0.0)  # 5 mV on the read-back
+        recs.append(rec)
+    c = PlantConstants(load_system("3sd-t")[0])
+    flows = identify.FlowSamples.concat(identify.measure_valve_flow(r, c, valve_index=3) for r in recs)
+    assert sorted(set(np.round(flows.u, 1))) == list(VOLTAGES)  # one segment per step, each at its own voltage
+    assert len(np.unique(flows.segment)) == len(VOLTAGES)

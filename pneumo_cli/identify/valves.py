@@ -50,8 +50,10 @@ class FlowSamples:
                    [note for part in parts for note in part.notes])
 
 
-def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 1e-3) -> list[tuple[int, int]]:
-    """[start, stop) index ranges where ``mask`` holds and ``u`` stays constant."""
+def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 0.05) -> list[tuple[int, int]]:
+    """[start, stop) index ranges where ``mask`` holds and ``u`` stays constant (within ``tolerance``:
+    a recorded, not commanded, voltage carries a few mV of noise; the steps of an experiment are
+    a tenth of a volt apart or more)."""
     out = []
     n = mask.size
     k = 0
@@ -463,6 +465,8 @@ def identify_valve(
     try:
         coefficients, rmse = fit_bipolynomial(mesh.u, mesh.p, mesh.flow)
     except PneumoError as exc:
+        if samples.notes:  # most of the data left out because the piston moved: say that
+            raise PneumoError(f"{samples.notes[0].replace(': left out: ', ': ', 1)}; expected it held at an end stop (3.4.1)") from None
         raise PneumoError(f"{sources[0]}{' (and more)' if len(sources) > 1 else ''}: {exc}") from None
     fitted = bipolynomial(coefficients, mesh.u, mesh.p)
     measured_max = _smoothed_maximum(mesh)
