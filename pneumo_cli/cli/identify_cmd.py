@@ -355,8 +355,9 @@ def friction(
     Open-loop runs (3.5) and closed-loop constant-velocity runs (6.3(1)) alike: friction by eq.
     3.5.3 on zero-phase-filtered signals, clear of end stops, sticks and reversals; the median per
     velocity bin (finer below 0.01 m/s) and at breakaways; a bounded weighted least-squares fit with
-    standard errors. A degenerate result exits 1 unless --force. The fit is repeated at 0.7× and
-    1.4× the cut-off to show how much it matters.
+    standard errors. A degenerate result (vs at a bound or uncertain by more than 25 %, no Stribeck
+    hump, vs moved by more than 25 % by the cut-off) exits 1 unless --force. The fit is repeated at
+    0.7× and 1.4× the cut-off to show how much it matters.
     """
     from pneumo_cli import identify
 
@@ -381,6 +382,10 @@ def friction(
             spread[cut * factor] = other.as_tuple()
         except PneumoError:
             spread[cut * factor] = None
+    for c, other in spread.items():
+        # A result the cut-off moves this much is the filter's, not the data's.
+        if other is not None and abs(other[3] / result.stribeck_velocity - 1.0) > 0.25:
+            result.problems.append(f"vs moves to {other[3]:.3g} m/s at a {c:.3g} Hz cut-off ({100 * (other[3] / result.stribeck_velocity - 1):+.0f} %)")
     f = system.friction
     current = (f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
     table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {cut:g} Hz", title_justify="left")
