@@ -501,3 +501,13 @@ def test_recorded_valve_voltages_with_noise_still_make_segments(valve_recordings
     flows = identify.FlowSamples.concat(identify.measure_valve_flow(r, c, valve_index=3) for r in recs)
     assert sorted(set(np.round(flows.u, 1))) == list(VOLTAGES)  # one segment per step, each at its own voltage
     assert len(np.unique(flows.segment)) == len(VOLTAGES)
+
+
+def test_stop_to_stop_runs_with_a_small_vs_are_refused_not_misreported(tmp_path):
+    """Open-loop runs that slam from stop to stop leave little slow sliding: with vs = 12 mm/s the
+    fit cannot resolve vs, and says so (exit 1) instead of printing a wrong vs as converged."""
+    rig = Rig(friction=FRICTION_SETS["small-vs"], seed=1)
+    runs = ((1.0, 0.5, 2.0, None), (2.0, 1.0, 1.0, (0.3, 0.3)), (1.5, 2.0, 2.0, None), (3.0, 2.0, 1.0, (0.5, 0.5)), (2.0, 2.0, 2.0, None))
+    files = [write_recording(tmp_path / f"ol{k}.csv", rig.open_loop_run(a, f, o, duration=3.0, pressures=p)) for k, (a, f, o, p) in enumerate(runs)]
+    line = one_line_error(runner.invoke(app, ["identify", "friction", *map(str, files)]), "degenerate")
+    assert "vs" in line
