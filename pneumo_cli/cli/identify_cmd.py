@@ -9,7 +9,6 @@ The recording format is in ``docs/identification.md``.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 from pathlib import Path
 from typing import Annotated, Optional

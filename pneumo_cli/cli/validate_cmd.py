@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.table import Table
 
+from pneumo_cli import runfolder
 from pneumo_cli.cli.context import console, handled, info
 
 
@@ -37,8 +37,8 @@ def validate(
         unit, scale = units[name]
         table.add_row(name, f"{m['rmse'] * scale:.3g} {unit}", f"{m['max_error'] * scale:.3g} {unit}", f"{m['range'] * scale:.3g} {unit}", f"{100 * m['nrmse']:.1f} %")
     if as_json:
-        print(json.dumps({"source": result.source, "profile": result.profile, "samples": int(result.t.size), "metrics": result.metrics,
-                          "notes": result.notes}))
+        payload = {"source": result.source, "profile": result.profile, "samples": int(result.t.size), "metrics": result.metrics, "notes": result.notes}
+        print(runfolder.strict_json(payload, indent=None))  # NaN and inf as null: strict JSON
     else:
         console.print(table)
         for note in result.notes:
