@@ -188,10 +188,15 @@ def test_the_streamed_metrics_equal_the_whole_log_metrics(run):
     exact_timing, got_timing = timing_metrics(log), streaming.timing()
     for key in exact_timing:
         assert got_timing[key]["max"] == exact_timing[key]["max"]
-        for q in ("median", "p99"):
-            # bins 0.23 % wide; numpy's percentile interpolates between two samples, which may
-            # straddle a bin edge: allow one bin either side.
-            assert got_timing[key][q] == pytest.approx(exact_timing[key][q], rel=5e-3, abs=1e-3), (key, q)
+        column = log["compute_us" if key == "timing_us" else key]
+        samples = column[np.isfinite(column)]
+        for q, percent in (("median", 50), ("p99", 99)):
+            # Bins are 0.23 % wide and numpy interpolates between the two samples around the
+            # quantile, which on a loaded machine may lie far apart: the streamed value must fall
+            # between those two samples, give or take one bin.
+            low = float(np.percentile(samples, percent, method="lower"))
+            high = float(np.percentile(samples, percent, method="higher"))
+            assert low * (1 - 5e-3) - 1e-3 <= got_timing[key][q] <= high * (1 + 5e-3) + 1e-3, (key, q, low, high)
 
 
 def test_the_streamed_metrics_use_the_measured_position_when_the_true_one_is_unknown(run):
