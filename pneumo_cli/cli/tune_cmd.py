@@ -1,10 +1,12 @@
-"""`pneumo tune gains`: optimise a controller's gains in simulation."""
+"""`pneumo tune gains`: optimise a controller's gains in simulation, over plant variants."""
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -12,10 +14,12 @@ import typer
 from rich import box
 from rich.table import Table
 
-from pneumo_cli import tune as tuning
 from pneumo_cli import runfolder
+from pneumo_cli import tune as tuning
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, handled
+from pneumo_cli.executor import Terminated
+from pneumo_cli.exitcodes import ExitCode
 
 app = typer.Typer(help="Tune controller gains in simulation.", no_args_is_help=True)
 
@@ -37,22 +41,35 @@ BoundOpt = Annotated[
 ]
 PayloadOpt = Annotated[
     Optional[list[str]],
-    typer.Option("--payload", help="A moving mass to tune for (kg, or with a unit, e.g. 1106 g); repeatable: every trajectory "
-                                   "runs at every payload (robust tuning, thesis 5.2.1: include the smallest)."),
+    typer.Option("--payload", help="A moving mass the plant carries (kg, or with a unit, e.g. 1106 g) while the controller keeps "
+                                   "the profile's model (thesis 5.2.1); repeatable: every trajectory runs at every payload."),
 ]
-ObjectiveOpt = Annotated[str, typer.Option("--objective", help="Cost over the runs: mean or max RMSE.")]
+KnownPayloadOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--known-payload", help="A moving mass that the plant carries and the controller's model knows; repeatable."),
+]
+VaryOpt = Annotated[
+    Optional[list[str]],
+    typer.Option("--vary", help="Plant-only variants of one profile value, KEY=V1,V2,… (e.g. load.orientation=horizontal,vertical, "
+                                "gas.supply_pressure=5bar,6bar, valves.model=bipolynomial,ideal); repeatable: all combinations."),
+]
+ObjectiveOpt = Annotated[str, typer.Option("--objective", help="Cost over the stable cases: mean or max RMSE (max: the worst variant).")]
+MaxErrorOpt = Annotated[float, typer.Option("--max-error-weight", help="Adds this × max |e| after the rise to each case's RMSE.")]
+MethodOpt = Annotated[str, typer.Option("--method", help="nelder-mead (local, fast, seeded restarts) or cma (CMA-ES, global).")]
 BudgetOpt = Annotated[int, typer.Option("--budget", help="Candidate gain sets to evaluate, the start set included "
-                                                              "(each runs every trajectory × payload).")]
-SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the optimiser's restarts; a fixed seed repeats the result.")]
-WorkersOpt = Annotated[int, typer.Option("--workers", help="Worker processes (at most 2).")]
-SaveOpt = Annotated[Optional[str], typer.Option("--save", help="Name of a new gain set holding the tuned gains, written into a copy of the profile.")]
+                                                         "(each runs every trajectory × variant).")]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the optimiser; a fixed seed repeats the result.")]
+ExecutorOpt = Annotated[Optional[str], typer.Option("--executor", help="Where runs go: local (every core, the default), local:N or serial.")]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="Shorthand for --executor local:N.")]
+SaveOpt = Annotated[Optional[str], typer.Option("--save", help="Name of a new gain set holding the tuned gains, written as an overlay profile.")]
 WriteOpt = Annotated[
     Optional[Path],
-    typer.Option("--write", help="Where that profile copy goes (.yaml; default OUT/<profile>-<NAME>.yaml); "
-                                 "load it with --profile PATH --gains NAME."),
+    typer.Option("--write", help="Where that overlay profile goes (.yaml; default OUT/<profile>-<NAME>.yaml); "
+                                 "it extends the tuned profile: load it with --profile PATH --gains NAME."),
 ]
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="PNG plots in the start/ and tuned/ run folders.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder (default: a new runs/tune-TIMESTAMP-... folder).")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped run in --out from its checkpoint.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
 
 
@@ -81,27 +98,31 @@ def _print(result: tuning.TuneResult) -> None:
         factor = "—" if s == 0 else f"{t / s:.3g}"
         gains.add_row(name, span, f"{s:.6g}", f"{t:.6g}", factor)
     console.print(gains)
-    cases = Table(title=f"RMSE in mm per run · cost = {result.objective} RMSE", title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
-    cases.add_column("run", no_wrap=True)
-    cases.add_column("start", justify="right", no_wrap=True)
-    cases.add_column("tuned", justify="right", no_wrap=True)
-    cases.add_column("change", justify="right", no_wrap=True)
-    cases.add_column("status (start → tuned)", no_wrap=True)
-    for a, b in zip(start.cases, best.cases):
-        change = "—" if not a.rmse_mm or b.rmse_mm is None else f"{100 * (b.rmse_mm / a.rmse_mm - 1):+.1f} %"
-        cases.add_row(a.key, _num(a.rmse_mm), _num(b.rmse_mm), change, f"{a.status} → {b.status}")
+    cases = Table(title=f"per case · cost = {result.objective} RMSE of the stable cases + penalties", title_justify="left",
+                  box=box.SIMPLE_HEAD, pad_edge=False)
+    for name, justify in (("case", "left"), ("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
+                          ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left")):
+        cases.add_column(name, justify=justify, no_wrap=True)
+    for row in tuning.case_rows(result):
+        change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
+        status = f"{row['start_status']} → {row['tuned_status']}" + (" (infeasible)" if row["infeasible"] else "")
+        cases.add_row(row["case"], _num(row["start_rmse_mm"]), _num(row["tuned_rmse_mm"]), change,
+                      _num(row["start_max_error_mm"]), _num(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
-    cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "")
+    cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
     console.print(cases)
     console.print(
-        f"{result.evaluations} of {result.budget} evaluations ({result.simulations} simulations, {result.seconds:.1f} s, "
-        f"stopped: {result.stopped}); best at evaluation {best.index}; method: {result.method}, seed {result.seed}"
+        f"{result.evaluations} of {result.budget} evaluations ({result.simulations} simulations"
+        + (f", {result.resumed_runs} from the checkpoint" if result.resumed_runs else "")
+        + f", {result.seconds:.1f} s, {result.workers} worker(s), stopped: {result.stopped}); best at evaluation {best.index}; "
+        f"method: {result.method}, seed {result.seed}", markup=False,
     )
-    console.print(f"penalised: a run oscillating/diverged (the criterion of `pneumo report`, in tune.json) or failed; "
-                  f"its cost is ≥ {result.penalty_mm:g} mm", markup=False)
+    console.print(f"penalised: a case oscillating/diverged (the criterion is in tune.json) or failed; each adds ≥ {result.penalty_mm:g} mm, "
+                  f"graded by its distance from the criterion", markup=False)
     for note in result.notes:
         console.print(f"note: {note}", markup=False)
-    console.print(f"history: {result.history_path}; run folders: {result.folder}/start, {result.folder}/tuned", markup=False)
+    console.print(f"history: {result.history_path}; table: {result.folder}/cases.csv; run folders: {result.folder}/start, "
+                  f"{result.folder}/tuned" + "".join(f"; {p}" for p in result.plots), markup=False)
     if result.profile_path:
         console.print(
             f"wrote {result.profile_path}: gain set {result.saved_as!r} "
@@ -111,38 +132,64 @@ def _print(result: tuning.TuneResult) -> None:
 
 
 class _Progress:
-    """A progress bar on an interactive stderr, else one line per improvement. Started on the
-    first report, i.e. after the worker processes exist."""
+    """A progress bar (runs done, ETA, best cost) on an interactive stderr, else one line per
+    improvement. Started on the first report, i.e. after the worker processes exist."""
 
-    def __init__(self, show: bool):
+    def __init__(self, show: bool, total_runs: int):
         self.show = show
+        self.total = total_runs
         self.bar = None
         self.task = None
         self.best = math.inf
+        self.best_text = "—"
 
-    def __call__(self, ev: tuning.Evaluation, best: tuning.Evaluation, done: int, budget: int) -> None:
+    def _bar(self):
+        if self.bar is None:
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                       TimeRemainingColumn)
+
+            self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} mm"),
+                                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+            self.bar.start()
+            self.task = self.bar.add_task("tuning", total=self.total, best="—")
+        return self.bar
+
+    def run(self, done: int) -> None:
+        if self.show and err_console.is_terminal:
+            self._bar().update(self.task, completed=min(done, self.total), best=self.best_text)
+
+    def evaluation(self, ev: tuning.Evaluation, best: tuning.Evaluation) -> None:
         if not self.show:
             return
-        if not err_console.is_terminal:
-            if best.cost < self.best:
-                self.best = best.cost
+        if best.cost < self.best:
+            self.best = best.cost
+            self.best_text = _num(best.cost)
+            if not err_console.is_terminal:
                 gains = ", ".join(f"{k}={v:.4g}" for k, v in best.gains.items())
                 err_console.print(f"  #{ev.index}: cost {_num(best.cost)} mm ({gains})", markup=False)
-            return
-        if self.bar is None:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                TextColumn("best {task.fields[best]} mm"), TimeElapsedColumn(),
-                                console=err_console, transient=True)
-            self.bar.start()
-            self.task = self.bar.add_task("tuning", total=budget, best="—")
-        self.bar.update(self.task, completed=done, best=_num(best.cost))
 
     def stop(self) -> None:
         if self.bar is not None:
             self.bar.stop()
             self.bar = None
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises Terminated for the whole run (not only while a batch runs), so the best so
+    far is written and the workers are ended."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigterm(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @app.command("gains")
@@ -155,55 +202,81 @@ def gains(
     gain: StartGainOpt = None,
     bound: BoundOpt = None,
     payload: PayloadOpt = None,
+    known_payload: KnownPayloadOpt = None,
+    vary: VaryOpt = None,
     objective: ObjectiveOpt = "mean",
+    max_error_weight: MaxErrorOpt = 0.0,
+    method: MethodOpt = "nelder-mead",
     budget: BudgetOpt = tuning.DEFAULT_BUDGET,
     seed: SeedOpt = 0,
-    workers: WorkersOpt = tuning.MAX_WORKERS,
+    executor: ExecutorOpt = None,
+    workers: WorkersOpt = None,
     set_: opt.SetOpt = None,
     duration: opt.DurationOpt = None,
     sensors: opt.SensorsOpt = None,
     valve_model: opt.ValveModelOpt = None,
     out: OutOpt = None,
+    resume: ResumeOpt = False,
     as_json: JsonOpt = False,
     save: SaveOpt = None,
     write: WriteOpt = None,
     plots: PlotsOpt = True,
 ) -> None:
-    """Optimise a controller's gains in simulation: the lowest tracking RMSE that stays stable.
+    """Optimise a controller's gains in simulation: the lowest tracking RMSE that stays stable on every plant variant.
 
-    Every candidate gain set runs on each --traj at each --payload; its cost is the mean (or max)
-    RMSE, and a candidate with any run that oscillates, diverges or safe-stops is penalised, so
-    the search stays in the stable region (thesis 4: maximise the gains without causing
-    instability). Nelder–Mead in log-gain space from the start set, with seeded restarts, within
-    --bound ranges; at most 2 worker processes. Writes history.csv (every evaluated point),
-    tune.json and start/ and tuned/ run folders under --out; --save NAME adds the tuned gains to
-    a copy of the profile (--write PATH).
+    Every candidate gain set runs on each --traj for each plant variant (--payload, --vary: the
+    plant changes, the controller keeps the profile's model; --known-payload: both change). Its
+    cost is the mean (or max) RMSE of the stable cases plus, per case that oscillates, diverges or
+    safe-stops, a penalty graded by how far it is from the stability criterion (thesis 4: maximise
+    the gains without causing instability). Cases no candidate stabilises are named and left out
+    of the cost while the rest are optimised. Nelder–Mead with seeded restarts or CMA-ES, in
+    log-gain space within --bound ranges, on every core. Ctrl-C or SIGTERM stops and writes the
+    best so far (exit 130 / 143); --resume continues from the checkpoint in --out.
     """
-    from pneumo_cli import runfolder
-
-    runfolder.check_folder_option(out, "--out", overwrite=None)  # before any work: not '', not a file, not a used folder
+    # Before any work: --out not '', not a file, not a used folder (unless it holds a run to resume,
+    # which the tuning checks itself), and --write writable.
+    if not resume and not (out is not None and (Path(out) / tuning.CHECKPOINT).is_file()):
+        runfolder.check_folder_option(out, "--out", overwrite=None)
     runfolder.check_file_option(write, "--write", create_parents=True)
-    start_gains = dict(opt.assignments(gain, "--gain"))
-    plan = tuning.plan_tuning(
-        profile, ctrl, traj, gains_set, bound, objective, budget, seed, workers, payload, sensors, valve_model,
-        start_gains=start_gains, sets=opt.assignments(set_, "--set"), duration=duration, save_name=save, write_path=write,
+    if workers is not None:
+        if executor is not None:
+            raise typer.BadParameter("give --executor or --workers, not both")
+        if workers < 1:
+            from pneumo_cli.errors import PneumoError
+
+            raise PneumoError(f"--workers {workers}: must be a whole number ≥ 1")
+        executor = f"local:{workers}"
+    request = tuning.TuneRequest(
+        profile=profile, ctrl=ctrl, trajectories=list(traj or []), start_gain_set=gains_set,
+        start_gains=dict(opt.assignments(gain, "--gain")), bounds=list(bound or []), payloads=list(payload or []),
+        known_payloads=list(known_payload or []), vary=list(vary or []), objective=objective,
+        max_error_weight=max_error_weight, method=method, budget=budget, seed=seed, executor=executor,
+        sensors=sensors, valve_model=valve_model, sets=opt.assignments(set_, "--set"), duration=duration,
+        save_name=save, write_path=write, out=out, plots=plots, resume=resume,
     )
-    progress = _Progress(show=not as_json)
-    if not as_json:
-        err_console.print(
-            f"tuning {plan.controller} on {', '.join(c.key for c in plan.cases)}: up to {plan.budget} evaluations × "
-            f"{len(plan.cases)} run(s), {plan.workers} worker(s)", markup=False,
-        )
-    folder = Path(out) if out is not None else tuning.default_folder(plan)
-    try:
-        result = tuning.tune_gains(out=folder, plots=plots, on_evaluation=progress, plan=plan)
-    except KeyboardInterrupt:
-        progress.stop()
-        err_console.print(f"interrupted: every point evaluated so far is in {folder / 'history.csv'}", markup=False)
-        sys.exit(130)
-    finally:
-        progress.stop()
+    with _sigterm_raises():
+        try:
+            plan = tuning.plan_tuning(request)
+            # Fix and check the folder now, so that the progress and the interrupted message can name it.
+            plan.request.out = tuning.output_folder(plan)
+            progress = _Progress(show=not as_json, total_runs=(plan.budget + 2) * len(plan.cases))
+            if not as_json:
+                err_console.print(
+                    f"tuning {plan.controller} on {', '.join(c.key for c in plan.cases)}: up to {plan.budget} evaluations × "
+                    f"{len(plan.cases)} run(s), {plan.request.method}; output in {plan.request.out}", markup=False,
+                )
+            try:
+                result = tuning.tune_gains(plan, on_run=progress.run, on_evaluation=progress.evaluation)
+            finally:
+                progress.stop()
+        except Terminated:
+            err_console.print("terminated (SIGTERM) before the start gains were scored: nothing written", markup=False)
+            sys.exit(ExitCode.SIGTERM)
     if as_json:
         print(runfolder.strict_json(result.as_dict(), indent=None))  # NaN and inf as null: strict JSON
     else:
         _print(result)
+    if result.signal:
+        err_console.print(f"{result.stopped}: the best so far is written to {result.folder}; "
+                          f"continue with --resume --out {result.folder}", markup=False)
+        sys.exit(ExitCode.SIGINT if result.signal == "SIGINT" else ExitCode.SIGTERM)
