@@ -53,7 +53,7 @@ VaryOpt = Annotated[
     typer.Option("--vary", help="Plant-only variants of one profile value, KEY=V1,V2,… (e.g. load.orientation=horizontal,vertical, "
                                 "gas.supply_pressure=5bar,6bar, valves.model=bipolynomial,ideal); repeatable: all combinations."),
 ]
-ObjectiveOpt = Annotated[str, typer.Option("--objective", help="Cost over the stable cases: mean or max RMSE (max: the worst variant).")]
+ObjectiveOpt = Annotated[str, typer.Option("--objective", help="Cost over the stable cases: mean or max RMSE in mm (max: the worst case), or mean-ratio / max-ratio: each case's RMSE divided by the start's, so every case weighs alike.")]
 MaxErrorOpt = Annotated[float, typer.Option("--max-error-weight", help="Adds this × max |e| after the rise to each case's RMSE.")]
 MethodOpt = Annotated[str, typer.Option("--method", help="nelder-mead (local, fast, seeded restarts) or cma (CMA-ES, global).")]
 BudgetOpt = Annotated[int, typer.Option("--budget", help="Candidate gain sets to evaluate, the start set included "
@@ -83,6 +83,10 @@ def _cost(x: float, penalised: bool) -> str:
     return f"[red]{_num(x)} (penalised)[/]" if penalised else _num(x)
 
 
+def _cost_unit(objective: str) -> str:
+    return "× the start" if objective.endswith("-ratio") else "mm"
+
+
 def _print(result: tuning.TuneResult) -> None:
     start, best = result.start, result.best
     title = f"{result.controller} · {result.profile} · tuned on {', '.join(result.cases)}"
@@ -98,11 +102,12 @@ def _print(result: tuning.TuneResult) -> None:
         factor = "—" if s == 0 else f"{t / s:.3g}"
         gains.add_row(name, span, f"{s:.6g}", f"{t:.6g}", factor)
     console.print(gains)
-    cases = Table(title=f"per case · cost = {result.objective} RMSE of the stable cases + penalties", title_justify="left",
-                  box=box.SIMPLE_HEAD, pad_edge=False)
-    for name, justify in (("case", "left"), ("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
+    cases = Table(title=f"per case · cost ({_cost_unit(result.objective)}): {result.objective} RMSE of the stable cases + penalties",
+                  title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+    cases.add_column("case", overflow="fold")
+    for name, justify in (("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
                           ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left")):
-        cases.add_column(name, justify=justify, no_wrap=True)
+        cases.add_column(name, justify=justify)
     for row in tuning.case_rows(result):
         change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
         status = f"{row['start_status']} → {row['tuned_status']}" + (" (infeasible)" if row["infeasible"] else "")
@@ -121,8 +126,9 @@ def _print(result: tuning.TuneResult) -> None:
                   f"graded by its distance from the criterion", markup=False)
     for note in result.notes:
         console.print(f"note: {note}", markup=False)
-    console.print(f"history: {result.history_path}; table: {result.folder}/cases.csv; run folders: {result.folder}/start, "
-                  f"{result.folder}/tuned" + "".join(f"; {p}" for p in result.plots), markup=False)
+    folders = f"; run folders: {result.folder}/start, {result.folder}/tuned" if result.tuned_runs else ""
+    console.print(f"history: {result.history_path}; table: {result.folder}/cases.csv{folders}"
+                  + "".join(f"; {p}" for p in result.plots), markup=False)
     if result.profile_path:
         console.print(
             f"wrote {result.profile_path}: gain set {result.saved_as!r} "
@@ -135,8 +141,9 @@ class _Progress:
     """A progress bar (runs done, ETA, best cost) on an interactive stderr, else one line per
     improvement. Started on the first report, i.e. after the worker processes exist."""
 
-    def __init__(self, show: bool, total_runs: int):
+    def __init__(self, show: bool, total_runs: int, unit: str = "mm"):
         self.show = show
+        self.unit = unit
         self.total = total_runs
         self.bar = None
         self.task = None
@@ -148,7 +155,7 @@ class _Progress:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                        TimeRemainingColumn)
 
-            self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} mm"),
+            self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} " + self.unit),
                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
             self.bar.start()
             self.task = self.bar.add_task("tuning", total=self.total, best="—")
@@ -166,7 +173,7 @@ class _Progress:
             self.best_text = _num(best.cost)
             if not err_console.is_terminal:
                 gains = ", ".join(f"{k}={v:.4g}" for k, v in best.gains.items())
-                err_console.print(f"  #{ev.index}: cost {_num(best.cost)} mm ({gains})", markup=False)
+                err_console.print(f"  #{ev.index}: cost {_num(best.cost)} {self.unit} ({gains})", markup=False)
 
     def stop(self) -> None:
         if self.bar is not None:
@@ -259,7 +266,7 @@ def gains(
             plan = tuning.plan_tuning(request)
             # Fix and check the folder now, so that the progress and the interrupted message can name it.
             plan.request.out = tuning.output_folder(plan)
-            progress = _Progress(show=not as_json, total_runs=(plan.budget + 2) * len(plan.cases))
+            progress = _Progress(show=not as_json, total_runs=(plan.budget + 2) * len(plan.cases), unit=_cost_unit(plan.objective))
             if not as_json:
                 err_console.print(
                     f"tuning {plan.controller} on {', '.join(c.key for c in plan.cases)}: up to {plan.budget} evaluations × "

@@ -17,7 +17,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from pneumo_cli.batch import Outcome, RunSpec, run_batch
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.tune.objective import OK, CaseScore, probe_size, total_cost
+from pneumo_cli.tune.objective import OK, CaseScore, case_cost, probe_size, total_cost
 from pneumo_cli.tune.plan import TuneCase, TunePlan
 
 CHECKPOINT = "checkpoint.jsonl"
@@ -124,6 +124,7 @@ class Evaluator:
         self.epoch = 0
         self._names = [r.name for r in plan.ranges]
         self._bounds = [c.bound_mm for c in plan.cases]
+        self._scales: list[float] | None = None
         self._checkpoint = None
         self._history_file = None
         self._history_writer = None
@@ -220,7 +221,18 @@ class Evaluator:
 
     def cost_of(self, cases: Sequence[CaseScore]) -> tuple[float, bool]:
         r = self.plan.request
-        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded)
+        if self._scales is None:  # the first evaluation is the start set: the ratio objectives' reference
+            self._scales = [self._scale(c, bound) for c, bound in zip(cases, self._bounds)]
+        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded, self._scales)
+
+    def _scale(self, score: CaseScore, bound_mm: float) -> float:
+        """A case's reference value for the ratio objectives: the start's, or (unstable start) the
+        criterion's bound."""
+        if score.ok:
+            value = case_cost(score, bound_mm, self.plan.request.max_error_weight)
+            if value > 0:
+                return value
+        return bound_mm if math.isfinite(bound_mm) and bound_mm > 0 else 1.0
 
     def run(self, specs: list[RunSpec], cases: list[TuneCase], gains_keys: list[tuple | None]) -> list[CaseScore]:
         """Run ``specs`` (each for ``cases[i]``) on the executor; finished runs are checkpointed as

@@ -6,6 +6,9 @@ Each case (a trajectory on one plant variant) is classified by the one stability
     cost = Σ over unstable cases of PENALTY_MM · (1 + ½ · d / (1 + d))
          + the mean (or max) over the stable cases of (RMSE + w · max |e| after the rise)
 
+(or, with the ``-ratio`` objectives, of that value divided by the start set's: every case then
+weighs alike, a 3 µm step error as much as a 0.1 mm sine error),
+
 where ``d`` is the case's *distance from the criterion*, ``d = 4 · (1 − share of the run completed
 before a safe stop) + ln(1 + max |e| after the rise / the criterion's bound)``. So one more unstable
 case always costs more than anything stable can (each unstable case adds at least ``PENALTY_MM``,
@@ -79,24 +82,34 @@ def case_cost(score: CaseScore, bound_mm: float, max_error_weight: float = 0.0) 
 
 
 def total_cost(scores: Sequence[CaseScore], bounds_mm: Sequence[float], objective: str = "mean",
-               max_error_weight: float = 0.0, excluded: Iterable[str] = ()) -> tuple[float, bool]:
-    """(cost, penalised) of one candidate over its active cases (see the module docstring)."""
+               max_error_weight: float = 0.0, excluded: Iterable[str] = (),
+               scales: Sequence[float] | None = None) -> tuple[float, bool]:
+    """(cost, penalised) of one candidate over its active cases (see the module docstring).
+
+    ``mean-ratio`` and ``max-ratio`` divide each stable case's value by ``scales`` (the start set's
+    value of that case), so that every case weighs alike whatever its size, and the cost is a
+    ratio to the start (capped below ``PENALTY_MM / 2`` per case to keep any unstable case dearer).
+    """
     excluded = set(excluded)
     penalty = 0.0
     stable: list[float] = []
     penalised = False
-    for score, bound in zip(scores, bounds_mm):
+    ratio = objective.endswith("-ratio")
+    for i, (score, bound) in enumerate(zip(scores, bounds_mm)):
         if score.key in excluded:
             continue
         value = case_cost(score, bound, max_error_weight)
         if score.ok:
+            if ratio:
+                scale = scales[i] if scales is not None else 1.0
+                value = min(value / scale, 0.499 * PENALTY_MM)
             stable.append(value)
         else:
             penalised = True
             penalty += value
     if not stable:
         return penalty, penalised
-    aggregate = max(stable) if objective == "max" else sum(stable) / len(stable)
+    aggregate = max(stable) if objective.startswith("max") else sum(stable) / len(stable)
     return penalty + aggregate, penalised
 
 

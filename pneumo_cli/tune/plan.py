@@ -23,7 +23,7 @@ DEFAULT_SPAN = 10.0
 #: Gains are rounded to this many significant digits before they are simulated.
 SIGNIFICANT_DIGITS = 6
 DEFAULT_BUDGET = 150
-OBJECTIVES = ("mean", "max")
+OBJECTIVES = ("mean", "max", "mean-ratio", "max-ratio")
 METHODS = ("nelder-mead", "cma")
 OPEN_LOOP = "open-loop"
 #: The parts of a system profile the simulated plant is built from (what ``--vary`` may change).
@@ -241,7 +241,8 @@ def parse_vary(item: Any) -> tuple[str, list[Any]]:
 
 
 def _label(key: str, value: Any) -> str:
-    short = key.split(".")[-1]
+    parts = key.split(".")
+    short = ".".join(parts[-2:]) if parts[-1] in ("model", "mode", "name") and len(parts) > 1 else parts[-1]
     return _LABEL_JUNK.sub("", f"{short}={value}")
 
 
