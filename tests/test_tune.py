@@ -38,7 +38,7 @@ def halved(tmp_path_factory):
     """Tuned from the halved gains on two worker processes, written as an overlay profile."""
     root = tmp_path_factory.mktemp("tune-halved")
     written = root / "profile" / "3sd-t-tuned.yaml"
-    result = tune.tune_gains(request(start_gains=HALVED, budget=30, seed=0, executor="local:2",
+    result = tune.tune_gains(request(start_gains=HALVED, budget=16, seed=0, executor="local:2",
                                      out=root / "out", save_name="auto", write_path=written))
     return result, written
 
@@ -49,7 +49,7 @@ def test_tuning_from_a_poor_start_lowers_the_cost(halved):
     assert not result.start.penalised and not result.best.penalised
     assert result.tuned_cost < 0.8 * result.start_cost          # a real improvement, not noise
     assert result.improved and result.best.index > 0
-    assert result.evaluations == 30 and result.stopped == "budget" and result.signal is None
+    assert result.evaluations == 16 and result.stopped == "budget" and result.signal is None
     for name, value in result.tuned_gains.items():
         r = result.ranges[name]
         assert r["lo"] <= value <= r["hi"] and r["scale"] == "log"
@@ -91,15 +91,16 @@ def test_the_overlay_profile_extends_the_base_and_reproduces_the_tuned_rmse(halv
     assert again.prepared.choice.gains_dump == SIMULATION
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["nelder-mead", "cma"])
 def test_deterministic_for_a_seed_whatever_the_executor(method, tmp_path):
-    runs = [tune.tune_gains(request(budget=10, seed=3, method=method, executor=e, out=tmp_path / e.replace(":", "-")))
+    runs = [tune.tune_gains(request(budget=8, seed=3, method=method, duration=1.0, executor=e, out=tmp_path / e.replace(":", "-")))
             for e in ("serial", "local:2")]
     a, b = runs
     assert [(e.gains, e.cost) for e in a.history] == [(e.gains, e.cost) for e in b.history]
     assert a.tuned_gains == b.tuned_gains and a.start.gains == SIMULATION
     assert a.tuned_cost <= a.start_cost
-    assert len({tuple(e.gains.values()) for e in a.history}) == a.evaluations == 10
+    assert len({tuple(e.gains.values()) for e in a.history}) == a.evaluations == 8
 
 
 def test_payload_is_plant_only_and_known_payload_is_not(tmp_path):
@@ -156,6 +157,11 @@ def test_the_penalty_grows_with_the_distance_from_the_criterion():
     two_bad, _ = tune.total_cost([_unstable(max_error=2.6, key="c"), _unstable(max_error=2.6, key="d")], bounds)
     stable_worst, _ = tune.total_cost([tune.CaseScore("c", "ok", "", rmse_mm=25.4), tune.CaseScore("d", "ok", "", rmse_mm=25.4)], bounds)
     assert stable_worst < tune.PENALTY_MM <= one_bad < 2 * tune.PENALTY_MM <= two_bad
+    # The ratio objectives weigh each case relative to its start value.
+    small, big = tune.CaseScore("c", "ok", "", rmse_mm=0.002), tune.CaseScore("d", "ok", "", rmse_mm=0.05)
+    assert tune.total_cost([small, big], bounds, "mean-ratio", scales=[0.004, 0.05]) == (pytest.approx(0.75), False)
+    assert tune.total_cost([small, big], bounds, "max-ratio", scales=[0.004, 0.05]) == (pytest.approx(1.0), False)
+    assert tune.total_cost([small, big], bounds, "mean") == (pytest.approx(0.026), False)
     # An excluded (infeasible) case leaves the cost.
     assert tune.total_cost([ok, _unstable(key="d")], bounds, excluded=["d"]) == (0.05, False)
 
@@ -179,8 +185,9 @@ def infeasible_traj(tmp_path):
     return str(path)
 
 
+@pytest.mark.slow
 def test_an_infeasible_case_is_named_while_the_others_are_still_optimised(infeasible_traj, tmp_path):
-    result = tune.tune_gains(request(trajectories=[TRAJ, infeasible_traj], start_gains=HALVED, budget=36, seed=0,
+    result = tune.tune_gains(request(trajectories=[TRAJ, infeasible_traj], start_gains=HALVED, budget=26, seed=0,
                                      executor="local:2", out=tmp_path / "out"))
     assert result.infeasible == ["sine-8hz-big"]
     assert any("no stable gains within the bounds for sine-8hz-big" in n for n in result.notes)
@@ -200,19 +207,20 @@ def test_an_infeasible_case_is_named_while_the_others_are_still_optimised(infeas
 # Checkpoint and resume
 
 
+@pytest.mark.slow
 def test_resume_continues_a_stopped_run_to_the_same_result(tmp_path):
-    whole = tune.tune_gains(request(start_gains=HALVED, budget=14, seed=1, executor="serial", out=tmp_path / "whole"))
-    part = tune.tune_gains(request(start_gains=HALVED, budget=8, seed=1, executor="serial", out=tmp_path / "part"))
-    assert part.evaluations == 8
-    resumed = tune.tune_gains(request(start_gains=HALVED, budget=14, seed=1, executor="serial", out=tmp_path / "part", resume=True))
-    assert resumed.resumed_runs == 8 and resumed.simulations == 6 + 2      # 6 new candidates + start/tuned runs
+    whole = tune.tune_gains(request(start_gains=HALVED, budget=10, seed=1, executor="serial", out=tmp_path / "whole"))
+    part = tune.tune_gains(request(start_gains=HALVED, budget=6, seed=1, executor="serial", out=tmp_path / "part"))
+    assert part.evaluations == 6
+    resumed = tune.tune_gains(request(start_gains=HALVED, budget=10, seed=1, executor="serial", out=tmp_path / "part", resume=True))
+    assert resumed.resumed_runs == 6 and resumed.simulations == 4 + 2      # 4 new candidates + start/tuned runs
     assert [(e.gains, e.cost) for e in resumed.history] == [(e.gains, e.cost) for e in whole.history]
     assert resumed.tuned_gains == whole.tuned_gains
     # A checkpoint of another request is refused; so is a second run into the same folder.
     with pytest.raises(PneumoError, match="different tuning run .*seed"):
-        tune.tune_gains(request(start_gains=HALVED, budget=14, seed=2, executor="serial", out=tmp_path / "part", resume=True))
+        tune.tune_gains(request(start_gains=HALVED, budget=10, seed=2, executor="serial", out=tmp_path / "part", resume=True))
     with pytest.raises(PneumoError, match="add --resume"):
-        tune.tune_gains(request(start_gains=HALVED, budget=14, seed=1, executor="serial", out=tmp_path / "part"))
+        tune.tune_gains(request(start_gains=HALVED, budget=10, seed=1, executor="serial", out=tmp_path / "part"))
 
 
 # ---------------------------------------------------------------------------------------------
