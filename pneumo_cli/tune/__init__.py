@@ -185,7 +185,8 @@ def _finish(plan, ev, folder, start, stopped, signal_name, start_runs, tuned_run
     )
     if plan.save_name is not None:
         path = plan.write_path or folder / f"{plan.system_name}-{plan.save_name}.yaml"
-        what = f"{request.objective} RMSE {best.cost:.6g} mm over {', '.join(result.cases)}"
+        unit = "× the start gains'" if request.objective.endswith("-ratio") else "mm"
+        what = f"{request.objective} RMSE {best.cost:.6g} {unit} over {', '.join(result.cases)}"
         conditions = [f"sensors={request.sensors}" if request.sensors else "",
                       f"valve model={request.valve_model}" if request.valve_model else "",
                       f"duration={request.duration:g} s" if request.duration else "",
