@@ -83,6 +83,10 @@ def _cost(x: float, penalised: bool) -> str:
     return f"[red]{_num(x)} (penalised)[/]" if penalised else _num(x)
 
 
+def _short(status: str) -> str:
+    return "unstable" if status == "oscillating/diverged" else status
+
+
 def _cost_unit(objective: str) -> str:
     return "× the start" if objective.endswith("-ratio") else "mm"
 
@@ -110,7 +114,7 @@ def _print(result: tuning.TuneResult) -> None:
         cases.add_column(name, justify=justify)
     for row in tuning.case_rows(result):
         change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
-        status = f"{row['start_status']} → {row['tuned_status']}" + (" (infeasible)" if row["infeasible"] else "")
+        status = f"{_short(row['start_status'])} → {_short(row['tuned_status'])}" + (" (infeasible)" if row["infeasible"] else "")
         cases.add_row(row["case"], _num(row["start_rmse_mm"]), _num(row["tuned_rmse_mm"]), change,
                       _num(row["start_max_error_mm"]), _num(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
@@ -122,8 +126,8 @@ def _print(result: tuning.TuneResult) -> None:
         + f", {result.seconds:.1f} s, {result.workers} worker(s), stopped: {result.stopped}); best at evaluation {best.index}; "
         f"method: {result.method}, seed {result.seed}", markup=False,
     )
-    console.print(f"penalised: a case oscillating/diverged (the criterion is in tune.json) or failed; each adds ≥ {result.penalty_mm:g} mm, "
-                  f"graded by its distance from the criterion", markup=False)
+    console.print(f"unstable: oscillating/diverged by the criterion in tune.json; each unstable or failed case adds "
+                  f"{result.penalty_mm:g}–{1.5 * result.penalty_mm:g} to the cost, graded by its distance from the criterion", markup=False)
     for note in result.notes:
         console.print(f"note: {note}", markup=False)
     folders = f"; run folders: {result.folder}/start, {result.folder}/tuned" if result.tuned_runs else ""
