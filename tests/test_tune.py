@@ -312,3 +312,16 @@ def test_cli_prints_the_before_after_table_with_units(tmp_path):
     for word in ("gain", "start (simulation)", "tuned", "k1", "k4", TRAJ, "RMSE start (mm)", "max |e| tuned (mm)", "cost", "history.csv"):
         assert word in text, text
     assert math.isfinite(json.loads((tmp_path / "out" / "tune.json").read_text())["tuned_cost_mm"])
+
+
+def test_vary_changes_the_plant_only_as_an_independent_plant_override_does(tmp_path):
+    plan = tune.plan_tuning(request(vary=["valves.model=bipolynomial,ideal"]))
+    assert [c.key for c in plan.cases] == [f"{TRAJ}@valves.model=bipolynomial", f"{TRAJ}@valves.model=ideal"]
+    with tune.Evaluator(plan, SerialExecutor()) as ev:
+        (evaluation,) = ev.evaluate_many([SIMULATION])
+    ideal_plant = simulate(RunRequest(profile="3sd-t", ctrl=CTRL, traj=TRAJ, gains="simulation", duration=DURATION,
+                                      sensors="observer", set=[("backend.sim.plant.valves.model", "ideal")],
+                                      out=tmp_path / "ideal", plots=False))
+    assert ideal_plant.prepared.system.valves.model == "bipolynomial"   # the controller's model is unchanged
+    assert evaluation.cases[1].rmse_mm == ideal_plant.metrics["rmse_mm"]
+    assert evaluation.cases[0].rmse_mm != evaluation.cases[1].rmse_mm

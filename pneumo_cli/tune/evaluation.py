@@ -275,7 +275,7 @@ class Evaluator:
                 continue
             todo.append((key, {n: float(gains[n]) for n in self._names}))
         if todo:
-            specs, cases, keys, slots = [], [], [], []
+            specs, cases, keys = [], [], []
             cached = 0
             for t, (key, gains) in enumerate(todo):
                 for c, case in enumerate(self.plan.cases):
@@ -285,10 +285,11 @@ class Evaluator:
                     specs.append(spec_for(self.plan, case, gains, f"{t}:{c}"))
                     cases.append(case)
                     keys.append(key)
-                    slots.append((t, c))
             if cached:
                 self._ran(cached)
-            self.run(specs, cases, keys)
+            # Longest runs first: the workers then finish a batch of unequal runs at about the same time.
+            longest = sorted(range(len(specs)), key=lambda i: -cases[i].planned_ticks)
+            self.run([specs[i] for i in longest], [cases[i] for i in longest], [keys[i] for i in longest])
             for key, gains in todo:
                 scores = [self.run_cache[(key, case.key)] for case in self.plan.cases]
                 self._add(Evaluation(len(self.history), gains, *self.cost_of(scores), scores))
