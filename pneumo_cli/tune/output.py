@@ -177,7 +177,8 @@ def plot_convergence(result: TuneResult) -> Path:
     ax.step(index, best, where="post", color="k", lw=1.2, label="best so far")
     ax.set_yscale("log")
     ax.set_xlabel("evaluation")
-    ax.set_ylabel(f"cost ({result.objective} RMSE) [mm]")
+    unit = "× the start" if result.objective.endswith("-ratio") else "mm"
+    ax.set_ylabel(f"cost ({result.objective} RMSE) [{unit}]")
     ax.set_title(f"{result.controller} · {result.method.split(' ')[0]} · seed {result.seed}", fontsize=9)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
@@ -211,7 +212,7 @@ def plot_overlay(result: TuneResult) -> Path | None:
     for log, label, color in ((logs[0], "start", "C1"), (logs[1], "tuned", "C0")):
         y = log["y_true"] if "y_true" in log and all(map(math.isfinite, log["y_true"][:1])) else log["y"]
         rmse = (a if label == "start" else b).rmse_mm
-        top.plot(log["t"], y * 1e3, color=color, label=f"{label} (RMSE {_mm(rmse) or '—'} mm)")
+        top.plot(log["t"], y * 1e3, color=color, label=f"{label} (RMSE {'—' if rmse is None else f'{rmse:.4g}'} mm)")
         bottom.plot(log["t"], (log["y_ref"] - y) * 1e3, color=color, label=label)
     top.set_ylabel("position [mm]")
     top.legend(loc="best", fontsize=8)
