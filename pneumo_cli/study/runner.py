@@ -1,0 +1,310 @@
+"""Run a study into its folder: validate every cell first, then the runs on an executor, each
+finished run checkpointed at once (so Ctrl-C keeps it and ``resume`` skips it), then the rows,
+the tables and the overlay plots.
+
+The study folder::
+
+    study.yaml              the definition as run (defaults filled in)
+    scenarios/<slug>.yaml   each scenario's resolved system profile (backend.sim.plant included)
+    runs/<key>/             one run folder per run (profile.yaml repeats it with `pneumo sim -p`)
+    progress.jsonl          one line per finished run, appended as runs finish
+    rows.csv, rows.json     one row per run
+    tables.json, tables.txt the thesis's kinds of tables
+    plots/*.png             Fig. 5.2.1-style overlays of the scenarios
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from pneumo_cli import batch
+from pneumo_cli.errors import PneumoError, ProfileError
+from pneumo_cli.profiles import loader
+from pneumo_cli.study import builtin, tables as tabling
+from pneumo_cli.study.model import StudyDefinition
+from pneumo_cli.study.plan import ROW_KEYS, Plan, PlannedRun, plan as make_plan
+
+PROGRESS = "progress.jsonl"
+
+
+@dataclass
+class StudyResult:
+    """What a study produced: one row per run (dicts with :data:`ROW_KEYS`), and its tables."""
+
+    definition: StudyDefinition
+    folder: Path | None
+    rows: list[dict[str, Any]]
+    tables: dict[str, Any]
+    total: int
+    plots: list[Path] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.rows) == self.total
+
+    def to_dataframe(self):
+        """The rows as a pandas DataFrame, units in the column names (``rmse_mm``, ``mean_force_N``)."""
+        from pneumo_cli.results import rows_to_dataframe
+
+        return rows_to_dataframe(self.rows)
+
+    def text(self) -> str:
+        return tabling.format_text(self.tables)
+
+
+def load(ref: str | os.PathLike) -> StudyDefinition:
+    """A study by shipped name or by path to a YAML file."""
+    return builtin.load(ref)
+
+
+def default_folder(definition: StudyDefinition, root: Path = Path("runs")) -> Path:
+    from pneumo_cli.session import fresh_folder
+
+    return fresh_folder(root, f"study-{definition.name}-")
+
+
+def latest_folder(definition: StudyDefinition, root: Path = Path("runs")) -> Path | None:
+    """The newest ``runs/study-NAME-*`` folder (what ``--resume`` continues without ``--out``)."""
+    candidates = sorted(p for p in root.glob(f"study-{definition.name}-*") if (p / PROGRESS).is_file())
+    return candidates[-1] if candidates else None
+
+
+def _request(spec: batch.RunSpec):
+    return batch.request_of(spec)
+
+
+def validate_plan(p: Plan, source: str) -> dict[str, dict]:
+    """Prepare one run of every distinct cell before anything runs, so a bad scenario key, gain
+    set or trajectory is one line naming the study file, and nothing is half-written. Returns each
+    scenario's resolved system profile and, per run key, the facts the tables need (stroke,
+    trajectory name)."""
+    from pneumo_cli.session import prepare
+
+    prepared_by_cell: dict[tuple, Any] = {}
+    scenario_profiles: dict[str, dict] = {}
+    facts: dict[str, dict] = {}
+    for run in p.runs:
+        cell = (run.scenario.slug, run.controller, run.gain_set, run.trajectory_index, run.sensors)
+        prepared = prepared_by_cell.get(cell)
+        if prepared is None:
+            try:
+                request = _request(run.spec)
+                request.out = None
+                prepared = prepare(request)
+            except PneumoError as exc:
+                raise PneumoError(f"{source}: scenario {run.scenario.name!r}, {run.controller}, "
+                                  f"trajectory {run.trajectory.name or 'default'}: {exc}") from None
+            prepared_by_cell[cell] = prepared
+            scenario_profiles.setdefault(run.scenario.slug, prepared.resolved["system"])
+        facts[run.spec.key] = {
+            "stroke_mm": prepared.system.cylinder.stroke_m * 1e3,
+            "trajectory": run.trajectory.label or prepared.trajectory_profile.name,
+            "profile": prepared.system.name,
+            "valve_model": prepared.system.valves.model,
+        }
+    return {"scenarios": scenario_profiles, "facts": facts}
+
+
+def mean_force_N(folder: str | None) -> float | None:
+    """Mean driving force P_a·A_a − P_b·A_b − P_0·A_rod over the run (3.3.18's pressure terms),
+    from the run folder's log and profile: in a vertical mounting it carries M·g more."""
+    if not folder:
+        return None
+    log_path = Path(folder) / "log.csv"
+    if not log_path.is_file():
+        return None
+    import numpy as np
+
+    from pneumo_cli.recorder import read_csv
+
+    system, _ = loader.load_system(str(Path(folder) / "profile.yaml"))
+    log = read_csv(log_path)
+    pa = log["pa_true"] if np.all(np.isfinite(log["pa_true"])) else log["pa"]
+    pb = log["pb_true"] if np.all(np.isfinite(log["pb_true"])) else log["pb"]
+    if not pa.size or not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+        return None
+    cyl = system.cylinder
+    force = pa * cyl.area_a_m2 - pb * cyl.area_b_m2 - system.gas.atmospheric_pressure_Pa * cyl.area_rod_m2
+    return float(np.mean(force))
+
+
+def run_one(spec: batch.RunSpec) -> dict:
+    """One study run in a worker: the batch engine's outcome, plus the mean driving force read
+    from its run folder (so a remote worker computes it where the folder is)."""
+    outcome = batch.run_spec(spec)
+    data = outcome.to_dict()
+    data["status"] = outcome.status.value if hasattr(outcome.status, "value") else str(outcome.status)
+    try:
+        data["mean_force_N"] = mean_force_N(outcome.folder)
+    except Exception:  # a missing or cut log leaves the column empty, not the study broken
+        data["mean_force_N"] = None
+    return data
+
+
+def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
+    m = done.get("metrics") or {}
+    row = {
+        "scenario": run.scenario.name,
+        "controller": run.controller,
+        "gain_set": run.gain_set or m.get("gain_set"),
+        "trajectory": facts.get("trajectory") or m.get("trajectory"),
+        "trajectory_index": run.trajectory_index,
+        "sensors": run.sensors,
+        "seed": run.seed,
+        "repetition": run.repetition,
+        "rmse_mm": m.get("rmse_mm"),
+        "max_error_mm": m.get("max_error_mm"),
+        "sse_mm": m.get("sse_mm"),
+        "status": done.get("status"),
+        "reason": done.get("reason"),
+        "mean_force_N": done.get("mean_force_N"),
+        "profile": facts.get("profile") or m.get("profile"),
+        "valve_model": facts.get("valve_model") or m.get("valve_model"),
+        "stroke_mm": facts.get("stroke_mm"),
+        "seconds": done.get("seconds"),
+        "key": run.spec.key,
+        "folder": done.get("folder"),
+    }
+    for key, value in run.scenario.parameters:
+        row[f"param:{key}"] = value
+    return row
+
+
+def _read_progress(folder: Path) -> dict[str, dict]:
+    path = folder / PROGRESS
+    done: dict[str, dict] = {}
+    if not path.is_file():
+        return done
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            item = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut short by a kill
+        if item.get("status") != batch.RunStatus.ERROR.value:
+            done[item["key"]] = item
+    return done
+
+
+def write_rows(folder: Path, rows: list[dict]) -> None:
+    columns = list(ROW_KEYS) + sorted({k for r in rows for k in r if k.startswith("param:")})
+    tmp = folder / "rows.csv.tmp"
+    with open(tmp, "w", encoding="utf-8", newline="") as handle:
+        writer = csv.DictWriter(handle, columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
+    tmp.replace(folder / "rows.csv")
+    _write_json(folder / "rows.json", {"rows": rows})
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _json_default(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def run_study(
+    study: StudyDefinition | str | os.PathLike,
+    out: str | os.PathLike | None = None,
+    executor: batch.Executor | str | None = None,
+    resume: bool = False,
+    duration: float | None = None,
+    repetitions: int | None = None,
+    plots: bool = True,
+    keep_runs: bool = True,
+    on_planned: Callable[[int, int], None] | None = None,
+    on_row: Callable[[dict], None] | None = None,
+    source: str | None = None,
+) -> StudyResult:
+    """Run ``study`` (a definition, a shipped name or a YAML path) into the folder ``out``.
+
+    ``executor``: an :class:`~pneumo_cli.batch.Executor`, or its text (``local:N``,
+    ``dask://HOST:PORT``). ``resume``: skip the runs already checkpointed in ``out``.
+    ``keep_runs=False``: no folder at all (runs in temporary folders, no plots; rows in memory).
+    ``on_planned(total, already_done)`` is called once before the runs, ``on_row(row)`` per
+    finished run. On Ctrl-C the rows so far are written and KeyboardInterrupt propagates.
+    """
+    if isinstance(study, StudyDefinition):
+        definition, source = study, source or f"study {study.name}"
+    else:
+        definition, source = builtin.load_with_source(study)
+    folder = Path(out).resolve() if out is not None else (default_folder(definition).resolve() if keep_runs else None)
+    if resume and folder is not None and not (folder / PROGRESS).is_file():
+        raise PneumoError(f"--resume: {folder} holds no study to resume (no {PROGRESS})")
+    if folder is not None and not resume and (folder / PROGRESS).is_file():
+        raise PneumoError(f"--out {folder}: holds a study already; add --resume to continue it, or choose another folder")
+    p = make_plan(definition, None if folder is None else str(folder / "runs"), duration, repetitions)
+    checked = validate_plan(p, source)
+    facts = checked["facts"]
+    done = _read_progress(folder) if (resume and folder is not None) else {}
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "study.yaml").write_text(loader.to_yaml(definition.model_dump(mode="json", exclude_none=True)), encoding="utf-8")
+        scenario_dir = folder / "scenarios"
+        scenario_dir.mkdir(exist_ok=True)
+        for slug, system in checked["scenarios"].items():
+            (scenario_dir / f"{slug}.yaml").write_text(loader.to_yaml(system), encoding="utf-8")
+        (folder / PROGRESS).touch()
+    todo = [r for r in p.runs if r.spec.key not in done]
+    if on_planned:
+        on_planned(len(p.runs), len(p.runs) - len(todo))
+    by_key = {r.spec.key: r for r in p.runs}
+    owns_executor = not hasattr(executor, "imap_unordered")
+    ex = make_executor(executor) if owns_executor else executor
+    progress_file = open(folder / PROGRESS, "a", encoding="utf-8") if folder is not None else None
+    interrupted = False
+    try:
+        for _, result in ex.imap_unordered(run_one, [r.spec for r in todo]):
+            done[result["key"]] = result
+            if progress_file is not None:
+                progress_file.write(json.dumps(result, default=_json_default) + "\n")
+                progress_file.flush()
+            if on_row:
+                on_row(_row(by_key[result["key"]], result, facts[result["key"]]))
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
+    finally:
+        if progress_file is not None:
+            progress_file.close()
+        if owns_executor:
+            ex.close(cancel=interrupted)
+        rows = [_row(r, done[r.spec.key], facts[r.spec.key]) for r in p.runs if r.spec.key in done]
+        result_tables = tabling.build(definition, rows)
+        if folder is not None:
+            write_rows(folder, rows)
+            _write_json(folder / "tables.json", result_tables)
+            (folder / "tables.txt").write_text(tabling.format_text(result_tables) + "\n", encoding="utf-8")
+    figures: list[Path] = []
+    if plots and folder is not None:
+        from pneumo_cli.study.plots import overlay_plots
+
+        figures = overlay_plots(rows, folder / "plots")
+    return StudyResult(definition, folder, rows, result_tables, len(p.runs), figures)
+
+
+def make_executor(text: str | None) -> batch.Executor:
+    """``local:N`` / ``serial`` by the batch engine; ``dask://HOST:PORT`` (or ``tcp://``) by Dask."""
+    if text and text.startswith(("dask://", "tcp://", "tls://")):
+        from pneumo_cli.batch_dask import DaskExecutor
+
+        return DaskExecutor(text)
+    return batch.make_executor(text)
+
+
+def runs_of(result_rows: Iterable[dict]) -> list[str]:
+    return [r["folder"] for r in result_rows if r.get("folder")]

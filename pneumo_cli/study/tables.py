@@ -1,0 +1,237 @@
+"""The thesis's kinds of tables, from a study's rows.
+
+* **RMSE mean ± sd** per scenario × controller × trajectory (Tables 4.5.2, 5.2.1, 5.2.3, 5.3.4,
+  5.3.5): over the repetitions that stayed stable, the sample standard deviation (n − 1, as the
+  thesis's "Std. Dev." columns are); a cell where every repetition went unstable reads "unstable".
+* **Change against the nominal scenario** in % (Tables 5.2.2, 5.2.4), trajectory by trajectory
+  (matched by position, so systems with their own trajectories compare too), and averaged.
+* **RMSE normalised by stroke** averaged over trajectories (Table 5.3.6). Two numbers: the mean of
+  RMSE/stroke in %, and the thesis's own figure, which is the *sum* of the mean RMSEs over the
+  averaged trajectories scaled by (nominal stroke / stroke) — e.g. 3SD-T inverse dynamics
+  0.0611 + 0.0716 + 0.1241 = 0.2568 mm, and SM-6 (0.0449 + 0.0822 + 0.1411) × 25.4 / 9.525 = 0.7152.
+* **Unstable runs**, each with the reason the stated criterion gives.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import Any
+
+from pneumo_cli.study.model import StudyDefinition
+
+OK = "ok"
+
+
+def _criterion() -> str:
+    try:
+        from pneumo_cli.metrics import CRITERION
+    except ImportError:
+        from pneumo_cli.report import CRITERION
+    return CRITERION
+
+
+def _cell_key(row: dict) -> tuple:
+    return (row["scenario"], row["controller"], row.get("gain_set"), row["sensors"], row["trajectory_index"])
+
+
+def _thesis_value(definition: StudyDefinition, scenario: str, controller: str, index: int):
+    if definition.thesis is None:
+        return None
+    values = definition.thesis.rmse_mm.get(scenario, {}).get(controller)
+    if values is None or index > len(values):
+        return None
+    return values[index - 1]
+
+
+def rmse_cells(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
+    cells: dict[tuple, list[dict]] = {}
+    for row in rows:
+        cells.setdefault(_cell_key(row), []).append(row)
+    out = []
+    for key, members in cells.items():
+        scenario, controller, gain_set, sensors, index = key
+        stable = [r["rmse_mm"] for r in members if r["status"] == OK and r["rmse_mm"] is not None]
+        unstable = sum(1 for r in members if r["status"] not in (OK, "error"))
+        errors = sum(1 for r in members if r["status"] == "error")
+        mean = statistics.fmean(stable) if stable else None
+        sd = statistics.stdev(stable) if len(stable) > 1 else None
+        out.append({
+            "scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
+            "trajectory": members[0]["trajectory"], "trajectory_index": index,
+            "runs": len(members), "stable": len(stable), "unstable": unstable, "errors": errors,
+            "mean_mm": mean, "sd_mm": sd, "stroke_mm": members[0].get("stroke_mm"),
+            "mean_force_N": _mean([r.get("mean_force_N") for r in members]),
+            "thesis_mm": _thesis_value(definition, scenario, controller, index),
+        })
+    return out
+
+
+def _mean(values):
+    values = [v for v in values if v is not None and math.isfinite(v)]
+    return statistics.fmean(values) if values else None
+
+
+def _nominal_of(definition: StudyDefinition, rows: list[dict]) -> str | None:
+    if definition.nominal:
+        return definition.nominal
+    return None
+
+
+def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
+    nominal = _nominal_of(definition, cells)
+    if nominal is None:
+        return []
+    reference = {(c["controller"], c["gain_set"], c["sensors"], c["trajectory_index"]): c
+                 for c in cells if c["scenario"] == nominal}
+    out = []
+    for c in cells:
+        if c["scenario"] == nominal:
+            continue
+        ref = reference.get((c["controller"], c["gain_set"], c["sensors"], c["trajectory_index"]))
+        if ref is None:
+            continue
+        change = None
+        if c["mean_mm"] is not None and ref["mean_mm"]:
+            change = 100.0 * (c["mean_mm"] / ref["mean_mm"] - 1.0)
+        out.append({
+            "scenario": c["scenario"], "nominal": nominal, "controller": c["controller"], "gain_set": c["gain_set"],
+            "sensors": c["sensors"], "trajectory": c["trajectory"], "trajectory_index": c["trajectory_index"],
+            "nominal_mm": ref["mean_mm"], "mean_mm": c["mean_mm"], "change_pct": change,
+            "unstable": c["mean_mm"] is None,
+        })
+    return out
+
+
+def mean_changes(change_rows: list[dict]) -> list[dict]:
+    """The average change per scenario and controller over its trajectories (the thesis's "19% on
+    average")."""
+    groups: dict[tuple, list] = {}
+    for c in change_rows:
+        groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c["change_pct"])
+    return [{"scenario": s, "controller": ctrl, "gain_set": g, "sensors": sens,
+             "change_pct": None if any(v is None for v in vals) else statistics.fmean(vals)}
+            for (s, ctrl, g, sens), vals in groups.items()]
+
+
+def normalised(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
+    positions = definition.average_trajectories
+    groups: dict[tuple, list[dict]] = {}
+    for c in cells:
+        if positions is None or c["trajectory_index"] in positions:
+            groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c)
+    nominal = definition.nominal
+    nominal_stroke = next((c["stroke_mm"] for c in cells if c["scenario"] == nominal and c["stroke_mm"]), None)
+    out = []
+    for (scenario, controller, gain_set, sensors), members in groups.items():
+        members.sort(key=lambda c: c["trajectory_index"])
+        stroke = members[0]["stroke_mm"]
+        means = [c["mean_mm"] for c in members]
+        complete = all(m is not None for m in means) and stroke
+        reference_stroke = nominal_stroke or stroke
+        out.append({
+            "scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
+            "trajectories": [c["trajectory"] for c in members], "stroke_mm": stroke,
+            "mean_rmse_per_stroke_pct": statistics.fmean(100.0 * m / stroke for m in means) if complete else None,
+            "thesis_style_mm": sum(means) * reference_stroke / stroke if complete else None,
+            "reference_stroke_mm": reference_stroke,
+        })
+    return out
+
+
+def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
+    cells = rmse_cells(definition, rows)
+    change_rows = changes(definition, cells)
+    return {
+        "study": definition.name,
+        "description": definition.description,
+        "thesis_source": definition.thesis.source if definition.thesis else None,
+        "criterion": _criterion(),
+        "runs": len(rows),
+        "rmse": cells,
+        "change": change_rows,
+        "mean_change": mean_changes(change_rows),
+        "normalised": normalised(definition, cells),
+        "unstable": [
+            {k: r.get(k) for k in ("scenario", "controller", "trajectory", "seed", "status", "reason", "folder")}
+            for r in rows if r["status"] != OK
+        ],
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Text: (title, header, rows) blocks shared by tables.txt and the CLI's rich tables.
+
+
+def _num(x, digits: int = 4) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def _pct(x) -> str:
+    return "unstable" if x is None else f"{x:+.0f} %"
+
+
+def _rmse_text(c: dict) -> str:
+    if c["mean_mm"] is None:
+        return "unstable" if c["unstable"] else "error"
+    text = _num(c["mean_mm"]) + (f" ± {c['sd_mm']:.4f}" if c["sd_mm"] is not None else "")
+    if c["unstable"]:
+        text += f"  ({c['unstable']} of {c['runs']} unstable)"
+    return text
+
+
+def _thesis_text(v) -> str:
+    if v is None:
+        return "—"
+    return v if isinstance(v, str) else f"{v:.4f}"
+
+
+def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
+    out = []
+    cells = tables["rmse"]
+    if cells:
+        multi = len({(c["gain_set"], c["sensors"]) for c in cells}) > 1
+        has_thesis = any(c["thesis_mm"] is not None for c in cells)
+        header = ["scenario", "controller"] + (["gains · sensors"] if multi else []) + ["trajectory", "runs", "RMSE mm (mean ± sd)"]
+        header += ["thesis mm"] if has_thesis else []
+        header += ["mean force N"] if any(c["mean_force_N"] is not None for c in cells) else []
+        body = []
+        for c in cells:
+            line = [c["scenario"], c["controller"]] + ([f"{c['gain_set']} · {c['sensors']}"] if multi else [])
+            line += [c["trajectory"], str(c["runs"]), _rmse_text(c)]
+            line += [_thesis_text(c["thesis_mm"])] if has_thesis else []
+            if "mean force N" in header:
+                line.append(_num(c["mean_force_N"], 2))
+            body.append(line)
+        source = f" · thesis: {tables['thesis_source']}" if tables.get("thesis_source") else ""
+        out.append((f"RMSE per scenario and trajectory{source}", header, body))
+    if tables["change"]:
+        nominal = tables["change"][0]["nominal"]
+        header = ["scenario", "controller", "trajectory", f"{nominal} mm", "mm", f"change vs {nominal}"]
+        body = [[c["scenario"], c["controller"], c["trajectory"], _num(c["nominal_mm"]), _num(c["mean_mm"]),
+                 _pct(c["change_pct"])] for c in tables["change"]]
+        body += [[m["scenario"], m["controller"], "average", "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
+        out.append((f"Change against the nominal scenario ({nominal})", header, body))
+    norm = tables["normalised"]
+    if norm and len({n["stroke_mm"] for n in norm}) > 1:
+        header = ["scenario", "controller", "stroke mm", "mean RMSE/stroke %", "thesis-style mm"]
+        body = [[n["scenario"], n["controller"], f"{n['stroke_mm']:g}", _num(n["mean_rmse_per_stroke_pct"], 3),
+                 _num(n["thesis_style_mm"])] for n in norm]
+        ref = norm[0]["reference_stroke_mm"]
+        out.append((f"RMSE normalised by stroke, averaged over trajectories {', '.join(norm[0]['trajectories'][:1])}… "
+                    f"(thesis-style: sum of RMSEs × {ref:g} mm / stroke, Table 5.3.6)", header, body))
+    if tables["unstable"]:
+        header = ["scenario", "controller", "trajectory", "seed", "status", "reason"]
+        body = [[u["scenario"], u["controller"], str(u["trajectory"]), str(u["seed"]), u["status"], u["reason"] or ""]
+                for u in tables["unstable"]]
+        out.append(("Unstable runs", header, body))
+    return out
+
+
+def format_text(tables: dict) -> str:
+    lines = [f"study {tables['study']}: {tables['description']}", f"{tables['runs']} runs; status: {tables['criterion']}"]
+    for title, header, body in blocks(tables):
+        widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
+        lines += ["", title, "  ".join(h.ljust(w) for h, w in zip(header, widths))]
+        lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in body]
+    return "\n".join(lines)
