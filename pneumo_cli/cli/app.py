@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import identify_cmd, log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, tune_cmd, validate_cmd
+from pneumo_cli.cli import identify_cmd, log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, study_cmd, tune_cmd, validate_cmd
 
 app = typer.Typer(
     name="pneumo",
@@ -22,6 +22,7 @@ app.add_typer(plugins_cmd.app, name="plugins")
 app.add_typer(log_cmd.app, name="log")
 app.add_typer(report_cmd.app, name="report")
 app.add_typer(tune_cmd.app, name="tune")
+app.command("study")(study_cmd.study)
 app.add_typer(identify_cmd.app, name="identify")
 calibrate = typer.Typer(help="Sensor calibration (3.2.2).", no_args_is_help=True)
 calibrate.command("sensors")(identify_cmd.sensors)

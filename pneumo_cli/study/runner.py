@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from pneumo_cli import batch
-from pneumo_cli.errors import PneumoError, ProfileError
+from pneumo_cli.errors import PneumoError
 from pneumo_cli.profiles import loader
 from pneumo_cli.study import builtin, tables as tabling
 from pneumo_cli.study.model import StudyDefinition
@@ -76,7 +76,7 @@ def latest_folder(definition: StudyDefinition, root: Path = Path("runs")) -> Pat
 
 
 def _request(spec: batch.RunSpec):
-    return batch.request_of(spec)
+    return batch._request(spec, None)
 
 
 def validate_plan(p: Plan, source: str) -> dict[str, dict]:
@@ -94,9 +94,7 @@ def validate_plan(p: Plan, source: str) -> dict[str, dict]:
         prepared = prepared_by_cell.get(cell)
         if prepared is None:
             try:
-                request = _request(run.spec)
-                request.out = None
-                prepared = prepare(request)
+                prepared = prepare(_request(run.spec))
             except PneumoError as exc:
                 raise PneumoError(f"{source}: scenario {run.scenario.name!r}, {run.controller}, "
                                   f"trajectory {run.trajectory.name or 'default'}: {exc}") from None
@@ -134,17 +132,15 @@ def mean_force_N(folder: str | None) -> float | None:
     return float(np.mean(force))
 
 
-def run_one(spec: batch.RunSpec) -> dict:
+def run_one(spec: batch.RunSpec) -> batch.Outcome:
     """One study run in a worker: the batch engine's outcome, plus the mean driving force read
     from its run folder (so a remote worker computes it where the folder is)."""
     outcome = batch.run_spec(spec)
-    data = outcome.to_dict()
-    data["status"] = outcome.status.value if hasattr(outcome.status, "value") else str(outcome.status)
     try:
-        data["mean_force_N"] = mean_force_N(outcome.folder)
+        outcome.metrics["mean_force_N"] = mean_force_N(outcome.folder)
     except Exception:  # a missing or cut log leaves the column empty, not the study broken
-        data["mean_force_N"] = None
-    return data
+        outcome.metrics["mean_force_N"] = None
+    return outcome
 
 
 def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
@@ -163,7 +159,7 @@ def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
         "sse_mm": m.get("sse_mm"),
         "status": done.get("status"),
         "reason": done.get("reason"),
-        "mean_force_N": done.get("mean_force_N"),
+        "mean_force_N": m.get("mean_force_N"),
         "profile": facts.get("profile") or m.get("profile"),
         "valve_model": facts.get("valve_model") or m.get("valve_model"),
         "stroke_mm": facts.get("stroke_mm"),
@@ -226,6 +222,7 @@ def run_study(
     repetitions: int | None = None,
     plots: bool = True,
     keep_runs: bool = True,
+    workers: int | None = None,
     on_planned: Callable[[int, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
     source: str | None = None,
@@ -264,25 +261,26 @@ def run_study(
         on_planned(len(p.runs), len(p.runs) - len(todo))
     by_key = {r.spec.key: r for r in p.runs}
     owns_executor = not hasattr(executor, "imap_unordered")
-    ex = make_executor(executor) if owns_executor else executor
+    ex = make_executor(executor, workers) if owns_executor else executor
     progress_file = open(folder / PROGRESS, "a", encoding="utf-8") if folder is not None else None
-    interrupted = False
+
+    def finished(outcome: batch.Outcome) -> None:
+        result = outcome.to_dict()
+        done[outcome.key] = result
+        if progress_file is not None:
+            progress_file.write(json.dumps(result, default=_json_default) + "\n")
+            progress_file.flush()
+        if on_row:
+            on_row(_row(by_key[outcome.key], result, facts[outcome.key]))
+
     try:
-        for _, result in ex.imap_unordered(run_one, [r.spec for r in todo]):
-            done[result["key"]] = result
-            if progress_file is not None:
-                progress_file.write(json.dumps(result, default=_json_default) + "\n")
-                progress_file.flush()
-            if on_row:
-                on_row(_row(by_key[result["key"]], result, facts[result["key"]]))
-    except KeyboardInterrupt:
-        interrupted = True
-        raise
+        if todo:
+            batch.run_batch([r.spec for r in todo], ex, on_outcome=finished, fn=run_one)
     finally:
         if progress_file is not None:
             progress_file.close()
         if owns_executor:
-            ex.close(cancel=interrupted)
+            ex.close()  # after an interruption run_batch has cancelled it already
         rows = [_row(r, done[r.spec.key], facts[r.spec.key]) for r in p.runs if r.spec.key in done]
         result_tables = tabling.build(definition, rows)
         if folder is not None:
@@ -297,13 +295,16 @@ def run_study(
     return StudyResult(definition, folder, rows, result_tables, len(p.runs), figures)
 
 
-def make_executor(text: str | None) -> batch.Executor:
-    """``local:N`` / ``serial`` by the batch engine; ``dask://HOST:PORT`` (or ``tcp://``) by Dask."""
-    if text and text.startswith(("dask://", "tcp://", "tls://")):
+def make_executor(text: str | None, workers: int | None = None) -> batch.Executor:
+    """``serial``, ``local``, ``local:N`` by the batch engine; ``dask://HOST:PORT`` (or a
+    ``tcp://`` / ``tls://`` scheduler address) on a running Dask cluster."""
+    from pneumo_cli.batch_dask import is_dask_address
+
+    if is_dask_address(text):
         from pneumo_cli.batch_dask import DaskExecutor
 
         return DaskExecutor(text)
-    return batch.make_executor(text)
+    return batch.make_executor(text, workers)
 
 
 def runs_of(result_rows: Iterable[dict]) -> list[str]:

@@ -21,6 +21,13 @@ from typing import Any
 from pneumo_cli.study.model import StudyDefinition
 
 OK = "ok"
+#: Short controller names in the printed tables (the rows keep the full plugin names).
+SHORT = {"inverse-dynamics": "ID", "backstepping": "BS", "pva": "PVA"}
+LEGEND = "ID = inverse-dynamics (4.3), BS = backstepping (4.4), PVA = pva (4.2)"
+
+
+def short(controller: str) -> str:
+    return SHORT.get(controller, controller)
 
 
 def _criterion() -> str:
@@ -52,6 +59,7 @@ def rmse_cells(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
     for key, members in cells.items():
         scenario, controller, gain_set, sensors, index = key
         stable = [r["rmse_mm"] for r in members if r["status"] == OK and r["rmse_mm"] is not None]
+        unstable_rmse = [r["rmse_mm"] for r in members if r["status"] not in (OK, "error") and r["rmse_mm"] is not None]
         unstable = sum(1 for r in members if r["status"] not in (OK, "error"))
         errors = sum(1 for r in members if r["status"] == "error")
         mean = statistics.fmean(stable) if stable else None
@@ -60,7 +68,7 @@ def rmse_cells(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
             "scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
             "trajectory": members[0]["trajectory"], "trajectory_index": index,
             "runs": len(members), "stable": len(stable), "unstable": unstable, "errors": errors,
-            "mean_mm": mean, "sd_mm": sd, "stroke_mm": members[0].get("stroke_mm"),
+            "mean_mm": mean, "sd_mm": sd, "unstable_mean_mm": _mean(unstable_rmse), "stroke_mm": members[0].get("stroke_mm"),
             "mean_force_N": _mean([r.get("mean_force_N") for r in members]),
             "thesis_mm": _thesis_value(definition, scenario, controller, index),
         })
@@ -152,6 +160,7 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
         "change": change_rows,
         "mean_change": mean_changes(change_rows),
         "normalised": normalised(definition, cells),
+        "average_positions": definition.average_trajectories,
         "unstable": [
             {k: r.get(k) for k in ("scenario", "controller", "trajectory", "seed", "status", "reason", "folder")}
             for r in rows if r["status"] != OK
@@ -173,7 +182,9 @@ def _pct(x) -> str:
 
 def _rmse_text(c: dict) -> str:
     if c["mean_mm"] is None:
-        return "unstable" if c["unstable"] else "error"
+        if not c["unstable"]:
+            return "error"
+        return "unstable" + (f" ({c['unstable_mean_mm']:.3g})" if c["unstable_mean_mm"] is not None else "")
     text = _num(c["mean_mm"]) + (f" ± {c['sd_mm']:.4f}" if c["sd_mm"] is not None else "")
     if c["unstable"]:
         text += f"  ({c['unstable']} of {c['runs']} unstable)"
@@ -192,44 +203,47 @@ def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
     if cells:
         multi = len({(c["gain_set"], c["sensors"]) for c in cells}) > 1
         has_thesis = any(c["thesis_mm"] is not None for c in cells)
-        header = ["scenario", "controller"] + (["gains · sensors"] if multi else []) + ["trajectory", "runs", "RMSE mm (mean ± sd)"]
+        header = ["scenario", "ctrl"] + (["gains · sensors"] if multi else []) + ["trajectory", "runs", "RMSE mm"]
         header += ["thesis mm"] if has_thesis else []
         header += ["mean force N"] if any(c["mean_force_N"] is not None for c in cells) else []
         body = []
         for c in cells:
-            line = [c["scenario"], c["controller"]] + ([f"{c['gain_set']} · {c['sensors']}"] if multi else [])
+            line = [c["scenario"], short(c["controller"])] + ([f"{c['gain_set']} · {c['sensors']}"] if multi else [])
             line += [c["trajectory"], str(c["runs"]), _rmse_text(c)]
             line += [_thesis_text(c["thesis_mm"])] if has_thesis else []
             if "mean force N" in header:
                 line.append(_num(c["mean_force_N"], 2))
             body.append(line)
         source = f" · thesis: {tables['thesis_source']}" if tables.get("thesis_source") else ""
-        out.append((f"RMSE per scenario and trajectory{source}", header, body))
+        out.append((f"RMSE per scenario and trajectory, mean ± sd over the stable repetitions{source}", header, body))
     if tables["change"]:
         nominal = tables["change"][0]["nominal"]
-        header = ["scenario", "controller", "trajectory", f"{nominal} mm", "mm", f"change vs {nominal}"]
-        body = [[c["scenario"], c["controller"], c["trajectory"], _num(c["nominal_mm"]), _num(c["mean_mm"]),
+        header = ["scenario", "ctrl", "trajectory", f"{nominal} mm", "mm", "change"]
+        body = [[c["scenario"], short(c["controller"]), c["trajectory"], _num(c["nominal_mm"]), _num(c["mean_mm"]),
                  _pct(c["change_pct"])] for c in tables["change"]]
-        body += [[m["scenario"], m["controller"], "average", "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
+        body += [[m["scenario"], short(m["controller"]), "average", "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
         out.append((f"Change against the nominal scenario ({nominal})", header, body))
     norm = tables["normalised"]
     if norm and len({n["stroke_mm"] for n in norm}) > 1:
-        header = ["scenario", "controller", "stroke mm", "mean RMSE/stroke %", "thesis-style mm"]
-        body = [[n["scenario"], n["controller"], f"{n['stroke_mm']:g}", _num(n["mean_rmse_per_stroke_pct"], 3),
+        header = ["scenario", "ctrl", "stroke mm", "mean RMSE/stroke %", "thesis-style mm"]
+        body = [[n["scenario"], short(n["controller"]), f"{n['stroke_mm']:g}", _num(n["mean_rmse_per_stroke_pct"], 3),
                  _num(n["thesis_style_mm"])] for n in norm]
         ref = norm[0]["reference_stroke_mm"]
-        out.append((f"RMSE normalised by stroke, averaged over trajectories {', '.join(norm[0]['trajectories'][:1])}… "
-                    f"(thesis-style: sum of RMSEs × {ref:g} mm / stroke, Table 5.3.6)", header, body))
+        positions = tables.get("average_positions")
+        which = "trajectories " + ", ".join(map(str, positions)) if positions else "every trajectory"
+        out.append((f"RMSE normalised by stroke over {which} (thesis-style, Table 5.3.6: "
+                    f"sum of the mean RMSEs × {ref:g} mm / stroke)", header, body))
     if tables["unstable"]:
-        header = ["scenario", "controller", "trajectory", "seed", "status", "reason"]
-        body = [[u["scenario"], u["controller"], str(u["trajectory"]), str(u["seed"]), u["status"], u["reason"] or ""]
+        header = ["scenario", "ctrl", "trajectory", "seed", "reason"]
+        body = [[u["scenario"], short(u["controller"]), str(u["trajectory"]), str(u["seed"]), u["reason"] or u["status"]]
                 for u in tables["unstable"]]
-        out.append(("Unstable runs", header, body))
+        out.append((f"Unstable runs ({len(body)}; status {body[0] and tables['unstable'][0]['status']})", header, body))
     return out
 
 
 def format_text(tables: dict) -> str:
-    lines = [f"study {tables['study']}: {tables['description']}", f"{tables['runs']} runs; status: {tables['criterion']}"]
+    lines = [f"study {tables['study']}: {tables['description']}", f"{tables['runs']} runs; status: {tables['criterion']}",
+             LEGEND]
     for title, header, body in blocks(tables):
         widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
         lines += ["", title, "  ".join(h.ljust(w) for h, w in zip(header, widths))]

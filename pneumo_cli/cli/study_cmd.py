@@ -1,0 +1,246 @@
+"""`pneumo study NAME|FILE.yaml` and `pneumo study list`: the thesis's chapter 5 as commands."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Optional
+
+import typer
+from rich import box
+from rich.table import Table
+
+from pneumo_cli.cli import options as opt
+from pneumo_cli.cli.context import console, err_console, fail, handled
+from pneumo_cli.errors import PneumoError
+from pneumo_cli.executor import Terminated
+from pneumo_cli.exitcodes import ExitCode
+from pneumo_cli.profiles.loader import parse_assignment
+
+StudyArg = Annotated[Optional[str], typer.Argument(
+    help="A shipped study (see `pneumo study list`), a study YAML file, or `list`; omit it to build a study from the options alone.",
+)]
+ExecutorOpt = Annotated[Optional[str], typer.Option(
+    "--executor", "-e", help="Where the runs go: local (every core, the default), local:N, serial, or dask://HOST:PORT (a running Dask scheduler).",
+)]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", "-w", min=1, help="Worker processes of the local executor (default: every core).")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the study in --out (default: the newest runs/study-NAME-*), skipping finished runs.")]
+RepetitionsOpt = Annotated[Optional[int], typer.Option("--repetitions", "-r", min=1, help="Runs per cell, noise seeds seed, seed+1, ... (default: the study's).")]
+CtrlsOpt = Annotated[Optional[list[str]], typer.Option("--ctrl", "-c", help="Controller(s), repeatable; replaces the study's.")]
+TrajsOpt = Annotated[Optional[list[str]], typer.Option("--traj", "-t", help="Trajectory (name or file), repeatable; replaces the study's.")]
+GainSetsOpt = Annotated[Optional[list[str]], typer.Option("--gains", help="Gain set(s), repeatable; replaces the study's.")]
+SensorsListOpt = Annotated[Optional[list[str]], typer.Option("--sensors", help="Sensor mode(s): ideal, observer, full; repeatable.")]
+PlantOpt = Annotated[Optional[list[str]], typer.Option("--plant", help="A plant-only value KEY=VALUE (the controller keeps its model); repeatable.")]
+GridOpt = Annotated[Optional[list[str]], typer.Option("--grid", help="Vary a value for plant and controller: KEY=V1,V2,...; repeatable (every combination).")]
+GridPlantOpt = Annotated[Optional[list[str]], typer.Option("--grid-plant", help="Vary a plant-only value: KEY=V1,V2,...; repeatable.")]
+SamplesOpt = Annotated[Optional[int], typer.Option("--samples", min=1, help="With --uniform-plant/--uniform: this many seeded random draws.")]
+UniformOpt = Annotated[Optional[list[str]], typer.Option("--uniform", help="A random value for plant and controller: KEY=LOW,HIGH[,UNIT]; repeatable.")]
+UniformPlantOpt = Annotated[Optional[list[str]], typer.Option("--uniform-plant", help="A random plant-only value: KEY=LOW,HIGH[,UNIT]; repeatable.")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="First noise seed (and the random draws' seed).")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write the overlay plots into the study folder.")]
+
+
+def _split_values(text: str, option: str) -> tuple[str, list[Any]]:
+    key, raw = parse_assignment(text, option)
+    values = raw if isinstance(raw, list) else [parse_assignment(f"x={v}", option)[1] for v in str(raw).split(",")]
+    if not values or any(v in ("", None) for v in values):
+        raise PneumoError(f"{option} {text}: expected KEY=V1,V2,... with at least one value")
+    return key, values
+
+
+def _uniform(text: str, option: str, applies: str) -> tuple[str, dict]:
+    key, raw = parse_assignment(text, option)
+    parts = [p.strip() for p in str(raw).split(",")]
+    try:
+        low, high = float(parts[0]), float(parts[1])
+    except (ValueError, IndexError):
+        raise PneumoError(f"{option} {text}: expected KEY=LOW,HIGH[,UNIT], e.g. load.moving_mass=1.2,2.4,kg") from None
+    entry: dict[str, Any] = {"uniform": [low, high], "applies": applies}
+    if len(parts) > 2 and parts[2]:
+        entry["unit"] = parts[2]
+    return key, entry
+
+
+def definition_from(name: str | None, **o) -> tuple[Any, str]:
+    """The study to run: ``name`` (shipped or a file) with the options laid over it, or one built
+    from the options alone."""
+    from pneumo_cli.study import builtin
+    from pneumo_cli.study.model import parse
+
+    if name:
+        base, source = builtin.load_with_source(name)
+        data = base.model_dump(mode="json", exclude_none=True)
+    else:
+        data, source = {"name": "custom", "description": "a study given as options"}, "the command line"
+    if o.get("profile"):
+        data["profile"] = o["profile"]
+        for scenario in data.get("scenarios", []):
+            scenario.pop("profile", None)
+    for option, key in (("ctrl", "controllers"), ("gains", "gain_sets"), ("sensors", "sensors")):
+        if o.get(option):
+            data[key] = list(o[option])
+            for scenario in data.get("scenarios", []):
+                scenario.pop(key, None)
+    if o.get("traj"):
+        data["trajectories"] = list(o["traj"])
+        for scenario in data.get("scenarios", []):
+            scenario.pop("trajectories", None)
+    if o.get("set_"):
+        data["set"] = {**data.get("set", {}), **dict(opt.assignments(o["set_"], "--set"))}
+    if o.get("plant"):
+        data["plant"] = {**data.get("plant", {}), **dict(opt.assignments(o["plant"], "--plant"))}
+    grid = dict(data.get("grid", {}))
+    for option, applies in (("grid", "both"), ("grid_plant", "plant")):
+        for text in o.get(option) or []:
+            key, values = _split_values(text, f"--{option.replace('_', '-')}")
+            grid[key] = {"values": values, "applies": applies}
+    if grid:
+        data["grid"] = grid
+    uniforms = [_uniform(t, "--uniform", "both") for t in o.get("uniform") or []]
+    uniforms += [_uniform(t, "--uniform-plant", "plant") for t in o.get("uniform_plant") or []]
+    if uniforms or o.get("samples"):
+        if not uniforms and "random" not in data:
+            raise PneumoError("--samples: give the values to draw with --uniform or --uniform-plant")
+        random = dict(data.get("random") or {"samples": 1, "seed": 0, "parameters": {}})
+        random["parameters"] = {**random.get("parameters", {}), **dict(uniforms)}
+        if o.get("samples"):
+            random["samples"] = o["samples"]
+        if o.get("seed") is not None:
+            random["seed"] = o["seed"]
+        data["random"] = random
+    if o.get("seed") is not None:
+        data["seed"] = o["seed"]
+    return parse(data, source), source
+
+
+def print_list() -> None:
+    from pneumo_cli.study import builtin
+
+    table = Table(title="shipped studies", title_justify="left", box=box.SIMPLE_HEAD)
+    table.add_column("name", style="bold", no_wrap=True)
+    table.add_column("description")
+    for name, description in builtin.describe():
+        table.add_row(name, description)
+    console.print(table)
+    console.print("run one: pneumo study NAME [--repetitions 1] [--executor local:N | dask://HOST:PORT]")
+
+
+def print_tables(result) -> None:
+    from pneumo_cli.study import tables as tabling
+
+    t = result.tables
+    console.print(f"[bold]study {t['study']}[/]: {t['description']}", soft_wrap=True)
+    for title, header, body in tabling.blocks(t):
+        table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+        for h in header:
+            numeric = h.endswith(("mm", "N", "%", "runs", "seed"))
+            table.add_column(h, no_wrap=numeric or h in ("ctrl", "trajectory"), overflow="fold",
+                             justify="right" if numeric else "left")
+        for row in body:
+            table.add_row(*row)
+        console.print(table)
+    console.print(tabling.LEGEND)
+    console.print(f"status: {t['criterion']}", soft_wrap=True)
+    console.print(f"{len(result.rows)} runs; rows.csv, rows.json, tables and plots in {result.folder}")
+
+
+@handled
+def study(
+    name: StudyArg = None,
+    out: opt.OutOpt = None,
+    executor: ExecutorOpt = None,
+    workers: WorkersOpt = None,
+    resume: ResumeOpt = False,
+    repetitions: RepetitionsOpt = None,
+    duration: opt.DurationOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help='Print {"rows": [...]} on stdout (nothing else).')] = False,
+    plots: PlotsOpt = True,
+    profile: Annotated[Optional[str], typer.Option("--profile", "-p", help="System profile; replaces the study's.")] = None,
+    ctrl: CtrlsOpt = None,
+    traj: TrajsOpt = None,
+    gains: GainSetsOpt = None,
+    sensors: SensorsListOpt = None,
+    set_: opt.SetOpt = None,
+    plant: PlantOpt = None,
+    grid: GridOpt = None,
+    grid_plant: GridPlantOpt = None,
+    samples: SamplesOpt = None,
+    uniform: UniformOpt = None,
+    uniform_plant: UniformPlantOpt = None,
+    seed: SeedOpt = None,
+) -> None:
+    """Run a study: many simulations over scenarios (plant-only or shared profile values, a grid or
+    seeded random draws), controllers, gain sets, trajectories, sensor modes and noise seeds.
+
+    Prints the thesis's kinds of tables (RMSE mean ± sd per scenario and trajectory, change
+    against the nominal scenario in %, RMSE normalised by stroke, unstable runs) and writes a
+    study folder: rows.csv and rows.json (one row per run, each with its run folder),
+    each scenario's resolved profile, tables and Fig. 5.2.1-style overlay plots. Ctrl-C keeps
+    every finished run; `--resume` continues. `pneumo study list` names the shipped studies.
+    """
+    from pneumo_cli.study import runner
+
+    if name == "list":
+        print_list()
+        return
+    definition, source = definition_from(
+        name, profile=profile, ctrl=ctrl, traj=traj, gains=gains, sensors=sensors, set_=set_, plant=plant,
+        grid=grid, grid_plant=grid_plant, samples=samples, uniform=uniform, uniform_plant=uniform_plant, seed=seed,
+    )
+    if executor and workers and not executor.startswith("local"):
+        fail(f"--workers applies to the local executor, not to --executor {executor}", ExitCode.USAGE)
+    folder = out
+    if resume and folder is None:
+        folder = runner.latest_folder(definition)
+        if folder is None:
+            fail(f"--resume: no runs/study-{definition.name}-* folder to resume; give it with --out")
+    folder = folder if folder is not None else runner.default_folder(definition)
+    progress = _Progress(quiet=as_json)
+    try:
+        with progress:
+            result = runner.run_study(
+                definition, out=folder, executor=executor, workers=workers, resume=resume, duration=duration,
+                repetitions=repetitions, plots=plots, on_planned=progress.planned, on_row=progress.row, source=source,
+            )
+    except (KeyboardInterrupt, Terminated) as exc:
+        signal_code = ExitCode.SIGTERM if isinstance(exc, Terminated) else ExitCode.SIGINT
+        where = folder
+        fail(f"interrupted after {progress.finished} of {progress.total} runs; every finished run is kept in {where}; "
+             f"continue with --resume --out {where}", signal_code)
+    if as_json:
+        print(json.dumps({"rows": result.rows, "folder": str(result.folder)}, default=str))
+    else:
+        print_tables(result)
+
+
+class _Progress:
+    """A progress bar with ETA on stderr (runs done of the planned total)."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet or not err_console.is_terminal
+        self.total = 0
+        self.finished = 0
+        self._bar = None
+        self._task = None
+
+    def __enter__(self):
+        if not self.quiet:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            self._bar = Progress(TextColumn("[bold]runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                 TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+            self._bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        if self._bar is not None:
+            self._bar.__exit__(*exc)
+
+    def planned(self, total: int, done: int) -> None:
+        self.total, self.finished = total, done
+        if self._bar is not None:
+            self._task = self._bar.add_task("runs", total=total, completed=done)
+
+    def row(self, row: dict) -> None:
+        self.finished += 1
+        if self._bar is not None and self._task is not None:
+            self._bar.update(self._task, advance=1)
