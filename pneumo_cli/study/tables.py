@@ -4,7 +4,9 @@
   5.3.5): over the repetitions that stayed stable, the sample standard deviation (n − 1, as the
   thesis's "Std. Dev." columns are); a cell where every repetition went unstable reads "unstable".
 * **Change against the nominal scenario** in % (Tables 5.2.2, 5.2.4), trajectory by trajectory
-  (matched by position, so systems with their own trajectories compare too), and averaged.
+  (matched by position, so systems with their own trajectories compare too), and on average: of
+  the RMSE averaged over the trajectories, as the thesis's text reads its tables (+19 %, +5 %,
+  +149 %, +116 % in 5.2.1-5.2.2).
 * **RMSE normalised by stroke** averaged over trajectories (Table 5.3.6). Two numbers: the mean of
   RMSE/stroke in %, and the thesis's own figure, which is the *sum* of the mean RMSEs over the
   averaged trajectories scaled by (nominal stroke / stroke) — e.g. 3SD-T inverse dynamics
@@ -112,14 +114,21 @@ def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
 
 
 def mean_changes(change_rows: list[dict]) -> list[dict]:
-    """The average change per scenario and controller over its trajectories (the thesis's "19% on
-    average")."""
+    """The average change per scenario and controller: of the RMSE averaged over the trajectories,
+    the thesis's reading ("increased by 19% on average": (0.0595 + 0.1612) / (0.0611 + 0.1241) − 1)."""
     groups: dict[tuple, list] = {}
     for c in change_rows:
-        groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c["change_pct"])
-    return [{"scenario": s, "controller": ctrl, "gain_set": g, "sensors": sens,
-             "change_pct": None if any(v is None for v in vals) else statistics.fmean(vals)}
-            for (s, ctrl, g, sens), vals in groups.items()]
+        groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c)
+    out = []
+    for (scenario, controller, gain_set, sensors), members in groups.items():
+        ours = [c["mean_mm"] for c in members]
+        nominal = [c["nominal_mm"] for c in members]
+        change = None
+        if all(v is not None for v in ours + nominal) and sum(nominal) > 0:
+            change = 100.0 * (sum(ours) / sum(nominal) - 1.0)
+        out.append({"scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
+                    "change_pct": change})
+    return out
 
 
 def normalised(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
