@@ -265,8 +265,13 @@ class LocalExecutor:
 
 
 def make_executor(text: str | None = None, workers: int | None = None) -> Executor:
-    """``serial``, ``local`` (every core, or ``workers``) or ``local:N``."""
+    """``serial``, ``local`` (every core, or ``workers``), ``local:N``, or ``dask://HOST:PORT`` (a
+    running Dask scheduler; :mod:`pneumo_cli.batch_dask`)."""
     text = (text or "local").strip()
+    if text.startswith(("dask://", "tcp://", "tls://")):
+        from pneumo_cli.batch_dask import DaskExecutor
+
+        return DaskExecutor(text)
     scheme, _, arg = text.partition(":")
     if scheme == "serial" and not arg:
         return SerialExecutor()
@@ -281,7 +286,7 @@ def make_executor(text: str | None = None, workers: int | None = None) -> Execut
         if (workers or default_workers()) == 1:
             return SerialExecutor()
         return LocalExecutor(workers)
-    raise PneumoError(f"--executor {text}: unknown executor; expected serial, local or local:N")
+    raise PneumoError(f"--executor {text}: unknown executor; expected serial, local, local:N or dask://HOST:PORT")
 
 
 @contextlib.contextmanager

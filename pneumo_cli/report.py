@@ -8,8 +8,9 @@
   chamber flow delivered without limit, 5.4) and with the real (bipolynomial) valve models.
 
 Every run uses ``sensors=observer`` (exact position and pressures, velocity and acceleration from
-the observer 4.2.3; the DESIGN's reading of the thesis's simulations). The cases run in parallel in
-at most two worker processes; each leaves its own run folder under the report folder.
+the observer 4.2.3; the thesis's simulations had exact measurements). The cases run on the batch
+engine (every core by default, or any executor); each leaves its own run folder under the report
+folder.
 
 Each case gets a ratio ours/thesis and is *flagged* when the two differ by more than a factor
 :data:`FLAG_FACTOR`. Each run also gets a *status* by a stated criterion (:func:`classify`), so that
@@ -18,17 +19,18 @@ an unstable run reads "oscillating/diverged" and not just as a big number.
 
 from __future__ import annotations
 
-import concurrent.futures as futures
 import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
+from pneumo_cli.batch import Executor, Outcome, RunSpec, RunStatus, make_executor, run_batch, run_spec
 from pneumo_cli.metrics import CRITERION, DIVERGED_FRACTION, END_STOP_MARGIN_M, classify  # noqa: F401 (re-exported)
 
 #: A case is flagged when ours/thesis (or thesis/ours) exceeds this.
 FLAG_FACTOR = 1.5
+#: Kept for ``tune`` until it moves onto the batch engine; the report itself uses every core.
 MAX_WORKERS = 2
 
 ID, BS, PVA = "inverse-dynamics", "backstepping", "pva"
@@ -193,38 +195,38 @@ def is_flagged(r: float | None, factor: float = FLAG_FACTOR) -> bool:
     return r is None or r > factor or r < 1.0 / factor
 
 
-def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "observer") -> CaseResult:
-    """Simulate one case into ``root/<case key>`` (top level, so a worker process can run it)."""
-    import time
-
-    from pneumo_cli.session import RunRequest, simulate
-
-    folder = Path(root) / case.key
-    sets: list[tuple[str, object]] = []
+def spec_of(case: Case, root: str | Path, profile: str = "3sd-t", sensors: str = "observer") -> RunSpec:
+    """The batch engine's run of one case, into ``root/<case key>``."""
+    sets: tuple[tuple[str, object], ...] = ()
     if case.frequency_Hz is not None:
-        sets.append(("trajectory.frequency", f"{case.frequency_Hz:g} Hz"))
-    request = RunRequest(
-        profile=case.profile or profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains, set=sets,
-        out=folder, sensors=case.sensors or sensors, valve_model=VALVE_MODELS[case.valves], plots=False,
+        sets = (("trajectory.frequency", f"{case.frequency_Hz:g} Hz"),)
+    return RunSpec(
+        key=case.key, profile=case.profile or profile, ctrl=case.controller, traj=case.trajectory, gains=case.gains,
+        set=sets, sensors=case.sensors or sensors, valve_model=VALVE_MODELS[case.valves],
+        out=str(Path(root) / case.key), plots=False,
     )
-    start = time.perf_counter()
-    try:
-        outcome = simulate(request)
-    except Exception as exc:  # one bad case must not sink the table
-        return CaseResult(case, str(folder), None, None, None, None, True, "error", str(exc), None,
-                          time.perf_counter() - start, f"{type(exc).__name__}: {exc}")
+
+
+def result_of(case: Case, outcome: Outcome, root: str | Path) -> CaseResult:
+    """A case's line of the table from its run's outcome."""
+    folder = outcome.folder or str(Path(root) / case.key)
+    if outcome.status == RunStatus.ERROR:
+        return CaseResult(case, folder, None, None, None, None, True, RunStatus.ERROR.value, outcome.reason, None,
+                          outcome.seconds, outcome.reason)
     m = outcome.metrics
-    log = outcome.result.recorder.as_arrays()
-    status, reason = classify(
-        log, outcome.prepared.trajectory.rise_end_s, outcome.prepared.system.cylinder.stroke_m, m["stop_reason"]
-    )
     r = ratio(m["rmse_mm"], case.thesis_rmse_mm)
+    status = outcome.status.value
     # Where the thesis reports "unstable", a disagreement is our run being stable.
-    flagged = (status == "ok") if case.thesis_rmse_mm is None else is_flagged(r)
+    flagged = (status == RunStatus.OK.value) if case.thesis_rmse_mm is None else is_flagged(r)
     return CaseResult(
-        case, str(folder), m["rmse_mm"], m["max_error_mm"], m["sse_mm"], r, flagged, status, reason,
-        m["stop_reason"], time.perf_counter() - start,
+        case, folder, m["rmse_mm"], m["max_error_mm"], m["sse_mm"], r, flagged, status, outcome.reason,
+        m["stop_reason"], outcome.seconds,
     )
+
+
+def run_case(case: Case, root: str, profile: str = "3sd-t", sensors: str = "observer") -> CaseResult:
+    """Simulate one case into ``root/<case key>`` in this process."""
+    return result_of(case, run_spec(spec_of(case, root, profile, sensors)), root)
 
 
 def default_folder(root: Path = Path("runs")) -> Path:
@@ -237,37 +239,36 @@ def thesis_report(
     out: Path | None = None,
     tables: Iterable[str] = DEFAULT_TABLES,
     profile: str = "3sd-t",
-    workers: int = MAX_WORKERS,
+    workers: int | None = None,
     on_result: Callable[[CaseResult], None] | None = None,
+    executor: Executor | str | None = None,
 ) -> Report:
-    """Run the cases of ``tables`` (at most :data:`MAX_WORKERS` processes) and compare with the thesis.
+    """Run the cases of ``tables`` on the batch engine and compare with the thesis.
 
+    ``executor``: an :class:`~pneumo_cli.batch.Executor` or its text (``local:N``, ``serial``,
+    ``dask://HOST:PORT``); default: local processes, ``workers`` of them (every core).
     Writes ``report.json`` into the report folder next to the cases' run folders.
     """
     folder = Path(out) if out is not None else default_folder()
     folder.mkdir(parents=True, exist_ok=True)
     todo = cases(tables)
-    workers = max(1, min(int(workers), MAX_WORKERS))
+    by_key = {case.key: case for case in todo}
     results: dict[str, CaseResult] = {}
-    if workers == 1:
-        for case in todo:
-            res = run_case(case, str(folder), profile)
-            results[case.key] = res
-            if on_result:
-                on_result(res)
-    else:
-        with futures.ProcessPoolExecutor(max_workers=workers) as pool:
-            pending = {pool.submit(run_case, case, str(folder), profile): case for case in todo}
-            for fut in futures.as_completed(pending):
-                case = pending[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # a worker died
-                    res = CaseResult(case, str(folder / case.key), None, None, None, None, True, "error",
-                                     str(exc), None, 0.0, f"{type(exc).__name__}: {exc}")
-                results[case.key] = res
-                if on_result:
-                    on_result(res)
+
+    def finished(outcome: Outcome) -> None:
+        res = result_of(by_key[outcome.key], outcome, folder)
+        results[outcome.key] = res
+        if on_result:
+            on_result(res)
+
+    own = not hasattr(executor, "imap_unordered")
+    if own:
+        executor = make_executor(executor, workers)
+    try:
+        run_batch([spec_of(case, folder, profile) for case in todo], executor, on_outcome=finished)
+    finally:
+        if own:
+            executor.close()
     sensors = ", ".join(sorted({c.sensors for c in todo}))
     report = Report(str(folder), profile, sensors, [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
     (folder / "report.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n", encoding="utf-8")

@@ -21,7 +21,8 @@ TableOpt = Annotated[
     Optional[list[str]],
     typer.Option("--table", help="Which table(s): 4.4.1, 5.4.2; 4.5.3 and 5.3 (experiments, against a simulated rig); repeatable (default: 4.4.1 and 5.4.2)."),
 ]
-WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=reporting.MAX_WORKERS, help="Worker processes (at most 2).")]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", "-w", min=1, help="Worker processes of the local executor (default: every core).")]
+ExecutorOpt = Annotated[Optional[str], typer.Option("--executor", "-e", help="Where the cases run: local (default), local:N, serial, or dask://HOST:PORT.")]
 
 
 SHORT = {reporting.ID: "ID", reporting.BS: "BS", reporting.PVA: "PVA"}
@@ -72,13 +73,14 @@ def thesis(
     as_json: opt.JsonOpt = False,
     profile: opt.ProfileOpt = "3sd-t",
     table: TableOpt = None,
-    workers: WorkersOpt = reporting.MAX_WORKERS,
+    workers: WorkersOpt = None,
+    executor: ExecutorOpt = None,
 ) -> None:
     """Tables 4.4.1 and 5.4.2: our RMSE next to the thesis's, sensors=observer.
 
     Table 4.4.1: inverse-dynamics and backstepping, simulation gains, on step-20mm, ramp-5mms,
     sine-1hz and sine-2hz. Table 5.4.2: retuned gains on a 7.5 mm sine at 1–4 Hz, ideal and real
-    (bipolynomial) valves. Cases run in parallel (at most 2 processes); every case whose RMSE
+    (bipolynomial) valves. Cases run in parallel (every core by default); every case whose RMSE
     differs from the thesis's by more than a factor 1.5 is flagged, and every run gets a status
     (ok, or oscillating/diverged by the stated criterion). Writes one run folder per case and
     report.json under --out (default runs/report-TIMESTAMP). `--table 4.5.3` adds the experiments'
@@ -97,7 +99,7 @@ def thesis(
         if not as_json:
             err_console.print(f"  {res.case.key}: RMSE {_num(res.rmse_mm)} mm ({res.status}, {res.seconds:.1f} s)")
 
-    report = reporting.thesis_report(folder, tables, profile, workers, on_result=progress)
+    report = reporting.thesis_report(folder, tables, profile, workers, on_result=progress, executor=executor)
     if as_json:
         print(runfolder.strict_json(report.as_dict(), indent=None))  # NaN and inf as null: strict JSON
     else:

@@ -296,14 +296,7 @@ def run_study(
 
 
 def make_executor(text: str | None, workers: int | None = None) -> batch.Executor:
-    """``serial``, ``local``, ``local:N`` by the batch engine; ``dask://HOST:PORT`` (or a
-    ``tcp://`` / ``tls://`` scheduler address) on a running Dask cluster."""
-    from pneumo_cli.batch_dask import is_dask_address
-
-    if is_dask_address(text):
-        from pneumo_cli.batch_dask import DaskExecutor
-
-        return DaskExecutor(text)
+    """``serial``, ``local``, ``local:N`` or ``dask://HOST:PORT`` (see :func:`pneumo_cli.batch.make_executor`)."""
     return batch.make_executor(text, workers)
 
 
