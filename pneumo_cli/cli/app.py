@@ -5,7 +5,9 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import identify_cmd, log_cmd, plugins_cmd, profiles_cmd, report_cmd, running, study_cmd, tune_cmd, validate_cmd
+from pneumo_cli.cli import (
+    identify_cmd, log_cmd, log_compare_cmd, plugins_cmd, profiles_cmd, report_cmd, running, study_cmd, tune_cmd, validate_cmd,
+)
 
 app = typer.Typer(
     name="pneumo",
@@ -20,6 +22,8 @@ app.command("run")(running.run)
 app.add_typer(profiles_cmd.app, name="profiles")
 app.add_typer(plugins_cmd.app, name="plugins")
 app.add_typer(log_cmd.app, name="log")
+log_cmd.app.command("compare")(log_compare_cmd.compare)
+log_cmd.app.command("list")(log_compare_cmd.list_runs)
 app.add_typer(report_cmd.app, name="report")
 app.add_typer(tune_cmd.app, name="tune")
 app.command("study")(study_cmd.study)

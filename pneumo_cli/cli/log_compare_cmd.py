@@ -1,0 +1,143 @@
+"""`pneumo log compare RUN…` (runs overlaid, with their metrics) and `pneumo log list [DIR]`."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich import box
+from rich.table import Table
+
+from pneumo_cli.cli.context import console, handled
+from pneumo_cli.errors import PneumoError
+
+RunsArg = Annotated[list[Path], typer.Argument(help="Run folders (each holding log.csv), two or more to compare.")]
+SignalOpt = Annotated[Optional[list[str]], typer.Option(
+    "--signal", "-s", help="Signal panel(s): y (position), e (error), v, pa, pb, u1-u4; repeatable (default: y and e).",
+)]
+CompareOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="The PNG to write (default: runs/compare-TIMESTAMP.png).")]
+LabelOpt = Annotated[Optional[list[str]], typer.Option("--label", "-l", help="Legend label per run, in order (default: the folder name).")]
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def metrics_table(runs) -> tuple[list[str], list[list[str]]]:
+    header = ["run", "profile", "controller", "trajectory", "RMSE mm", "max |e| mm", "SSE mm", "stop"]
+    body = []
+    for label, run in runs:
+        m = run.metrics
+        body.append([label, _fmt(m.get("profile")), _fmt(m.get("controller")), _fmt(m.get("trajectory")),
+                     _fmt(m.get("rmse_mm")), _fmt(m.get("max_error_mm")), _fmt(m.get("sse_mm")),
+                     m.get("stop_reason") or "—"])
+    return header, body
+
+
+def compare_runs(folders: list[Path], out: Path, signals=None, labels=None) -> tuple[Path, tuple]:
+    """Overlay the runs in ``folders`` into the PNG ``out``; returns it and the metrics table."""
+    from pneumo_cli.recorder import read_csv
+    from pneumo_cli.results import load_run
+    from pneumo_cli.study.plots import DEFAULT_SIGNALS, check_signals, overlay
+
+    signals = check_signals(signals or DEFAULT_SIGNALS)
+    if labels and len(labels) != len(folders):
+        raise PneumoError(f"--label: {len(labels)} labels for {len(folders)} runs; give one per run or none")
+    loaded = []
+    for n, folder in enumerate(folders):
+        run = load_run(folder)
+        label = labels[n] if labels else (run.folder.name or str(folder))
+        loaded.append((label, run, read_csv(run.folder / "log.csv")))
+    names = [label for label, _, _ in loaded]
+    if len(set(names)) != len(names):  # same folder names in different places: tell them apart
+        names = [str(run.folder) for _, run, _ in loaded]
+        loaded = [(name, run, log) for name, (_, run, log) in zip(names, loaded)]
+    table = metrics_table([(label, run) for label, run, _ in loaded])
+    title = f"{len(loaded)} runs compared"
+    if suffix := out.suffix.lower():
+        if suffix != ".png":
+            raise PneumoError(f"--out {out}: expected a .png file")
+    path = overlay([(label, log) for label, _, log in loaded], out, title, signals, table)
+    return path, table
+
+
+@handled
+def compare(
+    runs: RunsArg,
+    signal: SignalOpt = None,
+    out: CompareOutOpt = None,
+    label: LabelOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help='Print {"figure": PNG, "runs": [...]} on stdout.')] = False,
+) -> None:
+    """Overlay runs on shared axes (position and error by default), with their metrics in a table
+    under the plot and on the terminal; writes one PNG."""
+    from pneumo_cli.session import fresh_folder
+
+    if len(runs) < 1:
+        raise PneumoError("give at least one run folder")
+    target = out or fresh_folder(Path("runs"), "compare-", ".png")
+    path, (header, body) = compare_runs(runs, target, signal, label)
+    if as_json:
+        print(json.dumps({"figure": str(path), "runs": [dict(zip(header, row)) for row in body]}))
+        return
+    table = Table(box=box.SIMPLE_HEAD, title=f"{len(body)} runs", title_justify="left")
+    for h in header:
+        table.add_column(h, justify="right" if h.endswith("mm") else "left", overflow="fold")
+    for row in body:
+        table.add_row(*row)
+    console.print(table)
+    console.print(str(path))
+
+
+def find_runs(root: Path) -> list[Path]:
+    """Every run folder under ``root`` (a folder holding metrics.json and log.csv), the newest last."""
+    if (root / "metrics.json").is_file():
+        return [root]
+    found = [p.parent for p in root.rglob("metrics.json") if (p.parent / "log.csv").is_file()]
+    return sorted(found, key=lambda p: (p / "metrics.json").stat().st_mtime)
+
+
+def run_summary(folder: Path) -> dict:
+    path = folder / "metrics.json"
+    try:
+        m = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        m = {}
+    stamp = _dt.datetime.fromtimestamp(path.stat().st_mtime).isoformat(timespec="seconds")
+    return {
+        "folder": str(folder), "profile": m.get("profile"), "controller": m.get("controller"),
+        "trajectory": m.get("trajectory"), "rmse_mm": m.get("rmse_mm"), "stop_reason": m.get("stop_reason"),
+        "date": stamp,
+    }
+
+
+@handled
+def list_runs(
+    root: Annotated[Path, typer.Argument(help="Where to look (searched recursively).")] = Path("runs"),
+    as_json: Annotated[bool, typer.Option("--json", help='Print {"runs": [...]} on stdout.')] = False,
+) -> None:
+    """List the run folders under DIR: profile, controller, trajectory, RMSE and date."""
+    if not root.is_dir():
+        raise PneumoError(f"{root}: no such folder")
+    runs = [run_summary(folder) for folder in find_runs(root)]
+    if as_json:
+        print(json.dumps({"runs": runs}))
+        return
+    table = Table(box=box.SIMPLE_HEAD, title=f"{len(runs)} runs under {root}", title_justify="left")
+    for h in ("run", "profile", "controller", "trajectory", "RMSE mm", "date"):
+        table.add_column(h, justify="right" if h.endswith("mm") else "left", overflow="fold")
+    for r in runs:
+        try:
+            name = str(Path(r["folder"]).relative_to(root))
+        except ValueError:
+            name = r["folder"]
+        rmse = _fmt(r["rmse_mm"]) + (" (stopped)" if r["stop_reason"] else "")
+        table.add_row(name, _fmt(r["profile"]), _fmt(r["controller"]), _fmt(r["trajectory"]), rmse, r["date"])
+    console.print(table)
