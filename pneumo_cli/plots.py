@@ -7,13 +7,26 @@ from pathlib import Path
 import numpy as np
 
 
+class _AggFigures:
+    """The two pyplot calls used here, on matplotlib's object API with its Agg canvas: drawing a
+    run's plots never switches (or needs) the caller's pyplot backend."""
+
+    @staticmethod
+    def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=figsize)
+        FigureCanvasAgg(fig)
+        return fig, fig.subplots(nrows, ncols, **kwargs)
+
+    @staticmethod
+    def close(fig) -> None:
+        pass  # a Figure not made by pyplot is freed with its last reference
+
+
 def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return _AggFigures
 
 
 def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True) -> list[Path]:

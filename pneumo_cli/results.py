@@ -29,8 +29,10 @@ _UNIT_SUFFIX = {"m/s": "m_per_s", "m/s^2": "m_per_s2"}
 
 
 def unit_name(column: str, unit: str) -> str:
-    """``("v", "m/s")`` → ``"v_m_per_s"``: a log column's name with its unit."""
-    return f"{column}_{_UNIT_SUFFIX.get(unit, unit)}"
+    """``("v", "m/s")`` → ``"v_m_per_s"``: a log column's name with its unit (once: ``compute_us``
+    and ``y_V`` already carry theirs)."""
+    suffix = _UNIT_SUFFIX.get(unit, unit)
+    return column if column.endswith(f"_{suffix}") else f"{column}_{suffix}"
 
 
 #: Log column → its name with the unit (``pa`` → ``pa_Pa``).
