@@ -133,7 +133,7 @@ def print_tables(result) -> None:
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
         for h in header:
             numeric = h.endswith(("mm", "N", "%", "runs", "seed"))
-            table.add_column(h, no_wrap=numeric or h in ("ctrl", "trajectory"), overflow="fold",
+            table.add_column(h, no_wrap=h != "reason", overflow="fold" if h == "reason" else "ellipsis",
                              justify="right" if numeric else "left")
         for row in body:
             table.add_row(*row)
