@@ -245,3 +245,36 @@ def test_the_module_runs_without_a_terminal(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert len(json.loads(out.stdout)["rows"]) == 1 and out.stderr == ""
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_the_command_line_keeps_finished_runs_leaves_no_worker_and_resume_finishes(tmp_path):
+    import os
+    import signal
+    import time
+
+    folder = tmp_path / "s"
+    study = _write(tmp_path / "many.yaml", {
+        "name": "many", "controllers": ["backstepping"], "trajectories": ["sine-1hz"], "duration": 0.3, "repetitions": 6,
+        "sensors": ["full"],
+    })
+    command = [sys.executable, "-m", "pneumo_cli", "study", str(study), "--out", str(folder), "--executor", "local:2", "--no-plots"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    progress = folder / "progress.jsonl"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and not (progress.is_file() and progress.read_text().count("\n") >= 2):
+        time.sleep(0.05)
+    children = subprocess.run(["pgrep", "-P", str(process.pid)], capture_output=True, text=True).stdout.split()
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 130, stderr
+    assert "continue with --resume" in stderr and "Traceback" not in stderr
+    kept = json.loads((folder / "rows.json").read_text())["rows"]
+    assert 2 <= len(kept) < 6 and all(r["status"] == "ok" for r in kept)
+    time.sleep(0.5)
+    assert children and not [pid for pid in children if os.path.exists(f"/proc/{pid}")]  # the workers are gone
+    resumed = subprocess.run(command + ["--resume", "--json"], capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    rows = json.loads(resumed.stdout)["rows"]
+    assert len(rows) == 6 and [r["key"] for r in kept] == [r["key"] for r in rows if r["key"] in {k["key"] for k in kept}]
+    assert all(r["rmse_mm"] == k["rmse_mm"] for r in rows for k in kept if r["key"] == k["key"])
