@@ -213,6 +213,19 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _start_folder(folder: Path, definition: StudyDefinition, scenario_profiles: dict[str, dict]) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "study.yaml").write_text(loader.to_yaml(definition.model_dump(mode="json", exclude_none=True)), encoding="utf-8")
+        scenario_dir = folder / "scenarios"
+        scenario_dir.mkdir(exist_ok=True)
+        for slug, system in scenario_profiles.items():
+            (scenario_dir / f"{slug}.yaml").write_text(loader.to_yaml(system), encoding="utf-8")
+        (folder / PROGRESS).touch()
+    except OSError as exc:
+        raise PneumoError(f"--out {folder}: cannot write the study folder: {exc.strerror or exc}") from None
+
+
 def run_study(
     study: StudyDefinition | str | os.PathLike,
     out: str | os.PathLike | None = None,
@@ -248,20 +261,20 @@ def run_study(
     checked = validate_plan(p, source)
     facts = checked["facts"]
     done = _read_progress(folder) if (resume and folder is not None) else {}
-    if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "study.yaml").write_text(loader.to_yaml(definition.model_dump(mode="json", exclude_none=True)), encoding="utf-8")
-        scenario_dir = folder / "scenarios"
-        scenario_dir.mkdir(exist_ok=True)
-        for slug, system in checked["scenarios"].items():
-            (scenario_dir / f"{slug}.yaml").write_text(loader.to_yaml(system), encoding="utf-8")
-        (folder / PROGRESS).touch()
+    # The executor before any file: a bad --executor or an unreachable cluster leaves nothing behind.
+    owns_executor = not hasattr(executor, "imap_unordered")
+    ex = make_executor(executor, workers) if owns_executor else executor
+    try:
+        if folder is not None:
+            _start_folder(folder, definition, checked["scenarios"])
+    except BaseException:
+        if owns_executor:
+            ex.close(cancel=True)
+        raise
     todo = [r for r in p.runs if r.spec.key not in done]
     if on_planned:
         on_planned(len(p.runs), len(p.runs) - len(todo))
     by_key = {r.spec.key: r for r in p.runs}
-    owns_executor = not hasattr(executor, "imap_unordered")
-    ex = make_executor(executor, workers) if owns_executor else executor
     progress_file = open(folder / PROGRESS, "a", encoding="utf-8") if folder is not None else None
 
     def finished(outcome: batch.Outcome) -> None:
