@@ -125,16 +125,21 @@ def print_list() -> None:
 
 
 def print_tables(result) -> None:
+    """Rich tables on a terminal; on a pipe or file, the plain text of tables.txt (no width limit,
+    so no number is ever cut)."""
     from pneumo_cli.study import tables as tabling
 
     t = result.tables
+    if not console.is_terminal:
+        print(tabling.format_text(t))
+        print(f"{len(result.rows)} runs; rows.csv, rows.json, tables and plots in {result.folder}")
+        return
     console.print(f"[bold]study {t['study']}[/]: {t['description']}", soft_wrap=True)
     for title, header, body in tabling.blocks(t):
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
         for h in header:
             numeric = h.endswith(("mm", "N", "%", "runs", "seed"))
-            table.add_column(h, no_wrap=h != "reason", overflow="fold" if h == "reason" else "ellipsis",
-                             justify="right" if numeric else "left")
+            table.add_column(h, overflow="fold", justify="right" if numeric else "left")
         for row in body:
             table.add_row(*row)
         console.print(table)

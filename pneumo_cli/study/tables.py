@@ -94,11 +94,20 @@ def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
         return []
     reference = {(c["controller"], c["gain_set"], c["sensors"], c["trajectory_index"]): c
                  for c in cells if c["scenario"] == nominal}
+    # A scenario with gains of its own (a system's tuned set) compares with the nominal's gains
+    # where the nominal has one set per controller.
+    loose: dict[tuple, list[dict]] = {}
+    for c in cells:
+        if c["scenario"] == nominal:
+            loose.setdefault((c["controller"], c["sensors"], c["trajectory_index"]), []).append(c)
     out = []
     for c in cells:
         if c["scenario"] == nominal:
             continue
         ref = reference.get((c["controller"], c["gain_set"], c["sensors"], c["trajectory_index"]))
+        if ref is None:
+            candidates = loose.get((c["controller"], c["sensors"], c["trajectory_index"]), [])
+            ref = candidates[0] if len(candidates) == 1 else None
         if ref is None:
             continue
         change = None
@@ -106,6 +115,7 @@ def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
             change = 100.0 * (c["mean_mm"] / ref["mean_mm"] - 1.0)
         out.append({
             "scenario": c["scenario"], "nominal": nominal, "controller": c["controller"], "gain_set": c["gain_set"],
+            "nominal_gain_set": ref["gain_set"],
             "sensors": c["sensors"], "trajectory": c["trajectory"], "trajectory_index": c["trajectory_index"],
             "nominal_mm": ref["mean_mm"], "mean_mm": c["mean_mm"], "change_pct": change,
             "unstable": c["mean_mm"] is None,
@@ -113,12 +123,13 @@ def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
     return out
 
 
-def mean_changes(change_rows: list[dict]) -> list[dict]:
+def mean_changes(change_rows: list[dict], positions: list[int] | None = None) -> list[dict]:
     """The average change per scenario and controller: of the RMSE averaged over the trajectories,
     the thesis's reading ("increased by 19% on average": (0.0595 + 0.1612) / (0.0611 + 0.1241) − 1)."""
     groups: dict[tuple, list] = {}
     for c in change_rows:
-        groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c)
+        if positions is None or c["trajectory_index"] in positions:
+            groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c)
     out = []
     for (scenario, controller, gain_set, sensors), members in groups.items():
         ours = [c["mean_mm"] for c in members]
@@ -167,7 +178,7 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
         "runs": len(rows),
         "rmse": cells,
         "change": change_rows,
-        "mean_change": mean_changes(change_rows),
+        "mean_change": mean_changes(change_rows, definition.average_trajectories),
         "normalised": normalised(definition, cells),
         "average_positions": definition.average_trajectories,
         "unstable": [
@@ -230,7 +241,9 @@ def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
         header = ["scenario", "ctrl", "trajectory", f"{nominal} mm", "mm", "change"]
         body = [[c["scenario"], short(c["controller"]), c["trajectory"], _num(c["nominal_mm"]), _num(c["mean_mm"]),
                  _pct(c["change_pct"])] for c in tables["change"]]
-        body += [[m["scenario"], short(m["controller"]), "average", "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
+        positions = tables.get("average_positions")
+        average = "average" + (f" {','.join(map(str, positions))}" if positions else "")
+        body += [[m["scenario"], short(m["controller"]), average, "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
         out.append((f"Change against the nominal scenario ({nominal})", header, body))
     norm = tables["normalised"]
     if norm and len({n["stroke_mm"] for n in norm}) > 1:

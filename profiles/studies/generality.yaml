@@ -2,8 +2,10 @@
 # each with its own trajectories (Table 5.3.2) and tuned gains (Table 5.3.3, the 'experiment'
 # set of each profile), against the 3SD-T of chapter 4 (Table 4.3.1). Five repetitions on a
 # simulated rig. The normalised table (5.3.6) leaves trajectory 4 out, as the thesis does.
+# In the model the RM59104 limit-cycles with the thesis's gains (its real rig did not), so it also
+# runs with the profile's 'tuned' set (found by pneumo tune gains on the model).
 name: generality
-description: "5.3 · 3SD-T, SM-6 and RM59104, each with its own trajectories and gains (Tables 5.3.4-5.3.6)"
+description: "5.3 · 3SD-T, SM-6 and RM59104 (thesis gains, and tuned), each with its own trajectories (Tables 5.3.4-5.3.6)"
 controllers: [inverse-dynamics, backstepping]
 gain_sets: [experiment]
 sensors: [full]
@@ -21,9 +23,14 @@ scenarios:
   - name: rm59104
     profile: rm59104
     trajectories: [rm59104-step-15mm, rm59104-ramp-3mms, rm59104-sine-1hz, rm59104-sine-2hz]
+  - name: rm59104 tuned
+    profile: rm59104
+    gain_sets: [tuned]
+    trajectories: [rm59104-step-15mm, rm59104-ramp-3mms, rm59104-sine-1hz, rm59104-sine-2hz]
 thesis:
   source: Tables 4.5.3, 5.3.4, 5.3.5 (rig experiments, mean of five; the 3SD-T has no trajectory 4 there)
   rmse_mm:
     3sd-t: {inverse-dynamics: [0.0611, 0.0716, 0.1241, null], backstepping: [0.0737, 0.0971, 0.1359, null]}
     sm-6: {inverse-dynamics: [0.0449, 0.0822, 0.1411, unstable], backstepping: [0.0554, 0.0678, 0.1090, 0.2755]}
     rm59104: {inverse-dynamics: [0.1236, 0.0561, 0.5662, 0.5707], backstepping: [0.1155, 0.0974, 0.4505, 0.4974]}
+    rm59104 tuned: {inverse-dynamics: [0.1236, 0.0561, 0.5662, 0.5707], backstepping: [0.1155, 0.0974, 0.4505, 0.4974]}
