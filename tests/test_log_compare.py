@@ -72,3 +72,17 @@ def test_list_finds_every_run_with_its_profile_controller_trajectory_and_rmse(th
         assert r["date"][:2] == "20"
     table = runner.invoke(app, ["log", "list", str(root)])
     assert table.exit_code == 0 and "3 runs" in table.output
+
+
+def test_compare_html_is_one_self_contained_page_with_every_run(three_runs, tmp_path):
+    pytest.importorskip("plotly")
+    _, folders = three_runs
+    page = tmp_path / "cmp.html"
+    result = runner.invoke(app, ["log", "compare", *map(str, folders), "--out", str(tmp_path / "cmp.png"), "--html", str(page)])
+    assert result.exit_code == 0, result.output
+    text = page.read_text()
+    assert text.startswith("<!DOCTYPE html>")
+    assert '<script src="http' not in text and len(text) > 1_000_000  # plotly.js embedded: works offline
+    for name in ("backstepping", "inverse-dynamics", "pva"):
+        assert text.count(f'"name":"{name}"') == 2  # one trace per panel (position, error)
+    assert "RMSE mm" in text

@@ -19,6 +19,9 @@ SignalOpt = Annotated[Optional[list[str]], typer.Option(
     "--signal", "-s", help="Signal panel(s): y (position), e (error), v, pa, pb, u1-u4; repeatable (default: y and e).",
 )]
 CompareOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="The PNG to write (default: runs/compare-TIMESTAMP.png).")]
+HtmlOpt = Annotated[Optional[Path], typer.Option(
+    "--html", help="Also write an interactive HTML file (zoom, hover; self-contained, works offline). Needs plotly: pip install 'pneumo[html]'.",
+)]
 LabelOpt = Annotated[Optional[list[str]], typer.Option("--label", "-l", help="Legend label per run, in order (default: the folder name).")]
 
 
@@ -41,13 +44,10 @@ def metrics_table(runs) -> tuple[list[str], list[list[str]]]:
     return header, body
 
 
-def compare_runs(folders: list[Path], out: Path, signals=None, labels=None) -> tuple[Path, tuple]:
-    """Overlay the runs in ``folders`` into the PNG ``out``; returns it and the metrics table."""
+def _load(folders: list[Path], labels) -> list[tuple[str, object, dict]]:
     from pneumo_cli.recorder import read_csv
     from pneumo_cli.results import load_run
-    from pneumo_cli.study.plots import DEFAULT_SIGNALS, check_signals, overlay
 
-    signals = check_signals(signals or DEFAULT_SIGNALS)
     if labels and len(labels) != len(folders):
         raise PneumoError(f"--label: {len(labels)} labels for {len(folders)} runs; give one per run or none")
     loaded = []
@@ -57,14 +57,61 @@ def compare_runs(folders: list[Path], out: Path, signals=None, labels=None) -> t
         loaded.append((label, run, read_csv(run.folder / "log.csv")))
     names = [label for label, _, _ in loaded]
     if len(set(names)) != len(names):  # same folder names in different places: tell them apart
-        names = [str(run.folder) for _, run, _ in loaded]
-        loaded = [(name, run, log) for name, (_, run, log) in zip(names, loaded)]
+        loaded = [(str(run.folder), run, log) for _, run, log in loaded]
+    return loaded
+
+
+def write_html(loaded, path: Path, signals, table) -> Path:
+    """The overlay as one interactive, self-contained HTML page (plotly), the metrics table under it."""
+    import html
+
+    try:
+        import plotly.graph_objects as go
+        from plotly.subplots import make_subplots
+    except ImportError:
+        raise PneumoError("--html needs plotly: pip install 'pneumo[html]' (or pip install plotly)") from None
+    from pneumo_cli.study.plots import SIGNALS
+
+    fig = make_subplots(rows=len(signals), cols=1, shared_xaxes=True, vertical_spacing=0.04)
+    for n, (label, _, log) in enumerate(loaded):
+        colour = f"hsl({(n * 67) % 360}, 70%, 45%)"
+        for row, signal in enumerate(signals, start=1):
+            if signal == "y" and n == 0:
+                fig.add_trace(go.Scatter(x=log["t"], y=log["y_ref"] * 1e3, name="desired", line={"dash": "dash", "color": "gray"}), row=row, col=1)
+            fig.add_trace(go.Scatter(x=log["t"], y=SIGNALS[signal][1](log), name=label, legendgroup=label,
+                                     showlegend=row == 1, line={"color": colour, "width": 1.2}), row=row, col=1)
+            fig.update_yaxes(title_text=SIGNALS[signal][0].replace("$", ""), row=row, col=1)
+    fig.update_xaxes(title_text="time [s]", row=len(signals), col=1)
+    fig.update_layout(height=280 * len(signals) + 120, title=f"{len(loaded)} runs compared", hovermode="x unified")
+    header, body = table
+    rows = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in r) + "</tr>" for r in body)
+    page = (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>pneumo log compare</title>"
+        "<style>table{border-collapse:collapse;font:13px sans-serif}td,th{border:1px solid #bbb;padding:3px 8px}</style>"
+        f"</head><body>{fig.to_html(full_html=False, include_plotlyjs=True)}"
+        "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + f"</tr>{rows}</table></body></html>"
+    )
+    from pneumo_cli.study.runner import _write_text_atomic
+
+    _write_text_atomic(path, page)
+    return path
+
+
+def compare_runs(folders: list[Path], out: Path, signals=None, labels=None, html: Path | None = None) -> tuple[Path, tuple]:
+    """Overlay the runs in ``folders`` into the PNG ``out`` (and the HTML page ``html``); returns
+    the PNG and the metrics table."""
+    from pneumo_cli.study.plots import DEFAULT_SIGNALS, check_signals, overlay
+
+    signals = check_signals(signals or DEFAULT_SIGNALS)
+    if out.suffix.lower() != ".png":
+        raise PneumoError(f"--out {out}: expected a .png file")
+    if html is not None and html.suffix.lower() not in (".html", ".htm"):
+        raise PneumoError(f"--html {html}: expected a .html file")
+    loaded = _load(folders, labels)
     table = metrics_table([(label, run) for label, run, _ in loaded])
-    title = f"{len(loaded)} runs compared"
-    if suffix := out.suffix.lower():
-        if suffix != ".png":
-            raise PneumoError(f"--out {out}: expected a .png file")
-    path = overlay([(label, log) for label, _, log in loaded], out, title, signals, table)
+    if html is not None:
+        write_html(loaded, html, signals, table)
+    path = overlay([(label, log) for label, _, log in loaded], out, f"{len(loaded)} runs compared", signals, table)
     return path, table
 
 
@@ -74,6 +121,7 @@ def compare(
     signal: SignalOpt = None,
     out: CompareOutOpt = None,
     label: LabelOpt = None,
+    html: HtmlOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help='Print {"figure": PNG, "runs": [...]} on stdout.')] = False,
 ) -> None:
     """Overlay runs on shared axes (position and error by default), with their metrics in a table
@@ -83,9 +131,10 @@ def compare(
     if len(runs) < 1:
         raise PneumoError("give at least one run folder")
     target = out or fresh_folder(Path("runs"), "compare-", ".png")
-    path, (header, body) = compare_runs(runs, target, signal, label)
+    path, (header, body) = compare_runs(runs, target, signal, label, html)
     if as_json:
-        print(json.dumps({"figure": str(path), "runs": [dict(zip(header, row)) for row in body]}))
+        print(json.dumps({"figure": str(path), "html": None if html is None else str(html),
+                          "runs": [dict(zip(header, row)) for row in body]}))
         return
     table = Table(box=box.SIMPLE_HEAD, title=f"{len(body)} runs", title_justify="left")
     for h in header:
@@ -94,6 +143,8 @@ def compare(
         table.add_row(*row)
     console.print(table)
     console.print(str(path))
+    if html is not None:
+        console.print(str(html))
 
 
 def find_runs(root: Path) -> list[Path]:

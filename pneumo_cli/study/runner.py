@@ -205,6 +205,14 @@ def _write_json(path: Path, data: Any) -> None:
     tmp.replace(path)
 
 
+def _write_text_atomic(path: Path, text: str) -> None:
+    """Written beside, then renamed over: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
 def _json_default(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
