@@ -173,10 +173,10 @@ def study(
     uniform_plant: UniformPlantOpt = None,
     seed: SeedOpt = None,
 ) -> None:
-    """Run a study: many simulations over scenarios (plant-only or shared profile values, a grid or
-    seeded random draws), controllers, gain sets, trajectories, sensor modes and noise seeds.
+    """Run a study (chapter 5): many runs, tabled like the thesis; `pneumo study list` names them.
 
-    Prints the thesis's kinds of tables (RMSE mean ± sd per scenario and trajectory, change
+    A study varies scenarios (plant-only or shared profile values, a grid or seeded random draws),
+    controllers, gain sets, trajectories, sensor modes and noise seeds. Prints the thesis's kinds of tables (RMSE mean ± sd per scenario and trajectory, change
     against the nominal scenario in %, RMSE normalised by stroke, unstable runs) and writes a
     study folder: rows.csv and rows.json (one row per run, each with its run folder),
     each scenario's resolved profile, tables and Fig. 5.2.1-style overlay plots. Ctrl-C keeps
