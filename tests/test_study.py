@@ -126,7 +126,8 @@ def test_a_study_folder_holds_rows_scenario_profiles_tables_and_overlays(tmp_pat
     text = (folder / "tables.txt").read_text()
     assert "mean ± sd" in text and "change" in text
     df = result.to_dataframe()
-    assert list(df["rmse_mm"]) == [r["rmse_mm"] for r in result.rows]
+    assert list(df["rmse_mm"]) == [r["rmse_mm"] for r in result.rows] == list(result.array("rmse_mm"))
+    assert list(result.array("scenario")) == [r["scenario"] for r in result.rows]
 
 
 def test_ctrl_c_keeps_finished_runs_and_resume_runs_only_the_rest(tmp_path):

@@ -54,6 +54,15 @@ class StudyResult:
 
         return rows_to_dataframe(self.rows)
 
+    def array(self, key: str = "rmse_mm"):
+        """One column of the rows as a numpy array (``None`` → NaN for numbers)."""
+        import numpy as np
+
+        values = [r.get(key) for r in self.rows]
+        if all(v is None or isinstance(v, (int, float)) for v in values):
+            return np.array([np.nan if v is None else v for v in values], dtype=float)
+        return np.array(values, dtype=object)
+
     def text(self) -> str:
         return tabling.format_text(self.tables)
 
