@@ -148,6 +148,8 @@ def test_ctrl_c_keeps_finished_runs_and_resume_runs_only_the_rest(tmp_path):
     stamps = {r["key"]: (Path(r["folder"]) / "log.csv").stat().st_mtime_ns for r in kept}
     with pytest.raises(PneumoError, match="--resume"):
         run_study(definition, out=folder, executor=SerialExecutor())
+    with pytest.raises(PneumoError, match="duration=0.5, now duration=0.4"):
+        run_study(definition, out=folder, executor=SerialExecutor(), resume=True, duration=0.4)
     resumed_rows: list[dict] = []
     resumed = run_study(definition, out=folder, executor=SerialExecutor(), resume=True, on_row=resumed_rows.append, plots=False)
     assert resumed.complete and len(resumed_rows) == len(resumed.rows) - 3

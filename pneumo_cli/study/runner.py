@@ -230,6 +230,30 @@ def _json_default(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _spec_dict(spec: batch.RunSpec) -> dict:
+    """A spec as JSON data, to tell on ``--resume`` whether a finished run is still the one asked for."""
+    from dataclasses import asdict
+
+    data = asdict(spec)
+    return json.loads(json.dumps(data, default=_json_default))
+
+
+def _check_same_plan(folder: Path, p: Plan, done: dict[str, dict]) -> None:
+    planned = {r.spec.key: _spec_dict(r.spec) for r in p.runs}
+    for key, item in done.items():
+        before = item.get("spec")
+        now = planned.get(key)
+        if now is None or before is None:
+            continue  # a run this plan no longer has is left out of the rows; an old line has no spec
+        changed = [field for field in now if now[field] != before.get(field)]
+        if changed:
+            field = changed[0]
+            raise PneumoError(
+                f"--resume: {folder} was run with {field}={before.get(field)!r}, now {field}={now[field]!r} "
+                f"(run {key}); resume with the same settings, or start a new --out"
+            )
+
+
 def _start_folder(folder: Path, definition: StudyDefinition, scenario_profiles: dict[str, dict]) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -278,6 +302,8 @@ def run_study(
     checked = validate_plan(p, source)
     facts = checked["facts"]
     done = _read_progress(folder) if (resume and folder is not None) else {}
+    if done:
+        _check_same_plan(folder, p, done)
     # The executor before any file: a bad --executor or an unreachable cluster leaves nothing behind.
     owns_executor = not hasattr(executor, "imap_unordered")
     ex = make_executor(executor, workers) if owns_executor else executor
@@ -296,6 +322,7 @@ def run_study(
 
     def finished(outcome: batch.Outcome) -> None:
         result = outcome.to_dict()
+        result["spec"] = _spec_dict(by_key[outcome.key].spec)
         done[outcome.key] = result
         if progress_file is not None:
             progress_file.write(json.dumps(result, default=_json_default) + "\n")
