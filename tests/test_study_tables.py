@@ -98,3 +98,14 @@ def test_a_cell_with_some_unstable_repetitions_averages_the_stable_ones_and_says
     assert cell["mean_mm"] == pytest.approx(0.2)
     assert (cell["stable"], cell["unstable"], cell["runs"]) == (2, 1, 3)
     assert "1 of 3 unstable" in tables.format_text(tables.build(_definition("a", ["a"]), rows))
+
+
+def test_the_spread_over_a_grid_correlates_the_rmse_with_each_value():
+    definition = parse({"name": "g", "grid": {"load.moving_mass": {"values": ["1 kg", "2 kg", "3 kg", "4 kg"], "applies": "plant"}}}, "g.yaml")
+    rows = _rows({(f"m{m}", BS, 1): [0.01 * m] for m in (1, 2, 3, 4)} | {("m5", BS, 1): ["unstable"]})
+    for row, mass in zip(rows, ["1 kg", "2 kg", "3 kg", "4 kg", "5 kg"]):
+        row["param:load.moving_mass"] = mass
+    (spread,) = tables.build(definition, rows)["spread"]
+    assert (spread["runs"], spread["unstable"]) == (5, 1)
+    assert spread["correlation"]["load.moving_mass"] == pytest.approx(1.0)
+    assert (spread["min_mm"], spread["max_mm"]) == (pytest.approx(0.01), pytest.approx(0.04))

@@ -167,6 +167,50 @@ def normalised(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
     return out
 
 
+def _number(value) -> float | None:
+    """The number in a drawn value (``2.1 kg`` → 2.1), or None."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return float(value)
+    try:
+        return float(str(value).split()[0])
+    except (ValueError, IndexError):
+        return None
+
+
+def spread(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
+    """Over a grid's or random study's scenarios: per controller × trajectory, how the RMSE spreads
+    (mean ± sd, min, max, unstable count) and its correlation with each varied parameter."""
+    if not definition.grid and definition.random is None:
+        return []
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["controller"], row.get("gain_set"), row["sensors"], row["trajectory_index"]), []).append(row)
+    out = []
+    parameters = sorted({k[len("param:"):] for r in rows for k in r if k.startswith("param:")})
+    for (controller, gain_set, sensors, index), members in groups.items():
+        stable = [r for r in members if r["status"] == OK and r["rmse_mm"] is not None]
+        values = [r["rmse_mm"] for r in stable]
+        correlation = {}
+        for name in parameters:
+            pairs = [(_number(r.get(f"param:{name}")), r["rmse_mm"]) for r in stable]
+            pairs = [(x, y) for x, y in pairs if x is not None]
+            xs = [x for x, _ in pairs]
+            if len(pairs) > 2 and len(set(xs)) > 1 and len({y for _, y in pairs}) > 1:
+                correlation[name] = statistics.correlation(xs, [y for _, y in pairs])
+        out.append({
+            "controller": controller, "gain_set": gain_set, "sensors": sensors, "trajectory_index": index,
+            "trajectory": members[0]["trajectory"], "runs": len(members),
+            "unstable": sum(1 for r in members if r["status"] not in (OK, "error")),
+            "mean_mm": statistics.fmean(values) if values else None,
+            "sd_mm": statistics.stdev(values) if len(values) > 1 else None,
+            "min_mm": min(values) if values else None, "max_mm": max(values) if values else None,
+            "correlation": correlation,
+        })
+    return out
+
+
 def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
     cells = rmse_cells(definition, rows)
     change_rows = changes(definition, cells)
@@ -181,6 +225,7 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
         "mean_change": mean_changes(change_rows, definition.average_trajectories),
         "normalised": normalised(definition, cells),
         "average_positions": definition.average_trajectories,
+        "spread": spread(definition, rows),
         "unstable": [
             {k: r.get(k) for k in ("scenario", "controller", "trajectory", "seed", "status", "reason", "folder")}
             for r in rows if r["status"] != OK
@@ -255,6 +300,15 @@ def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
         which = "trajectories " + ", ".join(map(str, positions)) if positions else "every trajectory"
         out.append((f"RMSE normalised by stroke over {which} (thesis-style, Table 5.3.6: "
                     f"sum of the mean RMSEs × {ref:g} mm / stroke)", header, body))
+    if tables.get("spread"):
+        names = sorted({k for sp in tables["spread"] for k in sp["correlation"]})
+        header = ["ctrl", "trajectory", "runs", "unstable", "RMSE mm", "min mm", "max mm"] + [f"r({n})" for n in names]
+        body = [[short(sp["controller"]), sp["trajectory"], str(sp["runs"]), str(sp["unstable"]),
+                 _num(sp["mean_mm"]) + (f" ± {sp['sd_mm']:.4f}" if sp["sd_mm"] is not None else ""),
+                 _num(sp["min_mm"]), _num(sp["max_mm"])]
+                + [("—" if n not in sp["correlation"] else f"{sp['correlation'][n]:+.2f}") for n in names]
+                for sp in tables["spread"]]
+        out.append(("Spread over the varied values (r: correlation of the RMSE with each value)", header, body))
     if tables["unstable"]:
         header = ["scenario", "ctrl", "trajectory", "seed", "reason"]
         body = [[u["scenario"], short(u["controller"]), str(u["trajectory"]), str(u["seed"]), u["reason"] or u["status"]]
