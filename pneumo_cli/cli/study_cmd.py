@@ -112,6 +112,10 @@ def definition_from(name: str | None, **o) -> tuple[Any, str]:
     return parse(data, source), source
 
 
+#: Rows per printed table; a 200-draw study's per-scenario tables are in tables.txt and rows.csv.
+PRINT_LIMIT = 60
+
+
 def print_list() -> None:
     from pneumo_cli.study import builtin
 
@@ -131,11 +135,11 @@ def print_tables(result) -> None:
 
     t = result.tables
     if not console.is_terminal:
-        print(tabling.format_text(t))
+        print(tabling.format_text(t, limit=PRINT_LIMIT))
         print(f"{len(result.rows)} runs; rows.csv, rows.json, tables and plots in {result.folder}")
         return
     console.print(f"[bold]study {t['study']}[/]: {t['description']}", soft_wrap=True)
-    for title, header, body in tabling.blocks(t):
+    for title, header, body in tabling.blocks(t, limit=PRINT_LIMIT):
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
         for h in header:
             numeric = h.endswith(("mm", "N", "%", "runs", "seed"))

@@ -262,7 +262,9 @@ def _thesis_text(v) -> str:
     return v if isinstance(v, str) else f"{v:.4f}"
 
 
-def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
+def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str], list[list[str]]]]:
+    """The tables as (title, header, rows) of text; ``limit`` cuts long per-run and per-scenario
+    tables (the CLI's view of a large random study; tables.txt holds all)."""
     out = []
     cells = tables["rmse"]
     if cells:
@@ -314,13 +316,24 @@ def blocks(tables: dict) -> list[tuple[str, list[str], list[list[str]]]]:
         body = [[u["scenario"], short(u["controller"]), str(u["trajectory"]), str(u["seed"]), u["reason"] or u["status"]]
                 for u in tables["unstable"]]
         out.append((f"Unstable runs ({len(body)}; status {body[0] and tables['unstable'][0]['status']})", header, body))
+    return _limited(out, limit)
+
+
+def _limited(blocks_: list, limit: int | None) -> list:
+    if limit is None:
+        return blocks_
+    out = []
+    for title, header, body in blocks_:
+        if len(body) > limit:
+            body = body[:limit] + [[f"… {len(body) - limit} more in tables.txt"] + [""] * (len(header) - 1)]
+        out.append((title, header, body))
     return out
 
 
-def format_text(tables: dict) -> str:
+def format_text(tables: dict, limit: int | None = None) -> str:
     lines = [f"study {tables['study']}: {tables['description']}", f"{tables['runs']} runs; status: {tables['criterion']}",
              LEGEND]
-    for title, header, body in blocks(tables):
+    for title, header, body in _limited(blocks(tables), limit):
         widths = [max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(header)]
         lines += ["", title, "  ".join(h.ljust(w) for h, w in zip(header, widths))]
         lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in body]
