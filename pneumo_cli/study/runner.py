@@ -21,7 +21,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 from pneumo_cli import batch
 from pneumo_cli.errors import PneumoError
@@ -355,7 +355,3 @@ def run_study(
 def make_executor(text: str | None, workers: int | None = None) -> batch.Executor:
     """``serial``, ``local``, ``local:N`` or ``dask://HOST:PORT`` (see :func:`pneumo_cli.batch.make_executor`)."""
     return batch.make_executor(text, workers)
-
-
-def runs_of(result_rows: Iterable[dict]) -> list[str]:
-    return [r["folder"] for r in result_rows if r.get("folder")]
