@@ -281,3 +281,38 @@ def test_ctrl_c_on_the_command_line_keeps_finished_runs_leaves_no_worker_and_res
     rows = json.loads(resumed.stdout)["rows"]
     assert len(rows) == 6 and [r["key"] for r in kept] == [r["key"] for r in rows if r["key"] in {k["key"] for k in kept}]
     assert all(r["rmse_mm"] == k["rmse_mm"] for r in rows for k in kept if r["key"] == k["key"])
+
+
+@pytest.mark.slow
+def test_a_plain_install_lists_and_runs_the_shipped_studies(tmp_path):
+    """`pip install .` (not editable) ships the study package and the study YAMLs."""
+    import os
+    import shutil
+    import sysconfig
+
+    root = Path(__file__).resolve().parents[1]
+    source = tmp_path / "source"
+    shutil.copytree(root, source, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "runs", "*.egg-info", "__pycache__", ".pytest_cache", ".hypothesis"))
+    target = tmp_path / "site"
+    install = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(target), str(source)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert install.returncode == 0, install.stderr
+    assert sorted(p.name for p in (target / "pneumo_profiles" / "studies").glob("*.yaml")) == [
+        "generality.yaml", "orientation.yaml", "payload.yaml", "valve-limits.yaml"]
+    assert (target / "pneumo_cli" / "py.typed").is_file()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), sysconfig.get_paths()["purelib"]])}
+
+    def pneumo(*args):
+        code = ("import sys, pneumo_cli, runpy; assert pneumo_cli.__file__.startswith(%r), pneumo_cli.__file__; "
+                "sys.argv = ['pneumo', *%r]; runpy.run_module('pneumo_cli', run_name='__main__')" % (str(target), list(args)))
+        return subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+
+    listed = pneumo("study", "list")
+    assert listed.returncode == 0, listed.stderr
+    assert all(name in listed.stdout for name in ("payload", "orientation", "generality", "valve-limits"))
+    ran = pneumo("study", "valve-limits", "--duration", "0.2", "--executor", "serial", "--out", "vl")
+    assert ran.returncode == 0, ran.stderr
+    assert "Table 5.4.2" in ran.stdout and "ideal valves" in ran.stdout and "16 runs" in ran.stdout
