@@ -178,7 +178,8 @@ def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
     }
     for key, value in run.scenario.parameters:
         row[f"param:{key}"] = value
-    return row
+    # Strict JSON downstream: a non-finite number is no number.
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
 
 
 def _read_progress(folder: Path) -> dict[str, dict]:
