@@ -120,21 +120,32 @@ def validate_plan(p: Plan, source: str) -> dict[str, dict]:
 
 def mean_force_N(folder: str | None) -> float | None:
     """Mean driving force P_a·A_a − P_b·A_b − P_0·A_rod over the run (3.3.18's pressure terms),
-    from the run folder's log and profile: in a vertical mounting it carries M·g more."""
+    from the run folder's log and profile: in a vertical mounting it carries M·g more.
+
+    Read with libyaml and numpy's C reader, two columns' worth: this runs after every study run."""
     if not folder:
         return None
-    log_path = Path(folder) / "log.csv"
-    if not log_path.is_file():
+    log_path, profile_path = Path(folder) / "log.csv", Path(folder) / "profile.yaml"
+    if not (log_path.is_file() and profile_path.is_file()):
         return None
     import numpy as np
+    import yaml
 
-    from pneumo_cli.recorder import read_csv
+    from pneumo_cli.profiles.schema import SystemProfile
 
-    system, _ = loader.load_system(str(Path(folder) / "profile.yaml"))
-    log = read_csv(log_path)
-    pa = log["pa_true"] if np.all(np.isfinite(log["pa_true"])) else log["pa"]
-    pb = log["pb_true"] if np.all(np.isfinite(log["pb_true"])) else log["pb"]
-    if not pa.size or not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+    with open(profile_path, encoding="utf-8") as handle:
+        data = yaml.load(handle, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    system = loader.validate(SystemProfile, data["system"], str(profile_path), "system")
+    with open(log_path, encoding="utf-8") as handle:
+        header = handle.readline().strip().split(",")
+    columns = [header.index(c) for c in ("pa_true", "pb_true", "pa", "pb")]
+    values = np.loadtxt(log_path, delimiter=",", skiprows=1, usecols=columns, ndmin=2)
+    if not values.size:
+        return None
+    pa, pb = values[:, 0], values[:, 1]
+    if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+        pa, pb = values[:, 2], values[:, 3]  # no truth (a replayed or real run): the measurement
+    if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
         return None
     cyl = system.cylinder
     force = pa * cyl.area_a_m2 - pb * cyl.area_b_m2 - system.gas.atmospheric_pressure_Pa * cyl.area_rod_m2
