@@ -101,7 +101,7 @@ def test_grid_and_random_draws_multiply_the_scenarios_and_the_draws_are_seeded()
 
 SMALL = {
     "name": "small", "controllers": ["backstepping", "inverse-dynamics"], "gain_sets": ["experiment"],
-    "trajectories": ["sine-1hz"], "sensors": ["full"], "repetitions": 2, "nominal": "1.532 kg", "duration": 0.5,
+    "trajectories": ["sine-1hz"], "sensors": ["full"], "repetitions": 2, "nominal": "1.532 kg", "duration": 0.3,
     "scenarios": [{"name": "1.532 kg"}, {"name": "2.326 kg", "plant": {"load.moving_mass": "2.326 kg"}}],
 }
 
@@ -148,7 +148,7 @@ def test_ctrl_c_keeps_finished_runs_and_resume_runs_only_the_rest(tmp_path):
     stamps = {r["key"]: (Path(r["folder"]) / "log.csv").stat().st_mtime_ns for r in kept}
     with pytest.raises(PneumoError, match="--resume"):
         run_study(definition, out=folder, executor=SerialExecutor())
-    with pytest.raises(PneumoError, match="duration=0.5, now duration=0.4"):
+    with pytest.raises(PneumoError, match="duration=0.3, now duration=0.4"):
         run_study(definition, out=folder, executor=SerialExecutor(), resume=True, duration=0.4)
     resumed_rows: list[dict] = []
     resumed = run_study(definition, out=folder, executor=SerialExecutor(), resume=True, on_row=resumed_rows.append, plots=False)
@@ -168,7 +168,7 @@ def test_study_json_rows_and_a_cell_reproduced_by_an_independent_sim(tmp_path):
     # The same settings by hand, as a user would type them ...
     by_hand = runner.invoke(app, [
         "sim", "--ctrl", "backstepping", "--traj", "sine-1hz", "--gains", "experiment", "--sensors", "full",
-        "--duration", "0.5", "--set", "backend.sim.plant.load.moving_mass=2.326 kg", "--set", "sensors.noise.seed=0",
+        "--duration", "0.3", "--set", "backend.sim.plant.load.moving_mass=2.326 kg", "--set", "sensors.noise.seed=0",
         "--no-plots", "--json", "--out", str(tmp_path / "by-hand"),
     ])
     assert by_hand.exit_code == 0, by_hand.output
