@@ -150,6 +150,9 @@ def test_ctrl_c_keeps_finished_runs_and_resume_runs_only_the_rest(tmp_path):
         run_study(definition, out=folder, executor=SerialExecutor())
     with pytest.raises(PneumoError, match="duration=0.3, now duration=0.4"):
         run_study(definition, out=folder, executor=SerialExecutor(), resume=True, duration=0.4)
+    unfinished = folder / "runs" / next(r.spec.key for r in plan(definition, str(folder / "runs")).runs if r.spec.key not in stamps)
+    unfinished.mkdir(parents=True)
+    (unfinished / "log.csv").write_text("t,y\n0.0,")  # what a run cut short leaves behind
     resumed_rows: list[dict] = []
     resumed = run_study(definition, out=folder, executor=SerialExecutor(), resume=True, on_row=resumed_rows.append, plots=False)
     assert resumed.complete and len(resumed_rows) == len(resumed.rows) - 3

@@ -266,6 +266,17 @@ def _check_same_plan(folder: Path, p: Plan, done: dict[str, dict]) -> None:
             )
 
 
+def _clear_unfinished(run_root: Path, todo: list[PlannedRun]) -> None:
+    """A run cut short by Ctrl-C left part of its folder; it runs again from scratch (a run folder
+    is written by one run, never topped up)."""
+    import shutil
+
+    for run in todo:
+        target = Path(run.spec.out) if run.spec.out else None
+        if target is not None and target.parent == run_root and target.is_dir():
+            shutil.rmtree(target)
+
+
 def _start_folder(folder: Path, definition: StudyDefinition, scenario_profiles: dict[str, dict]) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -327,6 +338,8 @@ def run_study(
             ex.close(cancel=True)
         raise
     todo = [r for r in p.runs if r.spec.key not in done]
+    if resume and folder is not None:
+        _clear_unfinished(folder / "runs", todo)
     if on_planned:
         on_planned(len(p.runs), len(p.runs) - len(todo))
     by_key = {r.spec.key: r for r in p.runs}
