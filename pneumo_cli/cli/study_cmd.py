@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Annotated, Any, Optional
 
 import typer
@@ -19,6 +20,7 @@ from pneumo_cli.profiles.loader import parse_assignment
 StudyArg = Annotated[Optional[str], typer.Argument(
     help="A shipped study (see `pneumo study list`), a study YAML file, or `list`; omit it to build a study from the options alone.",
 )]
+StudyOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Study folder (default: runs/study-NAME-TIMESTAMP).")]
 ExecutorOpt = Annotated[Optional[str], typer.Option(
     "--executor", "-e", help="Where the runs go: local (every core, the default), local:N, serial, or dask://HOST:PORT (a running Dask scheduler).",
 )]
@@ -155,7 +157,7 @@ def print_tables(result) -> None:
 @handled
 def study(
     name: StudyArg = None,
-    out: opt.OutOpt = None,
+    out: StudyOutOpt = None,
     executor: ExecutorOpt = None,
     workers: WorkersOpt = None,
     resume: ResumeOpt = False,
