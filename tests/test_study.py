@@ -56,6 +56,7 @@ def test_payload_varies_the_plant_only_and_orientation_both():
     ({"name": "x", "random": {"samples": 3, "parameters": {"load.moving_mass": {"uniform": [2, 1]}}}},
      "random.parameters.load.moving_mass", "low must not exceed high"),
     ({"name": "x", "repetitions": 0}, "repetitions", "greater than 0"),
+    ({"name": "x", "thesis": {"source": "t", "rmse_mm": {"nominl": {"pva": [0.1]}}}}, "", "'nominl' is not one of the scenarios"),
     ({"name": "x", "sensors": ["noisy"]}, "sensors.0", "'ideal', 'observer' or 'full'"),
 ])
 def test_a_bad_definition_is_one_line_naming_the_file_and_key(tmp_path, data, key, words):

@@ -37,7 +37,6 @@ from pneumo_cli.errors import ProfileError
 from pneumo_cli.profiles import loader
 
 Applies = Literal["plant", "both"]
-SENSOR_MODES = ("ideal", "observer", "full")
 
 
 class _Strict(BaseModel):
@@ -158,6 +157,10 @@ class StudyDefinition(_Strict):
             raise ValueError(f"scenario names must be unique; repeated: {', '.join(duplicates)}")
         if self.nominal is not None and self.nominal not in names:
             raise ValueError(f"nominal {self.nominal!r} is not one of the scenarios: {', '.join(names)}")
+        if self.thesis is not None and not self.grid and self.random is None:
+            unknown = sorted(set(self.thesis.rmse_mm) - set(names))
+            if unknown:
+                raise ValueError(f"thesis.rmse_mm: {', '.join(map(repr, unknown))} is not one of the scenarios: {', '.join(names)}")
         if self.average_trajectories is not None and any(i < 1 for i in self.average_trajectories):
             raise ValueError("average_trajectories: positions start at 1")
         return self
