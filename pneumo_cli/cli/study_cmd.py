@@ -224,7 +224,10 @@ def study(
 
 
 class _Progress:
-    """A progress bar with ETA on stderr (runs done of the planned total)."""
+    """A progress bar with ETA on stderr (runs done of the planned total).
+
+    The bar (and its refresh thread) starts at ``planned``, after the study has made its executor:
+    local workers are forked before any thread of ours exists, and inherit the imports validation made."""
 
     def __init__(self, quiet: bool):
         self.quiet = quiet or not err_console.is_terminal
@@ -234,22 +237,23 @@ class _Progress:
         self._task = None
 
     def __enter__(self):
-        if not self.quiet:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-            self._bar = Progress(TextColumn("[bold]runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                                 TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
-            self._bar.__enter__()
         return self
 
     def __exit__(self, *exc):
         if self._bar is not None:
             self._bar.__exit__(*exc)
+            self._bar = None
 
     def planned(self, total: int, done: int) -> None:
         self.total, self.finished = total, done
-        if self._bar is not None:
-            self._task = self._bar.add_task("runs", total=total, completed=done)
+        if self.quiet:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self._bar = Progress(TextColumn("[bold]runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                             TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+        self._bar.__enter__()
+        self._task = self._bar.add_task("runs", total=total, completed=done)
 
     def row(self, row: dict) -> None:
         self.finished += 1
