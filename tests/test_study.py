@@ -320,3 +320,12 @@ def test_a_plain_install_lists_and_runs_the_shipped_studies(tmp_path):
     ran = pneumo("study", "valve-limits", "--duration", "0.2", "--executor", "serial", "--out", "vl")
     assert ran.returncode == 0, ran.stderr
     assert "Table 5.4.2" in ran.stdout and "ideal valves" in ran.stdout and "16 runs" in ran.stdout
+
+
+def test_the_documented_example_study_is_valid_and_has_the_size_the_docs_give(tmp_path):
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "studies.md").read_text(encoding="utf-8")
+    block = re.search(r"## Writing a study\n\n```yaml\n(.*?)```", text, re.S).group(1)
+    p = plan(parse(yaml.safe_load(block), "docs/studies.md"), None)
+    assert (len(p.scenarios), len(p.runs)) == (30, 600)
