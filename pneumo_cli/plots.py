@@ -8,16 +8,21 @@ import numpy as np
 
 
 class _AggFigures:
-    """The two pyplot calls used here, on matplotlib's object API with its Agg canvas: drawing a
+    """The pyplot calls pneumo's plots use (figure, subplots, close), on matplotlib's object API with its Agg canvas: drawing a
     run's plots never switches (or needs) the caller's pyplot backend."""
 
     @staticmethod
-    def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+    def figure(figsize=None, **kwargs):
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 
-        fig = Figure(figsize=figsize)
+        fig = Figure(figsize=figsize, **kwargs)
         FigureCanvasAgg(fig)
+        return fig
+
+    @staticmethod
+    def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+        fig = _AggFigures.figure(figsize=figsize)
         return fig, fig.subplots(nrows, ncols, **kwargs)
 
     @staticmethod
