@@ -12,7 +12,6 @@ Nothing here touches matplotlib's backend.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -71,23 +70,15 @@ class Run:
 
 
 def load_run(path: str | os.PathLike) -> Run:
-    """Read a run folder (``profile.yaml``, ``log.csv``, ``metrics.json``) back."""
-    from pneumo_cli.profiles.loader import parse_yaml
-    from pneumo_cli.recorder import read_csv
+    """Read a run folder (or its ``log.csv``) back: profile, metrics and the whole tick log, through
+    :func:`pneumo_cli.runfolder.load_run` (one-line errors for a folder that is not a run's)."""
+    from pneumo_cli import runfolder
 
     folder = Path(path)
     if folder.is_file():
         folder = folder.parent
-    log_path = folder / "log.csv"
-    if not log_path.is_file():
-        raise PneumoError(f"{folder}: not a run folder (no log.csv)")
-    profile_path, metrics_path = folder / "profile.yaml", folder / "metrics.json"
-    profile = parse_yaml(profile_path.read_text(encoding="utf-8"), str(profile_path)) if profile_path.is_file() else {}
-    try:
-        metrics = json.loads(metrics_path.read_text(encoding="utf-8")) if metrics_path.is_file() else {}
-    except json.JSONDecodeError as exc:
-        raise PneumoError(f"{metrics_path}: not valid JSON: {exc.msg}") from None
-    return Run(folder, profile, metrics, with_units(read_csv(log_path)))
+    run = runfolder.load_run(folder)
+    return Run(run.folder, run.profile, run.metrics or {}, with_units(run.log()))
 
 
 def simulate_in_memory(profile: str | os.PathLike = "3sd-t", **options: Any) -> Run:
