@@ -30,8 +30,6 @@ from pneumo_cli.metrics import CRITERION, DIVERGED_FRACTION, END_STOP_MARGIN_M, 
 
 #: A case is flagged when ours/thesis (or thesis/ours) exceeds this.
 FLAG_FACTOR = 1.5
-#: Kept for ``tune`` until it moves onto the batch engine; the report itself uses every core.
-MAX_WORKERS = 2
 
 ID, BS, PVA = "inverse-dynamics", "backstepping", "pva"
 

@@ -33,10 +33,8 @@ def short(controller: str) -> str:
 
 
 def _criterion() -> str:
-    try:
-        from pneumo_cli.metrics import CRITERION
-    except ImportError:
-        from pneumo_cli.report import CRITERION
+    from pneumo_cli.metrics import CRITERION
+
     return CRITERION
 
 
