@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import math
-
 from pydantic import Field
 
+from pneumo_cli.interfaces import FrictionModelBase
+from pneumo_cli.physics import stribeck_friction, stribeck_slope
 from pneumo_cli.profiles.quantities import Damping, Stiffness
 from pneumo_cli.profiles.schema import FrictionProfile, Strict
 
 
-class _StribeckCurve:
-    """The sliding friction of 3.5.1 at steady velocity, shared by the static and dynamic models."""
+class _StribeckCurve(FrictionModelBase):
+    """The sliding friction of 3.5.1 at steady velocity (:func:`~pneumo_cli.physics.stribeck_friction`),
+    shared by the static and dynamic models."""
 
     def _init_curve(self, friction: FrictionProfile) -> None:
         self.coulomb = friction.coulomb_N
@@ -22,9 +23,11 @@ class _StribeckCurve:
         self.stick_velocity = friction.stick_velocity_m_per_s
 
     def steady_force(self, v: float) -> float:
-        x = v * self.inv_vs
-        magnitude = self.coulomb + self.excess * math.exp(-x * x)
-        return (magnitude if v > 0.0 else -magnitude if v < 0.0 else 0.0) + self.viscous * v
+        direction = 1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0
+        return stribeck_friction(v, direction, self.coulomb, self.excess, self.inv_vs, self.viscous)
+
+    def steady_slope(self, v: float) -> float:
+        return stribeck_slope(v, self.excess, self.inv_vs, self.viscous)
 
     def stribeck_terms(self) -> tuple[float, float, float, float]:
         """(Fc, Fs − Fc, 1/vs, Fv): lets the plant inline the sliding friction of 3.5.1."""
@@ -49,8 +52,7 @@ class StribeckFriction(_StribeckCurve):
 
     def sliding_force(self, v: float, direction: float) -> float:
         """Friction while sliding in ``direction`` (±1); valid at v = 0 at the instant of breakaway."""
-        x = v * self.inv_vs
-        return direction * (self.coulomb + self.excess * math.exp(-x * x)) + self.viscous * v
+        return stribeck_friction(v, direction, self.coulomb, self.excess, self.inv_vs, self.viscous)
 
 
 class LuGreFriction(_StribeckCurve):
@@ -73,8 +75,7 @@ class LuGreFriction(_StribeckCurve):
 
     def bristle_rate(self, z: float, v: float) -> float:
         """dz/dt."""
-        x = v * self.inv_vs
-        g = self.coulomb + self.excess * math.exp(-x * x)
+        g = stribeck_friction(v, 1.0, self.coulomb, self.excess, self.inv_vs, 0.0)
         return v - self.sigma0 * abs(v) * z / g
 
     def force(self, z: float, dz: float, v: float) -> float:

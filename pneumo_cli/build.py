@@ -33,6 +33,14 @@ def _load(kind: str, name: str, source: str, key: str):
         raise ProfileError(source, key, str(err)) from None
 
 
+def _checked(kind: str, name: str, obj, source: str, key: str):
+    """A built plugin, checked for the instance members its contract declares."""
+    try:
+        return registry.check_instance(kind, name, obj)
+    except PluginError as err:
+        raise ProfileError(source, key, str(err)) from None
+
+
 def valve_model_names(system: SystemProfile, override: str | None = None) -> list[str]:
     return [override or valve.model or system.valves.model for valve in system.valves.as_list]
 
@@ -58,7 +66,7 @@ def build_valves(system: SystemProfile, override: str | None = None, source: str
                 raise ProfileError(source, prefix, f"missing: the {name!r} valve model needs this block of parameters") from None
         else:
             params = validate(cls.Params, block, source, prefix)
-        models.append(cls(valve, params, system.gas, index in (0, 2)))
+        models.append(_checked("valve_models", name, cls(valve, params, system.gas, index in (0, 2)), source, key))
     return models
 
 
@@ -67,13 +75,13 @@ def build_friction(system: SystemProfile, source: str | None = None):
     name = system.friction.model
     cls = _load("friction_models", name, source, "friction.model")
     params = validate(cls.Params, system.friction.model_blocks.get(name, {}), source, f"friction.{name}")
-    return cls(system.friction, params)
+    return _checked("friction_models", name, cls(system.friction, params), source, "friction.model")
 
 
 def build_trajectory(profile: TrajectoryProfile, source: str):
     cls = _load("trajectories", profile.kind, source, "kind")
     params = validate(cls.Params, profile.params, source, "")
-    return cls(params)
+    return _checked("trajectories", profile.kind, cls(params), source, "kind")
 
 
 def backend_settings(system: SystemProfile, name: str | None = None, source: str | None = None):
@@ -85,7 +93,8 @@ def backend_settings(system: SystemProfile, name: str | None = None, source: str
 
 def build_backend(system: SystemProfile, start_position: float | None, name: str | None = None, source: str | None = None):
     cls, settings = backend_settings(system, name, source)
-    return cls(system, settings, start_position=start_position)
+    return _checked("backends", name or system.backend.name, cls(system, settings, start_position=start_position),
+                    _source(system, source), "backend.name")
 
 
 @dataclass
@@ -140,7 +149,8 @@ def choose_controller(
 def build_controller(system: SystemProfile, choice: ControllerChoice, valve_override: str | None = None, source: str | None = None):
     valves = build_valves(system, valve_override, source)
     friction = build_friction(system, source)
-    return choice.cls(system, choice.gains, choice.settings, valves, friction, system.loop.period_s)
+    controller = choice.cls(system, choice.gains, choice.settings, valves, friction, system.loop.period_s)
+    return _checked("controllers", choice.name, controller, _source(system, source), "controller")
 
 
 def check_system(system: SystemProfile, source: str | None = None) -> None:

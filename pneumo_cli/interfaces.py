@@ -1,13 +1,29 @@
 """The plugin contracts and the small value types that cross the 1 kHz loop.
 
-Methods marked **real-time** are called once per tick inside the loop: they must not allocate more
-than a few small objects, must use Python floats (never numpy scalars) and must do no I/O.
-Each plugin kind has an interface version; the registry refuses a plugin built for another one.
+This module is the whole contract between pneumo and a plugin; ``docs/design.md`` explains it.
+For each plugin kind:
+
+* a ``Protocol`` (:class:`ValveModel`, :class:`FrictionModel` with its :class:`StaticFriction`
+  and :class:`DynamicFriction` variants, :class:`Controller`, :class:`Backend`,
+  :class:`Trajectory`) lists the members a plugin **must** have. ``ClassVar`` members are
+  checked on the class when the registry loads it, the other data members on the instance when
+  it is built, methods by name and by how many positional arguments they take;
+* a base class (:class:`ValveModelBase`, :class:`FrictionModelBase`, :class:`ControllerBase`,
+  :class:`BackendBase`, :class:`TrajectoryBase`) holds the **optional** members with their
+  defaults. A plugin may inherit from it, or define none of them: the core reads every optional
+  member through ``<Base>.member(plugin, name)``, which falls back to the default.
+
+The registry derives every check from these declarations (:data:`CONTRACTS`, :func:`contract_for`);
+there is no second table. Methods marked **real-time** are called once per tick inside the loop:
+they must not allocate more than a few small objects, must use Python floats (never numpy
+scalars) and must do no I/O. Each plugin kind has an interface version; the registry refuses a
+plugin built for another one.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar, Protocol, runtime_checkable
+from functools import partial
+from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
 
 from pydantic import BaseModel
 
@@ -92,10 +108,13 @@ class ValveModel(Protocol):
     :class:`~pneumo_cli.profiles.schema.ValveProfile`, ``params`` an instance of ``cls.Params``,
     ``gas`` the :class:`~pneumo_cli.profiles.schema.GasProfile`, ``charging`` True for a valve that
     fills its chamber from the supply (V1, V3) and False for one that exhausts it (V2, V4).
+    Optional members: :class:`ValveModelBase`.
     """
 
     api_version: ClassVar[int]
     Params: ClassVar[type[BaseModel]]
+    #: V: the highest voltage the valve takes; the controllers clamp their commands to it.
+    max_voltage: float
 
     def flow(self, u: float, p: float) -> float:
         """**real-time** Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
@@ -108,20 +127,48 @@ class ValveModel(Protocol):
 
 @runtime_checkable
 class FrictionModel(Protocol):
-    """Friction between piston and cylinder.
+    """Friction between piston and cylinder: what every friction model has.
 
-    Built as ``cls(friction, params)``. A *static* model (``dynamic = False``) gives the sliding
-    friction and lets the plant handle stick/slip with ``breakaway_force``; a *dynamic* model
-    (``dynamic = True``) carries an internal state the plant integrates.
+    Built as ``cls(friction, params)``: the profile's
+    :class:`~pneumo_cli.profiles.schema.FrictionProfile` and an instance of ``cls.Params``.
+    A *static* model (``dynamic = False``) satisfies :class:`StaticFriction`: it gives the sliding
+    friction and the plant handles stick/slip with ``breakaway_force``; a *dynamic* model
+    (``dynamic = True``) satisfies :class:`DynamicFriction`: it carries an internal state the
+    plant integrates. Optional members: :class:`FrictionModelBase`.
     """
 
     api_version: ClassVar[int]
     Params: ClassVar[type[BaseModel]]
     dynamic: ClassVar[bool]
+    #: N: the static friction Fs; a stuck piston stays stuck while |F_ext| ≤ this (3.5.1).
     breakaway_force: float
 
     def steady_force(self, v: float) -> float:
-        """**real-time** Friction (N) opposing steady sliding at velocity ``v`` ≠ 0 (sign of ``v``)."""
+        """**real-time** Friction (N) opposing steady sliding at velocity ``v`` (0 at v = 0); the
+        controllers' friction feedforward (4.3.17)."""
+        ...
+
+
+@runtime_checkable
+class StaticFriction(FrictionModel, Protocol):
+    """A friction model without state (``dynamic = False``)."""
+
+    def sliding_force(self, v: float, direction: float) -> float:
+        """**real-time** Friction (N) while sliding in ``direction`` (±1) at velocity ``v``; valid
+        at v = 0 at the instant of breakaway. The plant's equation of motion (3.3.18)."""
+        ...
+
+
+@runtime_checkable
+class DynamicFriction(FrictionModel, Protocol):
+    """A friction model with an internal state z (``dynamic = True``), e.g. LuGre."""
+
+    def bristle_rate(self, z: float, v: float) -> float:
+        """**real-time** dz/dt at state ``z`` and velocity ``v``."""
+        ...
+
+    def force(self, z: float, dz: float, v: float) -> float:
+        """**real-time** Friction (N) at state ``z``, its rate ``dz`` and velocity ``v``."""
         ...
 
 
@@ -132,7 +179,8 @@ class Controller(Protocol):
     Built as ``cls(system, gains, settings, valves, friction, dt)``: the resolved system profile,
     an instance of ``cls.Gains``, an instance of ``cls.Settings``, the four valve models (the
     controller's own copy of the plant's, for back-solving), the friction model and the loop
-    period in seconds. ``cls.gain_sets`` is not needed: named sets live in the profiles.
+    period in seconds. Named gain sets live in the profiles, not in the class.
+    Optional members: :class:`ControllerBase`.
     """
 
     api_version: ClassVar[int]
@@ -152,39 +200,37 @@ class Controller(Protocol):
 class Backend(Protocol):
     """Where the loop reads sensors and writes valve voltages.
 
-    Built as ``cls(system, settings, initial_position)``. ``write`` on a simulator advances the
-    plant by one loop period with the command held.
+    Built as ``cls(system, settings, start_position=y0)``: the resolved system profile, an
+    instance of ``cls.Settings`` and the reference's position at t = 0 (m, or None). ``write``
+    on a simulator advances the plant by one loop period with the command held.
+    ``realtime_clock`` True means ``read`` blocks until the next hardware sample, so the backend
+    paces the loop. Optional members (``provides_truth``, ``drives_hardware``, ``skip``):
+    :class:`BackendBase`.
     """
 
     api_version: ClassVar[int]
     Settings: ClassVar[type[BaseModel]]
-    realtime_clock: ClassVar[bool]
+    realtime_clock: bool
 
-    def open(self) -> None: ...
+    def open(self) -> None:
+        """Connect and put the system in its initial state; called once before the first tick."""
+        ...
 
     def read(self) -> RawSample:
-        """**real-time**"""
+        """**real-time** One sample of the three sensors."""
         ...
 
     def write(self, command: ValveCommand) -> None:
-        """**real-time**"""
+        """**real-time** Apply the four valve voltages."""
         ...
 
     def safe(self) -> None:
         """Drive the valves to the profile's safe state."""
         ...
 
-    def close(self) -> None: ...
-
-    # Optional: ``skip(ticks)`` — the real-time loop missed ``ticks`` ticks; a simulator advances
-    # its plant through them with the last command held (hardware needs nothing: time passes).
-    # Optional capabilities the core reads with getattr (absent means False / None):
-    # ``drives_hardware`` — a real plant: ``pneumo sim`` refuses the backend, only ``pneumo run`` uses it.
-    # ``provides_truth`` — ``read`` fills ``RawSample.truth`` (a simulator); needed by sensors.mode ideal.
-    # ``wait_for_sample_clock()`` — with ``realtime_clock`` True: block until the board's next sample
-    #   clock and return how many clocks passed unseen (0 on time); the loop counts those as missed.
-    # ``input_range_V`` — the ADC rail: an input pinned there for several ticks is a sensor fault.
-    # ``run_info`` — a dict for metrics.json ``backend`` (the timing that ran, and why).
+    def close(self) -> None:
+        """Release the hardware; called once, also after a fault."""
+        ...
 
 
 @runtime_checkable
@@ -193,7 +239,7 @@ class Trajectory(Protocol):
 
     ``duration_s`` is the default run length, ``rise_end_s`` the end of the initial rise (errors
     before it are excluded from the maximum error), ``ends_at_rest`` whether a steady-state error
-    is meaningful.
+    is meaningful. Optional members: :class:`TrajectoryBase`.
     """
 
     api_version: ClassVar[int]
@@ -203,5 +249,108 @@ class Trajectory(Protocol):
     ends_at_rest: bool
 
     def at(self, t: float) -> Reference:
-        """**real-time**"""
+        """**real-time** The desired motion at time ``t`` (s)."""
         ...
+
+# ----------------------------------------------------------------------------------------------
+# Optional members and their defaults
+# ----------------------------------------------------------------------------------------------
+
+
+class _Defaults:
+    """Base of the classes holding a kind's optional members. A plugin may inherit from one; the
+    core asks :meth:`member` instead of probing the plugin with ``getattr``."""
+
+    @classmethod
+    def optional_members(cls) -> tuple[str, ...]:
+        """The optional members this base declares (its public attributes, methods included)."""
+        seen: list[str] = []
+        for klass in reversed(cls.__mro__):
+            if klass in (object, _Defaults):
+                continue
+            for name in vars(klass):
+                if not name.startswith("_") and name not in ("member", "optional_members") and name not in seen:
+                    seen.append(name)
+        return tuple(seen)
+
+    @classmethod
+    def member(cls, plugin: object, name: str) -> Any:
+        """``plugin.name`` if the plugin defines it, else this base's default (a method bound to
+        ``plugin``). Only declared optional members can be asked for."""
+        if name not in cls.optional_members():
+            raise AttributeError(f"{name!r} is not an optional member declared by {cls.__name__}")
+        try:
+            return getattr(plugin, name)
+        except AttributeError:
+            default = getattr(cls, name)
+            return partial(default, plugin) if callable(default) else default
+
+
+class ValveModelBase(_Defaults):
+    """Optional members of a valve model."""
+
+    def flow_at(self, u: float) -> Callable[[float], float] | None:
+        """``p -> flow(u, p)`` with the voltage held, for the plant's integrator (which evaluates it
+        a few dozen times per tick at one voltage). A model may specialise it (fold the voltage
+        into its coefficients once) and may answer ``None`` for a valve shut at every pressure."""
+        return partial(self.flow, u)  # type: ignore[attr-defined]
+
+
+class FrictionModelBase(_Defaults):
+    """Optional members of a friction model."""
+
+    #: m/s: a sliding piston slower than this, with |F_ext| ≤ breakaway_force, sticks (static models).
+    stick_velocity: float = 1e-6
+
+    def steady_slope(self, v: float) -> float:
+        """∂F/∂v of ``steady_force`` at ``v`` ≠ 0, for the derivative of the friction
+        feedforward (4.3.30, 4.4.22). Default: a central difference with a 1e-6 m/s step."""
+        h = 1e-6
+        force = self.steady_force  # type: ignore[attr-defined]
+        return (force(v + h) - force(v - h)) / (2.0 * h)
+
+    def stribeck_terms(self) -> tuple[float, float, float, float] | None:
+        """``(Fc, Fs − Fc, 1/vs, Fv)`` if ``sliding_force`` is exactly the Stribeck curve of 3.5.1
+        (:func:`pneumo_cli.physics.stribeck_friction`), so that the plant may inline it; else None."""
+        return None
+
+
+class ControllerBase(_Defaults):
+    """Optional members of a controller (none yet: the base exists so that one can be added
+    with a default without breaking installed plugins)."""
+
+
+class BackendBase(_Defaults):
+    """Optional members of a backend."""
+
+    #: True if ``read`` fills ``RawSample.truth`` (a simulator); the ``ideal`` sensor mode needs it.
+    provides_truth: bool = False
+    #: True if the backend moves real valves (``pneumo run`` asks for confirmation, a rehearsal refuses it).
+    drives_hardware: bool = False
+
+    def skip(self, ticks: int) -> None:
+        """The real-time loop missed ``ticks`` ticks: a simulator advances its plant through them
+        with the last command held. Default: nothing (on hardware, time passes by itself)."""
+
+
+class TrajectoryBase(_Defaults):
+    """Optional members of a trajectory (none yet)."""
+
+
+#: The contract of each plugin kind: the Protocol its classes must satisfy and the base class
+#: holding its optional members. The registry checks against exactly this.
+CONTRACTS: dict[str, tuple[type, type[_Defaults]]] = {
+    "controllers": (Controller, ControllerBase),
+    "valve_models": (ValveModel, ValveModelBase),
+    "friction_models": (FrictionModel, FrictionModelBase),
+    "backends": (Backend, BackendBase),
+    "trajectories": (Trajectory, TrajectoryBase),
+}
+
+
+def contract_for(kind: str, cls: object) -> type:
+    """The Protocol a plugin class of ``kind`` must satisfy: for a friction model the static or
+    dynamic variant, chosen by its ``dynamic`` flag."""
+    if kind == "friction_models":
+        return DynamicFriction if getattr(cls, "dynamic", False) is True else StaticFriction
+    return CONTRACTS[kind][0]

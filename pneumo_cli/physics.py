@@ -1,4 +1,5 @@
-"""Physics shared by the plant and the controllers: geometry, gas constants, chamber dynamics.
+"""Physics shared by the plant, the controllers and the plugins: geometry, gas constants, chamber
+dynamics and the Stribeck friction law.
 
 Equation numbers are the thesis's (chapter 3). All values are SI floats, copied out of the profile
 once so the 1 kHz loop never touches pydantic objects.
@@ -6,7 +7,29 @@ once so the 1 kHz loop never touches pydantic objects.
 
 from __future__ import annotations
 
+import math
+
 from pneumo_cli.profiles.schema import SystemProfile
+
+
+def stribeck_friction(v: float, direction: float, coulomb: float, excess: float, inv_vs: float, viscous: float) -> float:
+    """The sliding friction of 3.5.1, the one home of the Stribeck law:
+    ``direction·[Fc + (Fs − Fc)·exp(−(v/vs)²)] + Fv·v`` with ``excess`` = Fs − Fc, ``inv_vs`` = 1/vs.
+
+    ``direction`` is the sliding direction (±1; 0 gives the viscous term alone, which at v = 0
+    is 0). With ``direction = 1, viscous = 0`` it is the curve's magnitude g(v) that LuGre's
+    bristle dynamics use. The plant's inlined Heun path (``Plant._advance_heun_static``) repeats
+    this expression term for term; ``tests/test_plant.py`` pins the two together.
+    """
+    x = v * inv_vs
+    return direction * (coulomb + excess * math.exp(-x * x)) + viscous * v
+
+
+def stribeck_slope(v: float, excess: float, inv_vs: float, viscous: float) -> float:
+    """∂/∂v of :func:`stribeck_friction` on the branch of the sign of ``v`` ≠ 0."""
+    x = v * inv_vs
+    e = excess * math.exp(-x * x) * 2.0 * x * inv_vs
+    return viscous - e if v > 0.0 else viscous + e
 
 
 class PlantConstants:
@@ -54,5 +77,5 @@ class PlantConstants:
         return (self.area_b * sum_p + force) / total, (self.area_a * sum_p - force) / total
 
     def balanced_pressures(self) -> tuple[float, float]:
-        """Mid-range pressures with zero net force (F_ext = 0): the DESIGN's initial state."""
+        """Mid-range pressures with zero net force (F_ext = 0): the simulator's default initial state."""
         return self.mid_range_pressures(self.atmosphere * self.area_rod + self.load_force)

@@ -1,7 +1,7 @@
 """The plant: chamber pressures (3.3.10–3.3.13), motion (3.3.18–3.3.19), friction, end stops.
 
 Integrated with a fixed sub-step inside each loop period, the valve command held (zero-order hold).
-Friction stick/slip follows DESIGN: the sliding direction is a mode held through a sub-step (never
+Friction stick/slip (docs/design.md, "Decisions"): the sliding direction is a mode held through a sub-step (never
 ``sign(v)`` inside an integration step); after each sub-step a velocity that reaches zero or reverses
 sticks if |F_ext| ≤ Fs and reverses otherwise; a sliding piston slower than the stick velocity with
 |F_ext| ≤ Fs sticks. End stops at 0 and L are inelastic and hold while F_ext pushes into them.
@@ -11,15 +11,54 @@ A dynamic friction model (LuGre) carries its bristle state instead of a mode.
 from __future__ import annotations
 
 import math
-from functools import partial
 from typing import Sequence
 
-from pneumo_cli.interfaces import FrictionModel, ValveModel
+from pneumo_cli.interfaces import FrictionModel, FrictionModelBase, ValveModel, ValveModelBase
 from pneumo_cli.physics import PlantConstants
 
-INTEGRATORS = ("rk4", "rk2", "euler")
-
 STUCK = 0
+
+
+# One integration sub-step of the state (y, v, pa, pb, z) under the friction mode held through it.
+# Each takes the rates function, the state, the mode, the four held valve flows, the step h and
+# whether the friction is dynamic, and returns the new state; the end stops and stick/slip are
+# applied after it by Plant.advance.
+
+
+def _heun_step(rates, y, v, pa, pb, z, mode, q1, q2, q3, q4, h, dynamic):
+    dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+    dy2, dv2, dpa2, dpb2, dz2 = rates(y + h * dy1, v + h * dv1, pa + h * dpa1, pb + h * dpb1, z + h * dz1, mode, q1, q2, q3, q4)
+    h2 = 0.5 * h
+    return (y + h2 * (dy1 + dy2), v + h2 * (dv1 + dv2), pa + h2 * (dpa1 + dpa2), pb + h2 * (dpb1 + dpb2),
+            z + h2 * (dz1 + dz2))
+
+
+def _rk4_step(rates, y, v, pa, pb, z, mode, q1, q2, q3, q4, h, dynamic):
+    h2 = 0.5 * h
+    dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+    dy2, dv2, dpa2, dpb2, dz2 = rates(y + h2 * dy1, v + h2 * dv1, pa + h2 * dpa1, pb + h2 * dpb1, z + h2 * dz1, mode, q1, q2, q3, q4)
+    dy3, dv3, dpa3, dpb3, dz3 = rates(y + h2 * dy2, v + h2 * dv2, pa + h2 * dpa2, pb + h2 * dpb2, z + h2 * dz2, mode, q1, q2, q3, q4)
+    dy4, dv4, dpa4, dpb4, dz4 = rates(y + h * dy3, v + h * dv3, pa + h * dpa3, pb + h * dpb3, z + h * dz3, mode, q1, q2, q3, q4)
+    h6 = h / 6.0
+    return (
+        y + h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4),
+        v + h6 * (dv1 + 2.0 * (dv2 + dv3) + dv4),
+        pa + h6 * (dpa1 + 2.0 * (dpa2 + dpa3) + dpa4),
+        pb + h6 * (dpb1 + 2.0 * (dpb2 + dpb3) + dpb4),
+        z + h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4),
+    )
+
+
+def _euler_step(rates, y, v, pa, pb, z, mode, q1, q2, q3, q4, h, dynamic):
+    """Semi-implicit Euler: velocity first, position from the new velocity."""
+    dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
+    v += h * dv1
+    return y + h * (v if (dynamic or mode != STUCK) else 0.0), v, pa + h * dpa1, pb + h * dpb1, z + h * dz1
+
+
+#: The ``integrator`` setting → its sub-step (rk2 is Heun's method).
+STEPPERS = {"rk4": _rk4_step, "rk2": _heun_step, "euler": _euler_step}
+INTEGRATORS = tuple(STEPPERS)
 
 
 class Plant:
@@ -43,9 +82,11 @@ class Plant:
         self.friction = friction
         self.substep = substep_s
         self.integrator = integrator
-        self.dynamic = bool(getattr(friction, "dynamic", False))
+        self._step = STEPPERS[integrator]  # chosen once: no string compare inside the sub-step loop
+        self.dynamic = bool(friction.dynamic)
+        self._heun_static = integrator == "rk2" and not self.dynamic
         self.breakaway = friction.breakaway_force
-        self.stick_velocity = getattr(friction, "stick_velocity", 1e-6)
+        self.stick_velocity = FrictionModelBase.member(friction, "stick_velocity")
         self._rates = self._make_rates()
         self.generic_only = False  # True forces the generic integrator (tests compare the two)
         self._flow_at = [_flow_at(valve) for valve in self.valves]
@@ -55,9 +96,8 @@ class Plant:
         self._held = (0.0, 0.0, 0.0, 0.0)
         self._q = (None, None, None, None)
         self.time = 0.0
-        terms = getattr(friction, "stribeck_terms", None)
         # A static model that is a Stribeck curve lets the Heun fast path inline its formula.
-        self._stribeck = terms() if (callable(terms) and not self.dynamic) else None
+        self._stribeck = None if self.dynamic else FrictionModelBase.member(friction, "stribeck_terms")()
 
     def reset(self, y: float, pa: float, pb: float, v: float = 0.0) -> None:
         c = self.constants
@@ -143,11 +183,11 @@ class Plant:
         breakaway = self.breakaway
         stick_velocity = self.stick_velocity
         dynamic = self.dynamic
-        integrator = self.integrator
+        step = self._step
         # Each valve's flow as a function of its chamber pressure, at the held voltage.
         q1, q2, q3, q4 = self._q = tuple(flow_at(u) for flow_at, u in zip(self._flow_at, (u1, u2, u3, u4)))
         self._held = (u1, u2, u3, u4)
-        if integrator == "rk2" and not dynamic and not self.generic_only:
+        if self._heun_static and not self.generic_only:
             self._advance_heun_static(q1, q2, q3, q4, steps, h)
             self.time += duration
             return
@@ -162,34 +202,7 @@ class Plant:
                     mode = 1
                 elif f_ext < -breakaway and y > 0.0:
                     mode = -1
-            if integrator == "rk2":  # Heun
-                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-                dy2, dv2, dpa2, dpb2, dz2 = rates(y + h * dy1, v + h * dv1, pa + h * dpa1, pb + h * dpb1, z + h * dz1, mode, q1, q2, q3, q4)
-                h2 = 0.5 * h
-                y += h2 * (dy1 + dy2)
-                v += h2 * (dv1 + dv2)
-                pa += h2 * (dpa1 + dpa2)
-                pb += h2 * (dpb1 + dpb2)
-                z += h2 * (dz1 + dz2)
-            elif integrator == "rk4":
-                h2 = 0.5 * h
-                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-                dy2, dv2, dpa2, dpb2, dz2 = rates(y + h2 * dy1, v + h2 * dv1, pa + h2 * dpa1, pb + h2 * dpb1, z + h2 * dz1, mode, q1, q2, q3, q4)
-                dy3, dv3, dpa3, dpb3, dz3 = rates(y + h2 * dy2, v + h2 * dv2, pa + h2 * dpa2, pb + h2 * dpb2, z + h2 * dz2, mode, q1, q2, q3, q4)
-                dy4, dv4, dpa4, dpb4, dz4 = rates(y + h * dy3, v + h * dv3, pa + h * dpa3, pb + h * dpb3, z + h * dz3, mode, q1, q2, q3, q4)
-                h6 = h / 6.0
-                y += h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4)
-                v += h6 * (dv1 + 2.0 * (dv2 + dv3) + dv4)
-                pa += h6 * (dpa1 + 2.0 * (dpa2 + dpa3) + dpa4)
-                pb += h6 * (dpb1 + 2.0 * (dpb2 + dpb3) + dpb4)
-                z += h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4)
-            else:  # semi-implicit Euler: velocity first, position from the new velocity
-                dy1, dv1, dpa1, dpb1, dz1 = rates(y, v, pa, pb, z, mode, q1, q2, q3, q4)
-                v += h * dv1
-                y += h * (v if (dynamic or mode != STUCK) else 0.0)
-                pa += h * dpa1
-                pb += h * dpb1
-                z += h * dz1
+            y, v, pa, pb, z = step(rates, y, v, pa, pb, z, mode, q1, q2, q3, q4, h, dynamic)
             # End stops: inelastic. The overshoot of the last sub-step is taken back adiabatically
             # (P·V^K kept), so the stop conserves what the closed chambers conserve.
             if y < 0.0 or y > stroke:
@@ -305,10 +318,6 @@ class Plant:
 
 
 def _flow_at(valve):
-    """``u -> (p -> flow)``: the valve's own specialisation if it has one (which may answer
-    ``None`` for a shut valve), else a partial of ``flow``."""
-    specialised = getattr(valve, "flow_at", None)
-    if callable(specialised):
-        return specialised
-    flow = valve.flow
-    return lambda u: partial(flow, u)
+    """``u -> (p -> flow)``: the valve's ``flow_at`` (which may answer ``None`` for a shut valve),
+    by default a partial of ``flow`` (:class:`~pneumo_cli.interfaces.ValveModelBase`)."""
+    return ValveModelBase.member(valve, "flow_at")

@@ -29,7 +29,7 @@ from typing import ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.interfaces import ValveCommand
+from pneumo_cli.interfaces import FrictionModelBase, ValveCommand
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.profiles.quantities import Frequency, Pressure, Velocity
 from pneumo_cli.profiles.schema import Strict
@@ -108,8 +108,8 @@ class FrictionFeedforward:
     """
 
     __slots__ = (
-        "steady_force", "v_th", "fs", "offset", "area_a", "area_b", "mode", "rate", "branch", "derivative",
-        "_stribeck", "_fv", "_excess", "_inv_vs", "_h",
+        "steady_force", "steady_slope", "v_th", "fs", "offset", "area_a", "area_b", "mode", "rate", "branch",
+        "derivative",
     )
 
     def __init__(self, friction, constants: PlantConstants, velocity_threshold: float, dt: float,
@@ -127,13 +127,8 @@ class FrictionFeedforward:
         self.rate = RateEstimator(dt, cutoff_Hz)
         self.branch = 0  # 0 stationary, ±1 sliding in that direction
         self.derivative = 0.0
-        # A Stribeck curve (3.5.1) has a closed-form slope; anything else gets a central difference.
-        names = ("coulomb", "excess", "viscous", "inv_vs")
-        self._stribeck = all(hasattr(friction, n) for n in names)
-        self._fv = float(getattr(friction, "viscous", 0.0))
-        self._excess = float(getattr(friction, "excess", 0.0))
-        self._inv_vs = float(getattr(friction, "inv_vs", 0.0))
-        self._h = 1e-6  # m/s, the central-difference step for a non-Stribeck model
+        # A Stribeck curve (3.5.1) has a closed-form slope; the default is a central difference.
+        self.steady_slope = FrictionModelBase.member(friction, "steady_slope")
 
     def reset(self) -> None:
         self.rate.reset()
@@ -144,13 +139,8 @@ class FrictionFeedforward:
         return pa * self.area_a - pb * self.area_b - self.offset
 
     def slope(self, v: float) -> float:
-        """∂F/∂v of the sliding friction at ``v`` ≠ 0."""
-        if self._stribeck:
-            x = v * self._inv_vs
-            e = self._excess * math.exp(-x * x) * 2.0 * x * self._inv_vs
-            return self._fv - e if v > 0.0 else self._fv + e
-        h = self._h
-        return (self.steady_force(v + h) - self.steady_force(v - h)) / (2.0 * h)
+        """∂F/∂v of the sliding friction at ``v`` ≠ 0 (the model's ``steady_slope``)."""
+        return self.steady_slope(v)
 
     def estimate(self, v_d: float, f_ext: float) -> float:
         """**real-time** F̂f of 4.3.17 alone (no derivative state is touched)."""
@@ -170,7 +160,7 @@ class FrictionFeedforward:
         if v_d > v_th or v_d < -v_th:
             ff = self.steady_force(v_d)
             branch = 1 if v_d > 0.0 else -1
-            self.derivative = 0.0 if self.mode == "off" else self.slope(v_d) * a_d
+            self.derivative = 0.0 if self.mode == "off" else self.steady_slope(v_d) * a_d
             if self.branch != branch:
                 self.branch = branch
                 self.rate.restart()
@@ -311,7 +301,7 @@ class FlowDistributor:
             raise ValueError(f"expected four valve models (V1..V4), got {len(valves)}")
         v1, v2, v3, v4 = valves
         self._vf1, self._vf2, self._vf3, self._vf4 = v1.voltage_for, v2.voltage_for, v3.voltage_for, v4.voltage_for
-        umax = [float(getattr(v, "max_voltage", 5.0)) for v in valves]
+        umax = [float(v.max_voltage) for v in valves]
         self.umax1, self.umax2, self.umax3, self.umax4 = umax
         closed = [min(max(float(v.voltage_for(0.0, mid_pressure)), 0.0), u) for v, u in zip(valves, umax)]
         self.closed1, self.closed2, self.closed3, self.closed4 = closed
