@@ -13,11 +13,16 @@ from typing import Any
 from pydantic import BaseModel
 
 from pneumo_cli import registry
-from pneumo_cli.errors import PluginError, ProfileError
+from pneumo_cli.errors import PluginError, PneumoError, ProfileError
 from pneumo_cli.profiles.loader import dump, validate
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 
 VALVE_KEYS = ("dead_zone", "max_flow", "max_voltage", "model")
+
+
+def _validate(system: SystemProfile, model, data, source: str, prefix: str):
+    """A plugin block of ``system``, validated with gauge units relative to its atmosphere."""
+    return validate(model, data, source, prefix, context={"atmosphere_Pa": system.gas.atmospheric_pressure_Pa})
 
 
 def _source(system: SystemProfile, source: str | None) -> str:
@@ -65,7 +70,7 @@ def build_valves(system: SystemProfile, override: str | None = None, source: str
             except Exception:
                 raise ProfileError(source, prefix, f"missing: the {name!r} valve model needs this block of parameters") from None
         else:
-            params = validate(cls.Params, block, source, prefix)
+            params = _validate(system, cls.Params, block, source, prefix)
         models.append(_checked("valve_models", name, cls(valve, params, system.gas, index in (0, 2)), source, key))
     return models
 
@@ -74,7 +79,7 @@ def build_friction(system: SystemProfile, source: str | None = None):
     source = _source(system, source)
     name = system.friction.model
     cls = _load("friction_models", name, source, "friction.model")
-    params = validate(cls.Params, system.friction.model_blocks.get(name, {}), source, f"friction.{name}")
+    params = _validate(system, cls.Params, system.friction.model_blocks.get(name, {}), source, f"friction.{name}")
     return _checked("friction_models", name, cls(system.friction, params), source, "friction.model")
 
 
@@ -88,7 +93,7 @@ def backend_settings(system: SystemProfile, name: str | None = None, source: str
     source = _source(system, source)
     name = name or system.backend.name
     cls = _load("backends", name, source, "backend.name")
-    return cls, validate(cls.Settings, system.backend.blocks.get(name, {}), source, f"backend.{name}")
+    return cls, _validate(system, cls.Settings, system.backend.blocks.get(name, {}), source, f"backend.{name}")
 
 
 def build_backend(system: SystemProfile, start_position: float | None, name: str | None = None, source: str | None = None):
@@ -139,10 +144,10 @@ def choose_controller(
     if option_text:
         check_gain_overrides(cls, name, gains_data, gain_overrides or {}, option_text)
     gains_data.update(gain_overrides or {})
-    gains = validate(cls.Gains, gains_data, source, key)
+    gains = _validate(system, cls.Gains, gains_data, source, key)
     settings_data = dict(profile.settings) if profile is not None else {}
     settings_data.update(settings_overrides or {})
-    settings = validate(cls.Settings, settings_data, source, f"controllers.{name}.settings")
+    settings = _validate(system, cls.Settings, settings_data, source, f"controllers.{name}.settings")
     return ControllerChoice(name, cls, chosen_set, gains, settings, dump(gains), dump(settings))
 
 
@@ -153,40 +158,92 @@ def build_controller(system: SystemProfile, choice: ControllerChoice, valve_over
     return _checked("controllers", choice.name, controller, _source(system, source), "controller")
 
 
+class _Problems:
+    """Collects the ProfileErrors of independent checks, so that a file's problems are reported
+    together (one line each) instead of one per attempt."""
+
+    def __init__(self, source: str):
+        self.source = source
+        self.errors: list[ProfileError] = []
+
+    def check(self, func, *args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except ProfileError as err:
+            self.errors.append(err)
+            return None
+
+    def add(self, key: str, message: str) -> None:
+        self.errors.append(ProfileError(self.source, key, message))
+
+    def raise_any(self) -> None:
+        if not self.errors:
+            return
+        first, rest = self.errors[0], self.errors[1:]
+        message = first.message + "".join(f"\n{err}" for err in rest)
+        raise ProfileError(first.source, first.key, message)
+
+
 def check_system(system: SystemProfile, source: str | None = None) -> None:
-    """Validate every plugin name and block a system profile holds (``pneumo profiles validate``)."""
+    """Validate every plugin name and block a system profile holds (``pneumo profiles validate``);
+    every problem found is reported, one line each."""
     source = _source(system, source)
+    problems = _Problems(source)
     known_valves = registry.names("valve_models")
     for index, valve in enumerate(system.valves.as_list):
         for key in valve.model_blocks:
             if key not in known_valves:
-                raise ProfileError(
-                    source, f"valves.v{index + 1}.{key}",
+                problems.add(
+                    f"valves.v{index + 1}.{key}",
                     f"unknown key; expected {', '.join(VALVE_KEYS)}, or a valve model's block ({', '.join(known_valves)})",
                 )
-            cls = _load("valve_models", key, source, f"valves.v{index + 1}.{key}")
-            validate(cls.Params, valve.model_blocks[key], source, f"valves.v{index + 1}.{key}")
-    build_valves(system, None, source)
+                continue
+            cls = problems.check(_load, "valve_models", key, source, f"valves.v{index + 1}.{key}")
+            if cls is not None:
+                problems.check(_validate, system, cls.Params, valve.model_blocks[key], source, f"valves.v{index + 1}.{key}")
+    if not problems.errors:
+        problems.check(build_valves, system, None, source)
     known_friction = registry.names("friction_models")
+    friction_errors = len(problems.errors)
     for key in system.friction.model_blocks:
         if key not in known_friction:
-            raise ProfileError(source, f"friction.{key}", f"unknown key; expected a friction parameter or a friction model's block ({', '.join(known_friction)})")
-        cls = _load("friction_models", key, source, f"friction.{key}")
-        validate(cls.Params, system.friction.model_blocks[key], source, f"friction.{key}")
-    build_friction(system, source)
+            problems.add(f"friction.{key}", f"unknown key; expected a friction parameter or a friction model's block ({', '.join(known_friction)})")
+            continue
+        cls = problems.check(_load, "friction_models", key, source, f"friction.{key}")
+        if cls is not None:
+            problems.check(_validate, system, cls.Params, system.friction.model_blocks[key], source, f"friction.{key}")
+    if len(problems.errors) == friction_errors:
+        problems.check(build_friction, system, source)
     known_backends = registry.names("backends")
     for key in system.backend.blocks:
         if key not in known_backends:
-            raise ProfileError(source, f"backend.{key}", f"unknown key; expected name, or a backend's block ({', '.join(known_backends)})")
-    _load("backends", system.backend.name, source, "backend.name")
-    if system.backend.name in system.backend.blocks:
-        backend_settings(system, None, source)
+            problems.add(f"backend.{key}", f"unknown key; expected name, or a backend's block ({', '.join(known_backends)})")
+    if problems.check(_load, "backends", system.backend.name, source, "backend.name") is not None:
+        if system.backend.name in system.backend.blocks:
+            problems.check(backend_settings, system, None, source)
     for name, profile in system.controllers.items():
-        cls = _load("controllers", name, source, f"controllers.{name}")
+        cls = problems.check(_load, "controllers", name, source, f"controllers.{name}")
+        if cls is None:
+            continue
         for set_name, gains in profile.gains.items():
-            validate(cls.Gains, gains, source, f"controllers.{name}.gains.{set_name}")
-        validate(cls.Settings, profile.settings, source, f"controllers.{name}.settings")
-    _load("controllers", system.controller, source, "controller")
+            problems.check(_validate, system, cls.Gains, gains, source, f"controllers.{name}.gains.{set_name}")
+        problems.check(_validate, system, cls.Settings, profile.settings, source, f"controllers.{name}.settings")
+    if system.controller not in system.controllers:
+        problems.check(_load, "controllers", system.controller, source, "controller")
+    problems.raise_any()
+
+
+def check_default_controller(system: SystemProfile, source: str | None = None) -> None:
+    """The profile's default controller with its default gain set is complete and builds (the
+    gains a plain ``pneumo sim --ctrl <default>`` would use): ``pneumo profiles validate``."""
+    source = _source(system, source)
+    choice = choose_controller(system, system.controller, None, None, None, source)
+    try:
+        build_controller(system, choice, None, source)
+    except ProfileError:
+        raise
+    except PneumoError as err:  # a setting only the built controller can check (it needs the system's numbers)
+        raise ProfileError(source, f"controllers.{system.controller}.settings", str(err)) from None
 
 
 def normalized(system: SystemProfile, source: str | None = None) -> dict[str, Any]:
@@ -196,18 +253,18 @@ def normalized(system: SystemProfile, source: str | None = None) -> dict[str, An
     for index, valve in enumerate(system.valves.as_list):
         for key, block in valve.model_blocks.items():
             cls = _load("valve_models", key, source, f"valves.v{index + 1}.{key}")
-            data["valves"][f"v{index + 1}"][key] = dump(validate(cls.Params, block, source, f"valves.v{index + 1}.{key}"))
+            data["valves"][f"v{index + 1}"][key] = dump(_validate(system, cls.Params, block, source, f"valves.v{index + 1}.{key}"))
     for key, block in system.friction.model_blocks.items():
         cls = _load("friction_models", key, source, f"friction.{key}")
-        data["friction"][key] = dump(validate(cls.Params, block, source, f"friction.{key}"))
+        data["friction"][key] = dump(_validate(system, cls.Params, block, source, f"friction.{key}"))
     for key, block in system.backend.blocks.items():
         cls = _load("backends", key, source, f"backend.{key}")
-        data["backend"][key] = dump(validate(cls.Settings, block, source, f"backend.{key}"))
+        data["backend"][key] = dump(_validate(system, cls.Settings, block, source, f"backend.{key}"))
     for name, profile in system.controllers.items():
         cls = _load("controllers", name, source, f"controllers.{name}")
         entry = data["controllers"][name]
-        entry["gains"] = {s: dump(validate(cls.Gains, g, source, f"controllers.{name}.gains.{s}")) for s, g in profile.gains.items()}
-        entry["settings"] = dump(validate(cls.Settings, profile.settings, source, f"controllers.{name}.settings"))
+        entry["gains"] = {s: dump(_validate(system, cls.Gains, g, source, f"controllers.{name}.gains.{s}")) for s, g in profile.gains.items()}
+        entry["settings"] = dump(_validate(system, cls.Settings, profile.settings, source, f"controllers.{name}.settings"))
     return data
 
 

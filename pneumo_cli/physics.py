@@ -32,6 +32,20 @@ def stribeck_slope(v: float, excess: float, inv_vs: float, viscous: float) -> fl
     return viscous - e if v > 0.0 else viscous + e
 
 
+def bipolynomial(coefficients, u, p):
+    """The valve flow surface of 3.4.9 as it stands (no dead zone, no clipping), the one home of
+    the bipolynomial: ``m = C0(P) + C1(P)·u + C2(P)·u²`` with ``C0 = a + b·P + c·P²``,
+    ``C1 = d + e·P + f·P²``, ``C2 = g + h·P + i·P²``. Floats or numpy arrays alike.
+
+    The bipolynomial valve plugin evaluates exactly this arithmetic, with its physical limits
+    between the steps (``tests/test_valves.py`` pins the two together).
+    """
+    a, b, c, d, e, f, g, h, i = coefficients
+    c2 = g + (h + i * p) * p
+    c1 = d + (e + f * p) * p
+    return a + (b + c * p) * p + (c1 + c2 * u) * u
+
+
 class PlantConstants:
     """The numbers of 3.3.8–3.3.19 for one system."""
 

@@ -12,6 +12,7 @@ What a contract requires is read from the Protocols of :mod:`pneumo_cli.interfac
 from __future__ import annotations
 
 import inspect
+import logging
 import typing
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -25,6 +26,8 @@ from pneumo_cli.errors import PluginError
 from pneumo_cli.interfaces import API_VERSIONS, CONTRACTS, contract_for
 
 KINDS: tuple[str, ...] = tuple(API_VERSIONS)
+
+_log = logging.getLogger("pneumo.registry")
 
 SINGULAR = {
     "controllers": "controller",
@@ -204,6 +207,7 @@ def load(kind: str, name: str):
     plugin = info(kind, name)
     cls = _import(plugin)
     validate(kind, plugin, cls)
+    _log.debug("%s[%s] = %s from %s %s", group(kind), name, plugin.value, plugin.distribution, plugin.version)
     return cls
 
 

@@ -46,30 +46,45 @@ class Calibration:
 
 class VelocityObserver:
     """v̂ = z + Kv·x, ż = −Kv·v̂ (4.2.3): v̂/x = s/(s/Kv + 1) (4.2.4), a differentiator behind a
-    first-order low-pass of time constant 1/Kv.
+    first-order low-pass of time constant 1/Kv. The project's one first-order differentiator: the
+    controllers' rate estimates (:class:`~pneumo_plugins.controllers.common.RateEstimator`) are
+    this class too.
 
     Discretised as the thesis describes it (4.3.2: "a 31 Hz low-pass filter on the backward
     differenced result"): the backward difference (x[k] − x[k−1])/dt through the exact discrete
-    first-order lag, v̂[k] = α·v̂[k−1] + (1 − α)·Δx/dt with α = exp(−Kv·dt). Unlike a zero-order-hold
-    discretisation of 4.2.3 it has unit gain on a ramp.
+    first-order lag, v̂[k] = α·v̂[k−1] + (1 − α)·Δx/dt with α = exp(−Kv·dt) (Kv = 0: the raw
+    difference). Unlike a zero-order-hold discretisation of 4.2.3 it has unit gain on a ramp.
+
+    :meth:`reset` starts at rest at a known ``x``; :meth:`restart` forgets the previous sample,
+    so the next :meth:`update` sees a zero difference (where the input jumps on purpose).
     """
 
-    __slots__ = ("gain", "alpha", "inv_dt", "previous", "value")
+    __slots__ = ("gain", "alpha", "beta", "inv_dt", "previous", "value", "primed")
 
     def __init__(self, gain_per_s: float, dt: float):
         self.gain = gain_per_s
-        self.alpha = math.exp(-gain_per_s * dt)
+        self.alpha = math.exp(-gain_per_s * dt) if gain_per_s > 0.0 else 0.0
+        self.beta = 1.0 - self.alpha
         self.inv_dt = 1.0 / dt
         self.previous = 0.0
         self.value = 0.0
+        self.primed = False
 
-    def reset(self, x: float) -> None:
+    def reset(self, x: float = 0.0) -> None:
         """Start at rest at ``x`` (zero derivative)."""
         self.previous = x
         self.value = 0.0
+        self.primed = True
+
+    def restart(self) -> None:
+        self.primed = False
 
     def update(self, x: float) -> float:
-        value = self.alpha * self.value + (1.0 - self.alpha) * (x - self.previous) * self.inv_dt
+        """**real-time** The derivative estimate at this sample."""
+        if not self.primed:
+            self.previous = x
+            self.primed = True
+        value = self.alpha * self.value + self.beta * (x - self.previous) * self.inv_dt
         self.previous = x
         self.value = value
         return value

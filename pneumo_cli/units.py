@@ -1,8 +1,13 @@
 """Quantities with units, parsed into SI floats.
 
-A profile may write ``9.525 mm``, ``0.65 MPa``, ``5.52e-6 m^3``, ``5.68 N*s/m`` or a bare number
-(taken as SI). Each field declares the dimension it expects; a unit of another dimension is an
-error that names both.
+A profile may write ``9.525 mm``, ``0.65 MPa``, ``5.52e-6 m^3``, ``5.68 N*s/m``, ``0.375 in``,
+``80 psi`` or a bare number (taken as SI). Each field declares the dimension it expects; a unit of
+another dimension is an error that names both.
+
+Three kinds of unit carry an offset and so stand alone (never inside a compound such as
+``psig/V``): temperatures ``°C``/``degC`` and ``°F``/``degF`` (to kelvin), and the gauge
+pressures ``psig``, ``barg``, ``kPag``, ``MPag`` (to absolute, adding the atmospheric pressure
+the caller passes: a profile's own ``gas.atmospheric_pressure``, else the standard atmosphere).
 
 A small table is enough here: profiles use a few dozen units, and parsing must not cost the
 start-up time of a general units library on every command.
@@ -36,6 +41,10 @@ SPECIFIC_GAS_CONSTANT: Dim = (2, 0, -2, -1, 0)  # J/(kg*K)
 PRESSURE_PER_VOLT: Dim = (-1, 1, -2, 0, -1)
 LENGTH_PER_VOLT: Dim = (1, 0, 0, 0, -1)
 SONIC_CONDUCTANCE: Dim = (4, -1, 1, 0, 0)  # m^3/(s*Pa)
+DENSITY: Dim = (-3, 1, 0, 0, 0)
+
+#: Pa: the standard atmosphere, the reference of gauge units when the caller gives none.
+STANDARD_ATMOSPHERE_PA = 101_325.0
 
 _DIM_NAMES = {
     DIMENSIONLESS: "dimensionless",
@@ -57,6 +66,7 @@ _DIM_NAMES = {
     PRESSURE_PER_VOLT: "pressure per volt (Pa/V)",
     LENGTH_PER_VOLT: "length per volt (m/V)",
     SONIC_CONDUCTANCE: "sonic conductance (m^3/(s*Pa))",
+    DENSITY: "density (kg/m^3)",
 }
 
 _PREFIXES = {"G": 1e9, "M": 1e6, "k": 1e3, "c": 1e-2, "m": 1e-3, "u": 1e-6, "µ": 1e-6, "n": 1e-9, "d": 1e-1}
@@ -83,6 +93,26 @@ _BASE: dict[str, tuple[float, Dim]] = {
     "percent": (0.01, DIMENSIONLESS),
     "%": (0.01, DIMENSIONLESS),
     "1": (1.0, DIMENSIONLESS),
+    # US customary (exact definitions: 1 in = 25.4 mm, 1 lb = 0.45359237 kg, g0 = 9.80665 m/s²).
+    "in": (0.0254, LENGTH),
+    "inch": (0.0254, LENGTH),
+    "ft": (0.3048, LENGTH),
+    "lb": (0.45359237, MASS),
+    "lbf": (0.45359237 * 9.80665, FORCE),
+    "psi": (0.45359237 * 9.80665 / 0.0254**2, PRESSURE),
+}
+
+# Units with an offset: symbol → (scale, offset, dimension, offset is the atmosphere).
+# value_SI = value · scale + offset (+ the atmospheric pressure for gauge units).
+_OFFSET_UNITS: dict[str, tuple[float, float, Dim, bool]] = {
+    "°C": (1.0, 273.15, TEMPERATURE, False),
+    "degC": (1.0, 273.15, TEMPERATURE, False),
+    "°F": (5.0 / 9.0, 273.15 - 32.0 * 5.0 / 9.0, TEMPERATURE, False),
+    "degF": (5.0 / 9.0, 273.15 - 32.0 * 5.0 / 9.0, TEMPERATURE, False),
+    "psig": (_BASE["psi"][0], 0.0, PRESSURE, True),
+    "barg": (1e5, 0.0, PRESSURE, True),
+    "kPag": (1e3, 0.0, PRESSURE, True),
+    "MPag": (1e6, 0.0, PRESSURE, True),
 }
 _PREFIXABLE = {"m", "g", "s", "V", "N", "Pa", "Hz", "J", "W", "L", "l", "bar"}
 
@@ -96,6 +126,17 @@ class UnitError(ValueError):
 
 def dimension_name(dim: Dim) -> str:
     return _DIM_NAMES.get(dim, "units of dimension m^%d kg^%d s^%d K^%d V^%d" % dim)
+
+
+def si_unit(dim: Dim) -> str:
+    """The SI unit of a dimension, as the profiles write it: ``Pa``, ``kg/s``, ``m^-1*V``."""
+    name = _DIM_NAMES.get(dim)
+    if name is not None and "(" in name:
+        return name[name.index("(") + 1 : -1]
+    if dim == DIMENSIONLESS:
+        return "1"
+    parts = [f"{symbol}^{power}" if power != 1 else symbol for symbol, power in zip(("m", "kg", "s", "K", "V"), dim) if power]
+    return "*".join(parts)
 
 
 def _symbol(symbol: str) -> tuple[float, Dim]:
@@ -147,8 +188,9 @@ def parse_unit(text: str) -> tuple[float, Dim]:
     return scale, tuple(dim)  # type: ignore[return-value]
 
 
-def parse_quantity(value: object, expected: Dim) -> float:
-    """Return ``value`` in SI units; bare numbers are taken as SI already."""
+def parse_quantity(value: object, expected: Dim, atmosphere_Pa: float = STANDARD_ATMOSPHERE_PA) -> float:
+    """Return ``value`` in SI units; bare numbers are taken as SI already. ``atmosphere_Pa`` is
+    the reference of gauge pressure units (``psig``, ``barg``, ...)."""
     if isinstance(value, bool):
         raise UnitError(f"expected a {dimension_name(expected)} quantity, got a boolean")
     if isinstance(value, (int, float)):
@@ -159,7 +201,14 @@ def parse_quantity(value: object, expected: Dim) -> float:
             raise UnitError(f"expected a number with a unit of {dimension_name(expected)}, got {value!r}")
         number = float(match.group(1))
         unit_text = match.group(2)
-        if unit_text:
+        if unit_text in _OFFSET_UNITS:
+            scale, offset, dim, gauge = _OFFSET_UNITS[unit_text]
+            if dim != expected:
+                raise UnitError(f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}")
+            number = number * scale + offset + (atmosphere_Pa if gauge else 0.0)
+        elif unit_text:
+            if any(symbol in re.split(r"[*/() ^\d]+", unit_text) for symbol in _OFFSET_UNITS):
+                raise UnitError(f"unit {unit_text!r}: {', '.join(_OFFSET_UNITS)} have an offset and must stand alone")
             scale, dim = parse_unit(unit_text)
             if dim != expected:
                 raise UnitError(

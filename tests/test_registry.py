@@ -156,3 +156,87 @@ def test_a_plain_install_runs_from_anywhere(tmp_path):
     import json
 
     assert json.loads(ran.stdout)["ticks"] == 300
+
+
+def test_two_distributions_claiming_one_name_are_reported_not_resolved(fake_dist, tmp_path):
+    fake_dist("[pneumo.controllers]\nhold = fake_good:Hold\n", {"fake_good": GOOD})
+    other = tmp_path / "otherplug-3.0.dist-info"
+    other.mkdir()
+    (other / "METADATA").write_text("Metadata-Version: 2.1\nName: otherplug\nVersion: 3.0\n")
+    (other / "entry_points.txt").write_text("[pneumo.controllers]\nhold = fake_good:Hold\n")
+    registry.clear_cache()
+    assert [p.distribution for p in registry.find("controllers") if p.name == "hold"] == ["fakeplug", "otherplug"]
+    with pytest.raises(PluginError, match=r"two controllers are called 'hold': fakeplug 1\.2 \(fake_good:Hold\) and otherplug 3\.0"):
+        registry.load("controllers", "hold")
+    assert registry.names("controllers").count("hold") == 1
+
+
+def test_loading_goes_through_the_entry_point_object(fake_dist, monkeypatch):
+    fake_dist("[pneumo.controllers]\nhold = fake_good:Hold\n", {"fake_good": GOOD})
+    plugin = registry.info("controllers", "hold")
+    calls = []
+    original = type(plugin.entry_point).load
+
+    def spy(self):
+        calls.append(self.value)
+        return original(self)
+
+    monkeypatch.setattr(type(plugin.entry_point), "load", spy)
+    registry.load("controllers", "hold")
+    assert calls == ["fake_good:Hold"]
+
+
+def test_the_checks_come_from_the_protocols():
+    """Requirements are read from interfaces.py: adding a member there is enough to enforce it."""
+    from pneumo_cli import interfaces
+
+    needs = registry.requirements(interfaces.Backend)
+    assert needs.schemas == ("Settings",)
+    assert set(needs.methods) == {"open", "read", "write", "safe", "close"}
+    assert needs.methods["write"] == 1 and needs.methods["read"] == 0
+    assert "realtime_clock" in needs.instance_attributes
+    static = registry.requirements(interfaces.StaticFriction)
+    assert {"steady_force", "sliding_force"} <= set(static.methods) and "breakaway_force" in static.instance_attributes
+    assert "dynamic" in static.class_attributes
+
+
+def test_a_method_with_the_wrong_arity_is_refused(fake_dist):
+    fake_dist("[pneumo.controllers]\nodd = fake_good:Hold\n", {"fake_good": GOOD.replace("def step(self, t, r, e)", "def step(self, t)")})
+    with pytest.raises(PluginError, match=r"fakeplug\[odd\]: step\(\) must take 3 arguments besides self"):
+        registry.load("controllers", "odd")
+
+
+def test_a_static_friction_model_without_sliding_force_is_refused(fake_dist):
+    fake_dist("[pneumo.friction_models]\nslip = fake_good:Slip\n", {"fake_good": '''
+        from pydantic import BaseModel
+        class Slip:
+            """Coulomb only."""
+            api_version = 1
+            dynamic = False
+            class Params(BaseModel): pass
+            def __init__(self, friction, params): self.breakaway_force = 1.0
+            def steady_force(self, v): return 0.0
+    '''})
+    with pytest.raises(PluginError, match=r"missing method sliding_force\(\) \(see StaticFriction"):
+        registry.load("friction_models", "slip")
+
+
+def test_a_built_plugin_missing_an_instance_member_is_a_one_line_profile_error(fake_dist):
+    from pneumo_cli.build import build_friction
+    from pneumo_cli.errors import ProfileError
+    from pneumo_cli.profiles.loader import load_system
+
+    fake_dist("[pneumo.friction_models]\nslip = fake_good:Slip\n", {"fake_good": '''
+        from pydantic import BaseModel
+        class Slip:
+            """Coulomb only, but forgets its breakaway force."""
+            api_version = 1
+            dynamic = False
+            class Params(BaseModel): pass
+            def __init__(self, friction, params): pass
+            def steady_force(self, v): return 0.0
+            def sliding_force(self, v, direction): return 0.0
+    '''})
+    system, _ = load_system("3sd-t", [("friction.model", "slip")])
+    with pytest.raises(ProfileError, match=r"friction\.model: friction model 'slip': the built Slip has no attribute breakaway_force"):
+        build_friction(system)

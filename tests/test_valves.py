@@ -635,3 +635,20 @@ def test_backsolved_voltage_delivers_the_flow(key, fraction, p):
             assert got >= wanted
         return
     assert got == pytest.approx(wanted, rel=1e-9, abs=1e-15)
+
+
+def test_the_bipolynomial_plugin_evaluates_the_one_surface_function(system):
+    """Where no physical limit applies, the plugin's flow is physics.bipolynomial bit for bit."""
+    from pneumo_cli.build import build_valves
+    from pneumo_cli.physics import bipolynomial
+
+    checked = 0
+    for index, model in enumerate(build_valves(system, "bipolynomial")):
+        coefficients = system.valves.as_list[index].model_blocks["bipolynomial"]["coefficients"]
+        for u in (2.0, 2.7, 3.3, 4.1, 4.9):
+            for p in (1.5e5, 2.5e5, 3.5e5, 4.5e5, 5.5e5):
+                m = model.flow(u, p)
+                if 0.0 < m < model.max_flow:
+                    assert m == bipolynomial([float(c) for c in coefficients], u, p)
+                    checked += 1
+    assert checked > 40

@@ -33,6 +33,7 @@ from pneumo_cli.interfaces import FrictionModelBase, ValveCommand
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.profiles.quantities import Frequency, Pressure, Velocity
 from pneumo_cli.profiles.schema import Strict
+from pneumo_cli.signals import VelocityObserver
 
 class SettingsError(PneumoError, ValueError):
     """A controller setting that only the built controller can check (it needs the system's numbers)."""
@@ -47,43 +48,24 @@ class SettingsError(PneumoError, ValueError):
 FRICTION_RATES = ("numeric", "sliding", "off")
 
 
-class RateEstimator:
-    """Backward difference ``(x[k] − x[k−1])/dt``, optionally low-passed: ``d[k] = α·d[k−1] + (1 − α)·Δx/dt``
-    with ``α = exp(−2π·fc·dt)`` (``fc = 0``: the raw difference).
+class RateEstimator(VelocityObserver):
+    """The backward difference ``(x[k] − x[k−1])/dt``, optionally low-passed at ``cutoff_Hz``
+    (``α = exp(−2π·fc·dt)``; ``fc = 0``: the raw difference): the differentiator of
+    :class:`~pneumo_cli.signals.VelocityObserver`, parameterised by a cut-off frequency.
+    :meth:`reset` forgets everything; the first update after it gives a zero rate."""
 
-    :meth:`restart` forgets the previous sample, so the next :meth:`update` returns the filtered
-    value of a zero difference (used where the input jumps on purpose).
-    """
-
-    __slots__ = ("inv_dt", "alpha", "beta", "previous", "rate", "primed")
+    __slots__ = ()
 
     def __init__(self, dt: float, cutoff_Hz: float = 0.0):
-        self.inv_dt = 1.0 / dt
-        self.alpha = math.exp(-2.0 * math.pi * cutoff_Hz * dt) if cutoff_Hz > 0.0 else 0.0
-        self.beta = 1.0 - self.alpha
-        self.previous = 0.0
-        self.rate = 0.0
+        super().__init__(2.0 * math.pi * cutoff_Hz, dt)
+
+    def reset(self, x: float = 0.0) -> None:
+        super().reset(x)
         self.primed = False
 
-    def reset(self) -> None:
-        self.previous = 0.0
-        self.rate = 0.0
-        self.primed = False
-
-    def restart(self) -> None:
-        self.primed = False
-
-    def update(self, x: float) -> float:
-        """**real-time** The rate of ``x`` at this sample."""
-        if self.primed:
-            raw = (x - self.previous) * self.inv_dt
-        else:
-            raw = 0.0
-            self.primed = True
-        self.previous = x
-        rate = self.alpha * self.rate + self.beta * raw
-        self.rate = rate
-        return rate
+    @property
+    def rate(self) -> float:
+        return self.value
 
 
 class FrictionFeedforward:

@@ -18,12 +18,8 @@ from __future__ import annotations
 from pydantic import Field
 
 from pneumo_cli.interfaces import ValveCommand
-from pneumo_cli.profiles.quantities import Voltage, quantity
+from pneumo_cli.profiles.quantities import Voltage, VoltPerMetre, VoltSecond2PerMetre, VoltSecondPerMetre
 from pneumo_cli.profiles.schema import Strict
-
-VoltPerMetre = quantity((-1, 0, 0, 0, 1))          # V/m
-VoltSecondPerMetre = quantity((-1, 0, 1, 0, 1))    # V·s/m, i.e. V/(m/s)
-VoltSecond2PerMetre = quantity((-1, 0, 2, 0, 1))   # V·s²/m, i.e. V/(m/s²)
 
 
 class PvaController:

@@ -1,5 +1,6 @@
 """The bipolynomial surface fit of the valve mass flow (thesis 3.4.2.2, eq. 3.4.9) and its
-back-solve (3.4.3, eqs. 3.4.12–3.4.13), made physical as DESIGN.md decides.
+back-solve (3.4.3, eqs. 3.4.12–3.4.13), made physical as every shipped valve model is
+(:mod:`pneumo_plugins.valves.physical`).
 
 At a fixed chamber pressure P the fit is a parabola in the voltage u::
 
@@ -44,11 +45,12 @@ from pydantic import Field
 
 from pneumo_cli.profiles.quantities import MassFlow
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+from pneumo_plugins.valves.physical import PhysicalValve
 
 Coefficient = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class BipolynomialValve:
+class BipolynomialValve(PhysicalValve):
     """Second-order bipolynomial surface fit of the valve flow, thesis eq. 3.4.9.
 
     m = a + b·P + c·P² + d·u + e·u·P + f·u·P² + g·u² + h·u²·P + i·u²·P²  (u in V, P the chamber
@@ -74,13 +76,7 @@ class BipolynomialValve:
         self._a, self._b, self._c = a, b, c
         self._d, self._e, self._f = d, e, f
         self._g, self._h, self._i = g, h, i
-        self.charging = bool(charging)
-        self.dead_zone = float(valve.dead_zone_V)
-        self.max_voltage = float(valve.max_voltage_V)
-        cap = params.max_flow_kg_per_s
-        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
+        self._init_physical(valve, gas, charging, params.max_flow_kg_per_s)
 
     def flow(self, u: float, p: float) -> float:
         """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""
@@ -93,6 +89,7 @@ class BipolynomialValve:
             return 0.0
         if u > self.max_voltage:
             u = self.max_voltage
+        # pneumo_cli.physics.bipolynomial, step by step, with the branch test between the steps.
         c2 = self._g + (self._h + self._i * p) * p
         c1 = self._d + (self._e + self._f * p) * p
         if 2.0 * c2 * u + c1 < -1e-12 * abs(c1):

@@ -17,9 +17,10 @@ from pydantic import Field
 
 from pneumo_cli.profiles.quantities import Number
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+from pneumo_plugins.valves.physical import PhysicalValve
 
 
-class IdealValve:
+class IdealValve(PhysicalValve):
     """Ideal linear valve of the thesis 5.4 study: the desired flow without limitation or error.
 
     m = k·u, k = capacity_factor·max_flow/max_voltage, no dead zone, keeping only the pressure
@@ -35,14 +36,11 @@ class IdealValve:
         )
 
     def __init__(self, valve: ValveProfile, params: "IdealValve.Params", gas: GasProfile, charging: bool):
-        self.charging = bool(charging)
+        self._init_physical(valve, gas, charging)
         self.dead_zone = 0.0
-        self.max_voltage = float(valve.max_voltage_V)
         self.gain = float(params.capacity_factor) * float(valve.max_flow_kg_per_s) / self.max_voltage
         self._inv_gain = 1.0 / self.gain
         self.max_flow = self.gain * self.max_voltage
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
 
     def flow(self, u: float, p: float) -> float:
         """Mass flow (kg/s, ≥ 0) at voltage ``u`` (V) and chamber pressure ``p`` (Pa)."""

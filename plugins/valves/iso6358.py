@@ -22,11 +22,9 @@ from typing import ClassVar
 
 from pydantic import Field, model_validator
 
-from pneumo_cli.profiles.quantities import MassFlow, Number, SonicConductance, Temperature, quantity
+from pneumo_cli.profiles.quantities import Density, MassFlow, Number, SonicConductance, Temperature
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
 from pneumo_plugins.valves.opening import OpeningValve
-
-Density = quantity((-3, 1, 0, 0, 0))  # kg/m^3
 
 
 class Iso6358Valve(OpeningValve):

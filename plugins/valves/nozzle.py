@@ -20,12 +20,9 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from pneumo_cli import units
-from pneumo_cli.profiles.quantities import MassFlow, Number, quantity
+from pneumo_cli.profiles.quantities import Area, MassFlow, Number
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
 from pneumo_plugins.valves.opening import OpeningValve
-
-Area = quantity(units.AREA)
 
 
 class NozzleValve(OpeningValve):

@@ -4,9 +4,10 @@ opening fraction of the voltage times a function of the pressures, so the back-s
 from __future__ import annotations
 
 from pneumo_cli.profiles.schema import GasProfile, ValveProfile
+from pneumo_plugins.valves.physical import PhysicalValve
 
 
-class OpeningValve:
+class OpeningValve(PhysicalValve):
     """m = scale · x(u) · pressure_factor(p), x(u) = ((u − dz)/(umax − dz))^exponent above the
     dead zone dz, 1 at and above umax; capped at max_flow. Subclasses give ``pressure_factor``
     (0 where the pressures allow no flow) and ``scale``."""
@@ -14,14 +15,9 @@ class OpeningValve:
     scale = 1.0
 
     def _init_opening(self, valve: ValveProfile, gas: GasProfile, charging: bool, exponent: float, cap: float | None):
-        self.charging = bool(charging)
-        self.dead_zone = float(valve.dead_zone_V)
-        self.max_voltage = float(valve.max_voltage_V)
+        self._init_physical(valve, gas, charging, cap)
         self._span = self.max_voltage - self.dead_zone
         self._inv_span = 1.0 / self._span
-        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
         self._exponent = float(exponent)
         self._linear = self._exponent == 1.0
         self._inv_exponent = 1.0 / self._exponent

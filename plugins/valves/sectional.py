@@ -33,13 +33,14 @@ from pydantic import Field, model_validator
 
 from pneumo_cli.profiles.quantities import MassFlow, Pressure, PressurePerVolt, Voltage
 from pneumo_cli.profiles.schema import GasProfile, Strict, ValveProfile
+from pneumo_plugins.valves.physical import PhysicalValve
 
 Coefficient = Annotated[float, Field(allow_inf_nan=False)]
 
 _BISECTION_STEPS = 48  # 3.4 V / 2^48 ≈ 1e-14 V
 
 
-class SectionalValve:
+class SectionalValve(PhysicalValve):
     """Sectional curve fit of the valve flow, thesis eqs. 3.4.5–3.4.8.
 
     Charging: A11(u)·max(P_f(u) − P, 0)^1.5 from the dead zone to the breakpoint, A12(u)·√(Ps − P)
@@ -76,13 +77,7 @@ class SectionalValve:
             return self
 
     def __init__(self, valve: ValveProfile, params: "SectionalValve.Params", gas: GasProfile, charging: bool):
-        self.charging = bool(charging)
-        self.dead_zone = float(valve.dead_zone_V)
-        self.max_voltage = float(valve.max_voltage_V)
-        cap = params.max_flow_kg_per_s
-        self.max_flow = float(cap if cap is not None else valve.max_flow_kg_per_s)
-        self._ps = float(gas.supply_pressure_Pa)
-        self._p0 = float(gas.atmospheric_pressure_Pa)
+        self._init_physical(valve, gas, charging, params.max_flow_kg_per_s)
         self._pf1, self._pf0 = (float(x) for x in params.final_pressure)
         self._l3, self._l2, self._l1, self._l0 = (float(x) for x in params.low_area)
         self._h1, self._h0 = (float(x) for x in params.high_area)

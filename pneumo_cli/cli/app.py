@@ -14,7 +14,7 @@ app = typer.Typer(
     help="Model, simulate, identify, tune and run miniature servo-pneumatic actuators.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion; names complete dynamically (cli/completion.py)
     rich_markup_mode="markdown",  # docstring paragraphs re-flow to the terminal's width
 )
 app.command("sim")(running.sim)
@@ -43,8 +43,18 @@ def _version(value: bool) -> None:
 @app.callback()
 def root(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+    verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="More detail on stderr (-v: where plugins load from and the cause of an error)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No notes, progress bars or live view on stderr (warnings and errors still)."),
 ) -> None:
     """Model, simulate, identify, tune and run miniature servo-pneumatic actuators."""
+    from pneumo_cli.cli import context
+
+    context.set_verbosity(-1 if quiet else verbose)
+    if verbose and not quiet:
+        import logging
+
+        logging.basicConfig(level=logging.DEBUG, format="%(name)s: %(message)s")
+        logging.getLogger("matplotlib").setLevel(logging.WARNING)
 
 
 PATH_OPTIONS = ("--out", "-o", "--write", "-w")

@@ -52,8 +52,30 @@ def configure_terminal() -> None:
                 pass
 
 
+#: -1 quiet (errors only), 0 normal, 1+ verbose; set once by the root command's -q / -v.
+verbosity = 0
+
+
+def set_verbosity(level: int) -> None:
+    global verbosity
+    verbosity = level
+
+
+def progress_allowed() -> bool:
+    """Whether progress bars and live views may be drawn (not under -q)."""
+    return verbosity >= 0
+
+
 def info(message: str) -> None:
-    err_console.print(message)
+    """A note on stderr; silent under -q."""
+    if verbosity >= 0:
+        err_console.print(message)
+
+
+def debug(message: str) -> None:
+    """Detail on stderr under -v."""
+    if verbosity > 0:
+        err_console.print(f"[dim]{message}[/]")
 
 
 def fail(message: str, code: int = ExitCode.BAD_INPUT):
@@ -82,6 +104,10 @@ def handled(func):
         try:
             return func(*args, **kwargs)
         except PneumoError as err:
+            if verbosity > 0 and err.__cause__ is not None:
+                import traceback
+
+                err_console.print("".join(traceback.format_exception(err.__cause__)).rstrip(), markup=False)
             fail(str(err))
         except KeyboardInterrupt:
             err_console.print("interrupted: valves driven to the safe state, log kept")

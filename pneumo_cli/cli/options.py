@@ -7,12 +7,13 @@ from typing import Annotated, Optional
 
 import typer
 
+from pneumo_cli.cli import completion
 from pneumo_cli.profiles.loader import parse_assignment
 
-ProfileOpt = Annotated[str, typer.Option("--profile", "-p", help="A shipped system profile by name (e.g. 3sd-t) or a YAML file by path.")]
-CtrlOpt = Annotated[Optional[str], typer.Option("--ctrl", "-c", help="Controller plugin (see `pneumo plugins list`).")]
-TrajOpt = Annotated[Optional[str], typer.Option("--traj", "-t", help="A shipped trajectory by name (e.g. sine-1hz) or a YAML file by path.")]
-GainsOpt = Annotated[Optional[str], typer.Option("--gains", help="A named gain set of the profile (simulation, experiment, retuned, ...).")]
+ProfileOpt = Annotated[str, typer.Option("--profile", "-p", help="A shipped system profile by name (e.g. 3sd-t) or a YAML file by path.", autocompletion=completion.profiles)]
+CtrlOpt = Annotated[Optional[str], typer.Option("--ctrl", "-c", help="Controller plugin (see `pneumo plugins list`).", autocompletion=completion.controllers)]
+TrajOpt = Annotated[Optional[str], typer.Option("--traj", "-t", help="A shipped trajectory by name (e.g. sine-1hz) or a YAML file by path.", autocompletion=completion.trajectories)]
+GainsOpt = Annotated[Optional[str], typer.Option("--gains", help="A named gain set of the profile (simulation, experiment, retuned, ...).", autocompletion=completion.gain_sets)]
 GainOpt = Annotated[Optional[list[str]], typer.Option("--gain", help="One gain, K=V; repeatable. Applied over the gain set.")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", "-s", help="Any profile value, dotted KEY=VALUE (e.g. load.orientation=vertical, trajectory.frequency=2Hz); repeatable.")]
 DurationOpt = Annotated[Optional[float], typer.Option("--duration", help="Run length in seconds (default: the trajectory's).")]

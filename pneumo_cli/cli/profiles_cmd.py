@@ -2,50 +2,71 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from pneumo_cli import build
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import handled, console
+from pneumo_cli.cli import completion
+from pneumo_cli.errors import ProfileError
 from pneumo_cli.profiles import loader
 
 app = typer.Typer(help="List, show and validate profiles (systems and trajectories).", no_args_is_help=True)
 
 
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the list as JSON on stdout (nothing else).")]
+
+
 @app.command("list")
 @handled
-def list_profiles() -> None:
-    """List the shipped system and trajectory profiles."""
-    table = Table(title="shipped profiles", title_justify="left")
+def list_profiles(as_json: JsonOpt = False) -> None:
+    """List the system and trajectory profiles a name can refer to: those on $PNEUMO_PROFILE_PATH,
+    in the user folder (~/.config/pneumo/profiles), then the shipped ones; the first of a name wins."""
+    rows = []
+    for kind in (loader.SYSTEMS, loader.TRAJECTORIES):
+        for name, origin in loader.available(kind).items():
+            try:
+                data, _ = loader.read_yaml(name, kind)
+                description = str(data.get("description", ""))
+            except ProfileError as err:
+                description = f"unreadable: {err}"
+            rows.append({"kind": {loader.SYSTEMS: "system", loader.TRAJECTORIES: "trajectory"}[kind], "name": name, "origin": origin, "description": description})
+    if as_json:
+        print(json.dumps(rows))
+        return
+    table = Table(title="profiles", title_justify="left")
     table.add_column("kind")
     table.add_column("name", style="bold")
+    table.add_column("from")
     table.add_column("description")
-    for kind in (loader.SYSTEMS, loader.TRAJECTORIES):
-        for name in loader.shipped_names(kind):
-            data, _ = loader.read_yaml(name, kind)
-            table.add_row(kind[:-1], name, str(data.get("description", "")))
+    for row in rows:
+        table.add_row(*(escape(row[key]) for key in ("kind", "name", "origin", "description")))
     console.print(table)
 
 
 def _is_trajectory(ref: str) -> bool:
-    if ref in loader.shipped_names(loader.TRAJECTORIES):
+    if ref in loader.available(loader.TRAJECTORIES):
         return True
-    if ref in loader.shipped_names(loader.SYSTEMS):
+    if ref in loader.available(loader.SYSTEMS):
         return False
     data, _ = loader.read_yaml(ref, loader.SYSTEMS)
     return "kind" in data
 
 
-def resolve(ref: str, sets: list[tuple[str, object]]) -> dict:
+def resolve(ref: str, sets: list[tuple[str, object]], default_controller: bool = False) -> dict:
     if _is_trajectory(ref):
         profile, source = loader.load_trajectory(ref, sets)
         return _trajectory_dump(profile, source)
     system, source = loader.load_system(ref, sets)
     build.check_system(system, source)
+    if default_controller:
+        build.check_default_controller(system, source)
     return build.normalized(system, source)
 
 
@@ -60,7 +81,7 @@ def _trajectory_dump(profile, source) -> dict:
 @app.command("show")
 @handled
 def show(
-    name: Annotated[str, typer.Argument(help="A shipped profile name or a YAML path.")],
+    name: Annotated[str, typer.Argument(help="A profile name or a YAML path.", autocompletion=completion.any_profile)],
     set_: opt.SetOpt = None,
 ) -> None:
     """Print the resolved profile as YAML (SI units); `--profile` loads it back to the same result."""
@@ -70,17 +91,22 @@ def show(
 @app.command("validate")
 @handled
 def validate(
-    names: Annotated[list[str], typer.Argument(help="Shipped profile names or YAML paths.")],
+    names: Annotated[list[str], typer.Argument(help="Profile names or YAML paths.", autocompletion=completion.any_profile)],
     set_: opt.SetOpt = None,
 ) -> None:
-    """Validate profiles, plugin blocks included; exits non-zero at the first bad one."""
+    """Validate profiles: every key, every plugin block, and the default controller with its
+    default gain set (it must build). All problems of a file are listed; exits non-zero at the
+    first bad file."""
     for name in names:
-        resolve(name, opt.assignments(set_, "--set"))
+        resolve(name, opt.assignments(set_, "--set"), default_controller=True)
         console.print(f"[green]ok[/] {name}")
 
 
 @app.command("path")
 @handled
 def path() -> None:
-    """Print where the shipped profiles are installed."""
+    """Print where profile names are looked up, in order: $PNEUMO_PROFILE_PATH, the user folder,
+    and where the shipped profiles are installed (last line)."""
+    for folder in loader.search_dirs():
+        print(folder)
     print(Path(str(loader.shipped_dir(loader.SYSTEMS))).parent)

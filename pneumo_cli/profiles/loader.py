@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, TypeVar
@@ -10,6 +11,7 @@ from typing import Any, Iterable, TypeVar
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from pneumo_cli import units
 from pneumo_cli.errors import ProfileError
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 
@@ -25,6 +27,46 @@ def shipped_dir(kind: str):
 
 def shipped_names(kind: str) -> list[str]:
     return sorted(p.name[: -len(".yaml")] for p in shipped_dir(kind).iterdir() if p.name.endswith(".yaml"))
+
+
+#: Environment variable: folders (separated like PATH) searched for profiles before the user
+#: folder and the shipped ones; each holds ``systems/`` and ``trajectories/`` like the shipped set.
+PROFILE_PATH_VARIABLE = "PNEUMO_PROFILE_PATH"
+
+
+def user_dir() -> Path:
+    """The user's own profile folder: ``$XDG_CONFIG_HOME/pneumo/profiles`` (``~/.config/...``)."""
+    config = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+    return Path(config) / "pneumo" / "profiles"
+
+
+def search_dirs() -> list[Path]:
+    """Where profile names are looked up, first match wins: ``$PNEUMO_PROFILE_PATH``, the user
+    folder, then (not listed here) the shipped profiles."""
+    listed = [Path(part).expanduser() for part in os.environ.get(PROFILE_PATH_VARIABLE, "").split(os.pathsep) if part]
+    return [*listed, user_dir()]
+
+
+def _user_file(ref: str, kind: str) -> Path | None:
+    for folder in search_dirs():
+        candidate = folder / kind / f"{ref}.yaml"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def available(kind: str) -> dict[str, str]:
+    """Every profile name of ``kind`` → where it comes from (a folder of the search path, or
+    ``shipped``); a name found earlier on the path hides the later ones."""
+    found: dict[str, str] = {}
+    for folder in search_dirs():
+        directory = folder / kind
+        if directory.is_dir():
+            for path in sorted(directory.glob("*.yaml")):
+                found.setdefault(path.stem, str(directory))
+    for name in shipped_names(kind):
+        found.setdefault(name, "shipped")
+    return dict(sorted(found.items()))
 
 
 def _looks_like_path(ref: str) -> bool:
@@ -45,13 +87,22 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise ProfileError(source, "", f"cannot read: {exc}") from exc
+    elif (user_file := _user_file(ref, kind)) is not None:
+        source = str(user_file)
+        try:
+            text = user_file.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ProfileError(source, "", f"cannot read: {exc}") from exc
     else:
         resource = shipped_dir(kind) / f"{ref}.yaml"
         source = f"{ref}.yaml"
         if not resource.is_file():
-            known = ", ".join(shipped_names(kind))
+            known = ", ".join(available(kind))
             noun = {SYSTEMS: "system", TRAJECTORIES: "trajectory"}[kind]
-            raise ProfileError(ref, "", f"unknown {noun} profile; shipped: {known}; or give a path to a .yaml file")
+            raise ProfileError(
+                ref, "", f"unknown {noun} profile; known: {known}; or give a path to a .yaml file "
+                f"(names are looked up in ${PROFILE_PATH_VARIABLE}, {user_dir()}, then the shipped profiles)",
+            )
         text = resource.read_text(encoding="utf-8")
     return parse_yaml(text, source), source
 
@@ -144,7 +195,42 @@ def apply_overrides(data: dict[str, Any], assignments: Iterable[tuple[str, Any]]
 
 def format_validation_error(exc: ValidationError) -> tuple[str, str]:
     """(dotted key, message) of the first error, worded for a profile author."""
-    err = exc.errors(include_url=False)[0]
+    return _format_error(exc.errors(include_url=False)[0])
+
+
+def format_validation_errors(exc: ValidationError) -> list[tuple[str, str]]:
+    """(dotted key, message) of every error, in the order pydantic found them; the missing items
+    of one too-short list count as one problem."""
+    problems: list[tuple[str, str]] = []
+    missing_items: dict[tuple, list[int]] = {}
+    for err in exc.errors(include_url=False):
+        loc = err["loc"]
+        if err["type"] == "missing" and loc and isinstance(loc[-1], int):
+            parent = tuple(loc[:-1])
+            if parent not in missing_items:
+                missing_items[parent] = []
+                problems.append((".".join(str(part) for part in parent), ""))  # filled in below
+            missing_items[parent].append(loc[-1])
+            continue
+        problems.append(_format_error(err))
+    for parent, indices in missing_items.items():
+        key = ".".join(str(part) for part in parent)
+        first = indices[0]
+        message = f"too few items: {first} given, more expected (items {first}–{indices[-1]} are missing)"
+        problems = [(k, message) if (k, m) == (key, "") else (k, m) for k, m in problems]
+    return problems
+
+
+def combined_error(source: str, problems: list[tuple[str, str]]) -> ProfileError:
+    """One :class:`ProfileError` for every problem of a file: the first on the first line, each
+    further one on a line of its own, worded the same way (``file: key: what was expected``)."""
+    (key, message), rest = problems[0], problems[1:]
+    if rest:
+        message += "".join(f"\n{source}: {k}: {m}" if k else f"\n{source}: {m}" for k, m in rest)
+    return ProfileError(source, key, message)
+
+
+def _format_error(err: Any) -> tuple[str, str]:
     loc = ".".join(str(part) for part in err["loc"])
     kind = err["type"]
     if kind == "extra_forbidden":
@@ -161,13 +247,14 @@ def format_validation_error(exc: ValidationError) -> tuple[str, str]:
     return loc, message
 
 
-def validate(model: type[M], data: Any, source: str, prefix: str = "") -> M:
+def validate(model: type[M], data: Any, source: str, prefix: str = "", context: dict[str, Any] | None = None) -> M:
+    """``model`` validated from ``data``; ``context`` reaches the field parsers (the atmospheric
+    pressure of gauge units: :func:`unit_context`)."""
     try:
-        return model.model_validate(data)
+        return model.model_validate(data, context=context)
     except ValidationError as exc:
-        loc, message = format_validation_error(exc)
-        key = ".".join(part for part in (prefix, loc) if part)
-        raise ProfileError(source, key, message) from None
+        problems = [(".".join(part for part in (prefix, loc) if part), message) for loc, message in format_validation_errors(exc)]
+        raise combined_error(source, problems) from None
 
 
 def is_run_file(data: dict[str, Any]) -> bool:
@@ -253,6 +340,18 @@ def read_profile(ref: str, kind: str) -> tuple[dict[str, Any], str]:
     return resolve_extends(data, source, kind, (key,)), source
 
 
+def unit_context(data: Any) -> dict[str, Any]:
+    """The validation context of a system profile's raw data: its own atmospheric pressure, the
+    reference of gauge units (``psig``, ``barg``); the standard atmosphere if it gives none."""
+    gas = data.get("gas") if isinstance(data, dict) else None
+    value = gas.get("atmospheric_pressure") if isinstance(gas, dict) else None
+    try:
+        atmosphere = units.parse_quantity(value, units.PRESSURE) if value is not None else units.STANDARD_ATMOSPHERE_PA
+    except units.UnitError:
+        atmosphere = units.STANDARD_ATMOSPHERE_PA  # the profile's own validation reports it
+    return {"atmosphere_Pa": atmosphere}
+
+
 def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[SystemProfile, str]:
     """A validated system profile (plugin blocks not yet checked: see :mod:`pneumo_cli.build`).
     A run folder (or its profile.yaml) gives the system it ran; ``extends: BASE`` merges the file over
@@ -261,7 +360,7 @@ def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[Sy
     overrides = list(overrides)
     if overrides:
         data = apply_overrides(data, overrides, source)
-    return validate(SystemProfile, data, source), source
+    return validate(SystemProfile, data, source, context=unit_context(data)), source
 
 
 def load_trajectory(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[TrajectoryProfile, str]:
