@@ -11,9 +11,9 @@ A dynamic friction model (LuGre) carries its bristle state instead of a mode.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Sequence, cast
 
-from pneumo_cli.interfaces import FrictionModel, FrictionModelBase, ValveModel, ValveModelBase
+from pneumo_cli.interfaces import DynamicFriction, FrictionModel, FrictionModelBase, StaticFriction, ValveModel, ValveModelBase
 from pneumo_cli.physics import PlantConstants
 
 STUCK = 0
@@ -137,8 +137,9 @@ class Plant:
         inv_mass = 1.0 / c.mass
         friction = self.friction
         if self.dynamic:
-            bristle_rate = friction.bristle_rate
-            bristle_force = friction.force
+            dynamic_friction = cast(DynamicFriction, friction)
+            bristle_rate = dynamic_friction.bristle_rate
+            bristle_force = dynamic_friction.force
 
             def rates(y, v, pa, pb, z, mode, q1, q2, q3, q4):
                 va = area_a * y + dead_a
@@ -154,7 +155,7 @@ class Plant:
                 return v, force * inv_mass, dpa, dpb, dz  # 3.3.18
 
         else:
-            sliding_force = friction.sliding_force
+            sliding_force = cast(StaticFriction, friction).sliding_force
 
             def rates(y, v, pa, pb, z, mode, q1, q2, q3, q4):
                 va = area_a * y + dead_a
@@ -246,7 +247,7 @@ class Plant:
         stribeck = self._stribeck
         if stribeck is not None:
             fc, excess, inv_vs, fv = stribeck
-        sliding_force = self.friction.sliding_force
+        sliding_force = cast(StaticFriction, self.friction).sliding_force  # only static models come here
         exp = math.exp
         h2 = 0.5 * h
         y, v, pa, pb, mode = self.y, self.v, self.pa, self.pb, self.mode
