@@ -265,7 +265,7 @@ def test_bipolynomial_physical_over_mesh(index):
             else:
                 assert m == pytest.approx(fit, rel=1e-12, abs=1e-17), (u, p)  # round-off of ~1e-4 terms
     if index in (2, 4):
-        # DESIGN: valves 2 and 4 have a falling branch with a positive fit below ~2.3–2.7 V.
+        # docs/design.md (valve models made physical): valves 2 and 4 have a falling branch with a positive fit below ~2.3–2.7 V.
         assert falling > 100
 
 

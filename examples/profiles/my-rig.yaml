@@ -23,7 +23,7 @@ load:
 gas:
   supply_pressure: 0.65 MPa       # absolute
   atmospheric_pressure: 101325 Pa
-  temperature: 293.15 K           # not stated in the thesis; DESIGN decision
+  temperature: 293.15 K           # not stated in the thesis (docs/design.md, decisions)
   gas_constant: 287 J/(kg*K)
   heat_capacity_ratio: 1.4
 
@@ -158,7 +158,7 @@ controllers:
       experiment: {lambda: 60 1/s, ks: 70 kg/s, lambda_a: 350 1/s, lambda_b: 350 1/s}    # 4.3.3
       retuned: {lambda: 100 1/s, ks: 140 kg/s, lambda_a: 500 1/s, lambda_b: 500 1/s}     # Table 5.4.1
     settings:
-      velocity_threshold: 1 mm/s  # v_th of 4.3.17 (DESIGN decision)
+      velocity_threshold: 1 mm/s  # v_th of 4.3.17 (docs/design.md, decisions)
       pressure_split: mid-range   # the second objective, 4.3.19
   backstepping:                   # 4.4
     gain_set: experiment

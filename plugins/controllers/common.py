@@ -3,7 +3,7 @@
 * :class:`FrictionFeedforward` — the friction estimate F̂f of eq. 4.3.17, driven by the *desired*
   velocity (feedforward friction compensation), with the velocity threshold ``v_th`` and the two
   stationary branches on F_ext = F_p − F_l − P0·A_rod (the force currently applied, from the
-  measured pressures; DESIGN decision). Also its time derivative dF̂f/dt for 4.3.30 / 4.4.22.
+  measured pressures; docs/design.md, decisions). Also its time derivative dF̂f/dt for 4.3.30 / 4.4.22.
 * :class:`PressureSplit` and its strategies — the "second objective" of step (2) of 4.3.1: a
   desired driven force F_pd is split into two desired chamber pressures satisfying 4.3.18
   (P_ad·A_a − P_bd·A_b = F_pd) plus one more constraint. ``mid-range`` is 4.3.19–4.3.21 (and
@@ -321,7 +321,7 @@ class ModelBasedSettings(Strict):
 
     velocity_threshold_m_per_s: Velocity = Field(
         1e-3, alias="velocity_threshold", ge=0,
-        description="v_th of 4.3.17: below it the desired motion counts as stationary (DESIGN: 1 mm/s)",
+        description="v_th of 4.3.17: below it the desired motion counts as stationary (1 mm/s by default)",
     )
     pressure_split: str = Field(
         "mid-range", alias="pressure_split",

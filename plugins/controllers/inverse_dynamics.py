@@ -7,7 +7,7 @@ Per tick, with e = y_d − y, ė = v_d − v̂, ë = a_d − â (v̂, â from th
 2. desired pressures (4.3.18–4.3.21) from the ``pressure_split`` strategy (default mid-range);
 3. pressure loops (4.3.22–4.3.29): ṁ_ad = (A_a·v̂/RT)·P_a + V_a/(κRT)·(Ṗ_ad + Λ_a·e_pa),
    ṁ_bd = −(A_b·v̂/RT)·P_b + V_b/(κRT)·(Ṗ_bd + Λ_b·e_pb), with the desired-pressure rates from
-   the force rate (4.3.30–4.3.31). Erratum (DESIGN): the derivative of 4.3.13 needs the desired
+   the force rate (4.3.30–4.3.31). Erratum (docs/design.md): the derivative of 4.3.13 needs the desired
    *jerk*: dF_pd/dt = M·(j_d + λ·ë) + K_s·Ṡ + dF̂f/dt, Ṡ = ë + λ·ė;
 4. distribution 4.3.32–4.3.35 and back-solve through each valve model (:class:`~.common.FlowDistributor`).
 

@@ -338,7 +338,7 @@ class ControllerProfile(Strict):
 
 
 class InitialState(Strict):
-    """Where a simulation starts. Unset values follow DESIGN: the reference's start, mid-range pressures."""
+    """Where a simulation starts. Unset values: the reference's start, mid-range pressures (docs/design.md, decisions)."""
 
     position_m: Length | None = Field(None, alias="position")
     pressure_a_Pa: Annotated[Pressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_a", gt=0)

@@ -22,7 +22,7 @@ load:
 gas:
   supply_pressure: 0.65 MPa       # absolute
   atmospheric_pressure: 101325 Pa
-  temperature: 293.15 K           # not stated in the thesis; DESIGN decision
+  temperature: 293.15 K           # not stated in the thesis (docs/design.md, decisions)
   gas_constant: 287 J/(kg*K)
   heat_capacity_ratio: 1.4
 
@@ -143,7 +143,7 @@ controllers:
     gains:
       experiment: {lambda: 60 1/s, ks: 50 kg/s, lambda_a: 350 1/s, lambda_b: 350 1/s}
     settings:
-      velocity_threshold: 1 mm/s  # v_th of 4.3.17 (DESIGN decision)
+      velocity_threshold: 1 mm/s  # v_th of 4.3.17 (docs/design.md, decisions)
       pressure_split: mid-range   # the second objective, 4.3.19
   backstepping:                   # Table 5.3.3
     gain_set: experiment

@@ -1,4 +1,4 @@
-# Positions from the retracted end stop; the step is centred in the stroke (DESIGN decision).
+# Positions from the retracted end stop; the step is centred in the stroke (docs/design.md, decisions).
 name: rm59104-step-15mm
 description: 15 mm step with a 1 s cycloidal rise on rm59104 (Table 5.3.2, trajectory 1)
 kind: step

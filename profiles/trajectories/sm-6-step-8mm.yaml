@@ -1,4 +1,4 @@
-# Positions from the retracted end stop; the step is centred in the stroke (DESIGN decision).
+# Positions from the retracted end stop; the step is centred in the stroke (docs/design.md, decisions).
 name: sm-6-step-8mm
 description: 8 mm step with a 1 s cycloidal rise on sm-6 (Table 5.3.2, trajectory 1)
 kind: step
