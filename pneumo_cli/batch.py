@@ -321,7 +321,7 @@ def run_batch(
         duplicated = sorted({k for k in keys if keys.count(k) > 1})
         raise ValueError(f"run keys must be unique in a batch: {', '.join(duplicated)}")
     own = executor is None
-    if own:
+    if executor is None:
         executor = SerialExecutor() if len(specs) <= 1 else make_executor("local")
     outcomes: list[Outcome | None] = [None] * len(specs)
     cancelled = False

@@ -3,7 +3,6 @@ no worker behind."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
