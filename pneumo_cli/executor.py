@@ -13,10 +13,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
-from pneumo_cli.interfaces import ValveCommand
+from pneumo_cli.interfaces import Backend, Controller, Trajectory, ValveCommand
 from pneumo_cli.recorder import NAN, Recorder
+
+if TYPE_CHECKING:  # annotations only: the loop does not depend on how estimates are made
+    from pneumo_cli.signals import SensorChain
 
 Timer = Callable[[], float]
 
@@ -184,16 +187,16 @@ class LoopResult:
 
 
 def run_loop(
-    backend,
-    chain,
-    controller,
-    trajectory,
+    backend: Backend,
+    chain: SensorChain,
+    controller: Controller,
+    trajectory: Trajectory,
     recorder: Recorder,
     period: float,
     n_ticks: int,
     budget: Budget,
     limits: Limits | None = None,
-    clock=None,
+    clock: VirtualClock | BackendClock | RealTimeClock | None = None,
     timer: Timer = time.perf_counter,
     on_progress: Callable[[int], None] | None = None,
     progress_every: int = 250,
