@@ -128,6 +128,22 @@ def dimension_name(dim: Dim) -> str:
     return _DIM_NAMES.get(dim, "units of dimension m^%d kg^%d s^%d K^%d V^%d" % dim)
 
 
+def format_number(value: object, digits: int = 4, unit: str = "", fixed: bool = False) -> str:
+    """The project's one way to print a number for people: ``digits`` significant digits (or, with
+    ``fixed``, digits after the point), then `` unit`` if given; ``—`` for None, NaN and ±inf, so
+    a missing metric never prints as a number. Non-numbers print as they are."""
+    if value is None or isinstance(value, bool):
+        return "—" if value is None else str(value)
+    if isinstance(value, (int, float)):
+        number = float(value)
+        if not math.isfinite(number):
+            return "—"
+        text = f"{number:.{digits}f}" if fixed else f"{number:.{digits}g}"
+    else:
+        text = str(value)
+    return f"{text} {unit}" if unit else text
+
+
 def si_unit(dim: Dim) -> str:
     """The SI unit of a dimension, as the profiles write it: ``Pa``, ``kg/s``, ``m^-1*V``."""
     name = _DIM_NAMES.get(dim)

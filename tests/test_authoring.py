@@ -237,3 +237,10 @@ def test_quiet_and_verbose(tmp_path):
     assert verbose.returncode == 0
     assert "pneumo.controllers[open-loop] = pneumo_plugins.controllers.open_loop:ClippedSineOpenLoop from pneumo" in verbose.stderr
     assert json.loads(verbose.stdout)["ticks"] == 100  # stdout stays the JSON alone
+
+
+def test_the_number_formatter():
+    assert units.format_number(0.068712, 3, "mm") == "0.0687 mm"
+    assert units.format_number(0.068712, 2, "mm", fixed=True) == "0.07 mm"
+    assert units.format_number(None) == units.format_number(float("nan")) == units.format_number(float("inf")) == "—"
+    assert units.format_number(1500) == "1500" and units.format_number("rk2") == "rk2"

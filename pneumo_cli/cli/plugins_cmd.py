@@ -145,7 +145,7 @@ def _kinds_of(name: str) -> list[str]:
 
 def _bound_text(bounds: dict[str, float]) -> str:
     symbols = {"gt": ">", "ge": "≥", "lt": "<", "le": "≤"}
-    return ", ".join(f"{symbols[k]} {v:g}" for k, v in bounds.items())
+    return ", ".join(f"{symbols[k]} {units.format_number(v, 6)}" for k, v in bounds.items())
 
 
 @app.command("show")
