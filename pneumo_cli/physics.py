@@ -25,6 +25,17 @@ def stribeck_friction(v: float, direction: float, coulomb: float, excess: float,
     return direction * (coulomb + excess * math.exp(-x * x)) + viscous * v
 
 
+def stribeck_friction_array(v, coulomb: float, static: float, viscous: float, stribeck_velocity: float):
+    """:func:`stribeck_friction` on the sign of ``v``, for numpy arrays of velocities (fitting,
+    plots): the same law in the form identification needs; ``tests/test_contracts.py`` checks the
+    two agree."""
+    import numpy as np
+
+    v = np.asarray(v, dtype=float)
+    x = v * (1.0 / stribeck_velocity)
+    return np.sign(v) * (coulomb + (static - coulomb) * np.exp(-x * x)) + viscous * v
+
+
 def stribeck_slope(v: float, excess: float, inv_vs: float, viscous: float) -> float:
     """∂/∂v of :func:`stribeck_friction` on the branch of the sign of ``v`` ≠ 0."""
     x = v * inv_vs

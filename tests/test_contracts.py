@@ -319,3 +319,30 @@ def test_contract_controller_drives_the_contract_backend(site, tmp_path):
     y = [float(r["y"]) for r in rows]
     speed = (y[-1] - y[1]) / (float(rows[-1]["t"]) - float(rows[1]["t"]))
     assert speed == pytest.approx(0.03, rel=1e-6)  # 0.01 · (3 V − 0 V)
+
+
+def test_the_stribeck_law_has_one_home_in_scalar_and_array_form():
+    """Plugins, controllers and the plant call physics.stribeck_friction; identification fits with
+    its array form. Both are the same law."""
+    import numpy as np
+
+    from pneumo_cli import physics
+    from pneumo_cli.build import build_friction
+    from pneumo_cli.profiles.loader import load_system
+
+    system, _ = load_system("3sd-t")
+    f = system.friction
+    model = build_friction(system)
+    velocities = np.linspace(-0.3, 0.3, 601)
+    array = physics.stribeck_friction_array(velocities, f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
+    for v, expected in zip(velocities, array):
+        assert model.steady_force(float(v)) == pytest.approx(float(expected), rel=1e-12, abs=1e-12)
+        if v != 0.0:
+            direction = 1.0 if v > 0 else -1.0
+            assert model.sliding_force(float(v), direction) == physics.stribeck_friction(
+                float(v), direction, f.coulomb_N, f.static_N - f.coulomb_N, 1.0 / f.stribeck_velocity_m_per_s, f.viscous_N_s_per_m)
+    # the slope is the derivative of the same law
+    h = 1e-7
+    for v in (-0.2, -0.01, 0.004, 0.05, 0.25):
+        numeric = (model.steady_force(v + h) - model.steady_force(v - h)) / (2 * h)
+        assert model.steady_slope(v) == pytest.approx(numeric, rel=1e-5)
