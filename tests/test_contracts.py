@@ -273,7 +273,7 @@ def test_the_dynamic_friction_plugin_satisfies_the_dynamic_variant(plugin_module
 
 def _sim(site: Path, tmp_path: Path, *args: str) -> tuple[dict, list[dict]]:
     out = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)}
     ran = subprocess.run(
         [sys.executable, "-m", "pneumo_cli", "sim", *args, "--no-plots", "--json", "--out", str(out)],
         capture_output=True, text=True, env=env, timeout=180,
