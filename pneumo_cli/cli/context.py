@@ -16,7 +16,8 @@ from rich.console import Console
 from pneumo_cli.exitcodes import ExitCode
 
 console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+err_console = Console(stderr=True, highlight=False)  # notes and progress: silenced by -q
+_alerts = Console(stderr=True, highlight=False)  # warnings and errors: always shown
 
 # What an ASCII-only terminal shows for the few non-ASCII characters pneumo prints.
 ASCII = {
@@ -59,6 +60,7 @@ verbosity = 0
 def set_verbosity(level: int) -> None:
     global verbosity
     verbosity = level
+    err_console.quiet = level < 0
 
 
 def progress_allowed() -> bool:
@@ -78,12 +80,19 @@ def debug(message: str) -> None:
         err_console.print(f"[dim]{message}[/]")
 
 
+def warn(message: str) -> None:
+    """``warning: message`` on stderr, also under -q."""
+    from rich.markup import escape
+
+    _alerts.print(f"[yellow]warning:[/] {escape(message)}", soft_wrap=True)
+
+
 def fail(message: str, code: int = ExitCode.BAD_INPUT):
     """Print ``error: message`` on one line and exit with ``code``."""
     from rich.markup import escape
 
     one_line = " ".join(str(message).split())
-    err_console.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
+    _alerts.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
     sys.exit(int(code))
 
 
@@ -110,10 +119,10 @@ def handled(func):
                 err_console.print("".join(traceback.format_exception(err.__cause__)).rstrip(), markup=False)
             fail(str(err))
         except KeyboardInterrupt:
-            err_console.print("interrupted: valves driven to the safe state, log kept")
+            _alerts.print("interrupted: valves driven to the safe state, log kept")
             sys.exit(int(ExitCode.SIGINT))
         except Terminated:
-            err_console.print("terminated (SIGTERM): valves driven to the safe state, log kept")
+            _alerts.print("terminated (SIGTERM): valves driven to the safe state, log kept")
             sys.exit(int(ExitCode.SIGTERM))
         except RecursionError:
             if debugging():

@@ -26,7 +26,9 @@ def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, 
 
 
 def _warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {message}", soft_wrap=True)
+    from pneumo_cli.cli.context import warn  # shown under -q too, unlike the progress on err_console
+
+    warn(message)
 
 
 def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False) -> RunOutcome:
