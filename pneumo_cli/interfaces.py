@@ -203,9 +203,10 @@ class Backend(Protocol):
     Built as ``cls(system, settings, start_position=y0)``: the resolved system profile, an
     instance of ``cls.Settings`` and the reference's position at t = 0 (m, or None). ``write``
     on a simulator advances the plant by one loop period with the command held.
-    ``realtime_clock`` True means ``read`` blocks until the next hardware sample, so the backend
-    paces the loop. Optional members (``provides_truth``, ``drives_hardware``, ``skip``):
-    :class:`BackendBase`.
+    ``realtime_clock`` True means the backend paces the loop (its ``read`` or its
+    ``wait_for_sample_clock`` blocks until the next hardware sample). Optional members
+    (``provides_truth``, ``drives_hardware``, ``wait_for_sample_clock``, ``input_range_V``,
+    ``fallback_reason``, ``run_info``, ``skip``): :class:`BackendBase`.
     """
 
     api_version: ClassVar[int]
@@ -321,12 +322,23 @@ class ControllerBase(_Defaults):
 
 
 class BackendBase(_Defaults):
-    """Optional members of a backend."""
+    """Optional members of a backend (capabilities: absent means the default here)."""
 
     #: True if ``read`` fills ``RawSample.truth`` (a simulator); the ``ideal`` sensor mode needs it.
     provides_truth: bool = False
-    #: True if the backend moves real valves (``pneumo run`` asks for confirmation, a rehearsal refuses it).
+    #: True on the class of a backend that moves a real plant: only ``pneumo run`` may use it,
+    #: ``pneumo sim`` refuses it.
     drives_hardware: bool = False
+    #: With ``realtime_clock`` True: a method that blocks until the board's next sample clock and
+    #: returns how many clocks passed unseen (0 when on time); the loop counts those as missed.
+    wait_for_sample_clock: Callable[[], int] | None = None
+    #: V: the inputs' ADC rail; an input pinned there for several ticks is a sensor fault.
+    input_range_V: float | None = None
+    #: Why the backend runs differently from what its settings asked (e.g. software timing on a
+    #: board that refused hardware timing), for the run's metrics; None when it does not.
+    fallback_reason: str | None = None
+    #: A dict for ``metrics.json`` ``backend`` (the timing that ran, and why); None: just the name.
+    run_info: dict | None = None
 
     def skip(self, ticks: int) -> None:
         """The real-time loop missed ``ticks`` ticks: a simulator advances its plant through them
