@@ -47,11 +47,11 @@ def search_dirs() -> list[Path]:
     return [*listed, user_dir()]
 
 
-def _user_file(ref: str, kind: str) -> Path | None:
+def _user_file(ref: str, kind: str) -> str | None:
     for folder in search_dirs():
         candidate = folder / kind / f"{ref}.yaml"
         if candidate.is_file():
-            return candidate
+            return str(candidate)
     return None
 
 
@@ -74,9 +74,11 @@ def _looks_like_path(ref: str) -> bool:
 
 
 def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
-    """The raw mapping of a profile given by shipped name or by path, and its display name."""
-    if _looks_like_path(ref) or Path(ref).is_file():
-        path = Path(ref)
+    """The raw mapping of a profile given by path or by name (the search path, then the shipped
+    profiles: :func:`search_dirs`), and its display name."""
+    file_ref = ref if (_looks_like_path(ref) or Path(ref).is_file()) else _user_file(ref, kind)
+    if file_ref is not None:
+        path = Path(file_ref)
         source = str(path)
         if not path.is_file():
             raise ProfileError(source, "", "not a regular file" if path.exists() else "no such file")
@@ -85,12 +87,6 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
             raise ProfileError(source, "", f"{size / 1e3:.0f} kB, larger than the {MAX_YAML_BYTES // 1000} kB a profile may be")
         try:
             text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ProfileError(source, "", f"cannot read: {exc}") from exc
-    elif (user_file := _user_file(ref, kind)) is not None:
-        source = str(user_file)
-        try:
-            text = user_file.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise ProfileError(source, "", f"cannot read: {exc}") from exc
     else:
