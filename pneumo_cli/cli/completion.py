@@ -40,10 +40,6 @@ def plugins(incomplete: str) -> list[str]:
     return sorted({name for kind in registry.KINDS for name in _matching(registry.names(kind), incomplete)})
 
 
-def backends(incomplete: str) -> list[str]:
-    return _matching(registry.names("backends"), incomplete)
-
-
 def gain_sets(ctx: Any, incomplete: str) -> list[str]:
     """The gain sets the chosen profile (``--profile``, default 3sd-t) holds for the chosen
     controller (``--ctrl``, default the profile's), read from the raw YAML."""

@@ -63,11 +63,6 @@ def set_verbosity(level: int) -> None:
     err_console.quiet = level < 0
 
 
-def progress_allowed() -> bool:
-    """Whether progress bars and live views may be drawn (not under -q)."""
-    return verbosity >= 0
-
-
 def info(message: str) -> None:
     """A note on stderr; silent under -q."""
     if verbosity >= 0:
