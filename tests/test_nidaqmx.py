@@ -693,7 +693,7 @@ def test_real_package_without_its_driver_names_the_remedy(monkeypatch):
     import nidaqmx._lib
 
     try:
-        nidaqmx._lib.lib_importer.windll
+        nidaqmx._lib.lib_importer.windll  # noqa: B018 - the attribute access itself loads the driver (or raises)
     except nidaqmx.errors.DaqNotFoundError:
         pass
     else:
