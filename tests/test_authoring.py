@@ -231,8 +231,14 @@ def test_shell_completion_offers_profiles_controllers_trajectories_and_gain_sets
 
 
 def test_quiet_and_verbose(tmp_path):
-    quiet = pneumo("-q", "sim", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "q"))
-    assert quiet.returncode == 0 and quiet.stderr == ""
+    quiet = pneumo("-q", "sim", "--duration", "0.1", "--no-plots", "--out", str(tmp_path / "q"))
+    assert quiet.returncode == 0 and "3sd-t" in quiet.stdout  # the summary table still on stdout
+    # Only warnings (an overrun on a loaded machine) may reach stderr under -q.
+    assert all(line.startswith("warning: ") for line in quiet.stderr.splitlines()), quiet.stderr
+    noted = pneumo("identify", "valve", "--simulate", "--voltages", "2.5,3.5,4.5", "--out", str(tmp_path / "notes"))
+    silenced = pneumo("-q", "identify", "valve", "--simulate", "--voltages", "2.5,3.5,4.5", "--out", str(tmp_path / "quiet-notes"))
+    assert noted.returncode == silenced.returncode == 0
+    assert "simulated 3 runs" in noted.stderr and "simulated" not in silenced.stderr
     verbose = pneumo("-v", "sim", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "v"))
     assert verbose.returncode == 0
     assert "pneumo.controllers[open-loop] = pneumo_plugins.controllers.open_loop:ClippedSineOpenLoop from pneumo" in verbose.stderr
