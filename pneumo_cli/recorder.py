@@ -286,7 +286,7 @@ def read_csv(path: Path) -> dict:
 
     header: list[str] = []
     tables = []
-    for header, table in iter_csv(path):
+    for header, table in iter_csv(path):  # noqa: B007 - the last header names the columns, used below
         tables.append(table)
     data = np.concatenate(tables) if len(tables) > 1 else tables[0]
     return {name: data[:, i].copy() for i, name in enumerate(header)}

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import json
 import math
 import signal
 import sys
@@ -19,7 +18,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pneumo_cli import build, runfolder
-from pneumo_cli.errors import PneumoError, ProfileError
+from pneumo_cli.errors import ProfileError
 from pneumo_cli.executor import (BackendClock, Budget, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock, Terminated,
                                  VirtualClock, run_loop)
 from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics

@@ -9,7 +9,6 @@ import math
 import os
 import stat
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -150,7 +149,7 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     with pytest.raises(ZeroDivisionError):
         with runfolder.open_output(target) as handle:
             handle.write("half")
-            1 / 0
+            1 / 0  # noqa: B018 - the failure the test is about
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["metrics.json"]
 

@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         from typer._click.exceptions import ClickException, NoArgsIsHelpError
         from typer.exceptions import Abort
     except ImportError:  # an older typer, on click itself
-        from click.exceptions import Abort, ClickException, NoArgsIsHelpError
+        from click.exceptions import Abort, ClickException, NoArgsIsHelpError  # type: ignore[assignment]
     command = get_command(app)
     try:
         code = command.main(args=args, prog_name="pneumo", standalone_mode=False)

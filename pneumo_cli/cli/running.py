@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -160,6 +159,7 @@ def print_timing(outcome: RunOutcome) -> None:
     else:
         from pneumo_cli.recorder import read_columns
 
+        assert recorder.path is not None  # a recorder not in memory writes a file
         log = read_columns(recorder.path, ("compute_us", "late_us"))
     console.print("[bold]compute time per tick[/] (estimate + control)")
     console.print(histogram(log["compute_us"]))

@@ -103,7 +103,7 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
     return parse_yaml(text, source), source
 
 
-class _StrictLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # libyaml's parser where present: 10x faster
+class _StrictLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]  # libyaml's parser where present: 10x faster
     """safe_load that refuses a key given twice in one mapping (the second would silently win)."""
 
 
@@ -135,8 +135,8 @@ def _check_depth(text: str, source: str) -> None:
         if isinstance(event, starts):
             depth += 1
             if depth > MAX_YAML_DEPTH:
-                mark = event.start_mark
-                raise ProfileError(source, "", f"line {mark.line + 1}: nested more than {MAX_YAML_DEPTH} levels deep; a profile nests a few")
+                line = event.start_mark.line + 1 if event.start_mark is not None else "?"
+                raise ProfileError(source, "", f"line {line}: nested more than {MAX_YAML_DEPTH} levels deep; a profile nests a few")
         elif isinstance(event, ends):
             depth -= 1
 
