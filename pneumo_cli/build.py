@@ -160,7 +160,7 @@ def build_controller(system: SystemProfile, choice: ControllerChoice, valve_over
 
 class _Problems:
     """Collects the ProfileErrors of independent checks, so that a file's problems are reported
-    together (one line each) instead of one per attempt."""
+    together (on one line, separated by ``; ``) instead of one per attempt."""
 
     def __init__(self, source: str):
         self.source = source
@@ -180,13 +180,16 @@ class _Problems:
         if not self.errors:
             return
         first, rest = self.errors[0], self.errors[1:]
-        message = first.message + "".join(f"\n{err}" for err in rest)
+        # Still one line: the file once, then each further problem as ``key: message``.
+        message = first.message + "".join(
+            f"; {err.key}: {err.message}" if err.source == first.source and err.key else f"; {err}" for err in rest
+        )
         raise ProfileError(first.source, first.key, message)
 
 
 def check_system(system: SystemProfile, source: str | None = None) -> None:
     """Validate every plugin name and block a system profile holds (``pneumo profiles validate``);
-    every problem found is reported, one line each."""
+    every problem found is reported (one line, problems separated by ``; ``)."""
     source = _source(system, source)
     problems = _Problems(source)
     known_valves = registry.names("valve_models")

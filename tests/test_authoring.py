@@ -153,8 +153,9 @@ def test_every_problem_of_a_file_is_reported_at_once(tmp_path):
     result = pneumo("profiles", "validate", str(schema_errors))
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr  # still one line, the file named once
     assert lines[0].startswith(f"error: {schema_errors}: cylinder.stroke: unit 'kg' is mass")
-    assert lines[1].startswith(f"{schema_errors}: load.moving_mass: ")
+    assert "; load.moving_mass: " in lines[0]
     assert "Traceback" not in result.stderr
     data = shipped()
     data["friction"]["lugre"] = {"bristle_stiffness": "stiff"}
@@ -164,9 +165,10 @@ def test_every_problem_of_a_file_is_reported_at_once(tmp_path):
     result = pneumo("profiles", "validate", str(block_errors))
     assert result.returncode == 1
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 2, result.stderr
-    assert "friction.lugre.bristle_stiffness: expected a number with a unit of stiffness" in lines[0]
-    assert lines[1].startswith(f"{block_errors}: controllers.backstepping.settings.friction_rate: ")
+    assert len(lines) == 1, result.stderr
+    first, second = lines[0].split("; ")
+    assert first.startswith(f"error: {block_errors}: friction.lugre.bristle_stiffness: expected a number with a unit of stiffness")
+    assert second.startswith("controllers.backstepping.settings.friction_rate: ")
 
 
 def test_validate_checks_the_default_controller_and_its_gains(tmp_path):

@@ -95,8 +95,8 @@ def validate(
     set_: opt.SetOpt = None,
 ) -> None:
     """Validate profiles: every key, every plugin block, and the default controller with its
-    default gain set (it must build). All problems of a file are listed; exits non-zero at the
-    first bad file."""
+    default gain set (it must build). All problems of a file are listed on its error line,
+    separated by `;`; exits non-zero at the first bad file."""
     for name in names:
         resolve(name, opt.assignments(set_, "--set"), default_controller=True)
         console.print(f"[green]ok[/] {name}")

@@ -218,11 +218,10 @@ def format_validation_errors(exc: ValidationError) -> list[tuple[str, str]]:
 
 
 def combined_error(source: str, problems: list[tuple[str, str]]) -> ProfileError:
-    """One :class:`ProfileError` for every problem of a file: the first on the first line, each
-    further one on a line of its own, worded the same way (``file: key: what was expected``)."""
+    """One :class:`ProfileError` for every problem of a file, still one line: the file once, then
+    ``key: what was expected`` for each problem, separated by ``; ``."""
     (key, message), rest = problems[0], problems[1:]
-    if rest:
-        message += "".join(f"\n{source}: {k}: {m}" if k else f"\n{source}: {m}" for k, m in rest)
+    message += "".join(f"; {k}: {m}" if k else f"; {m}" for k, m in rest)
     return ProfileError(source, key, message)
 
 
