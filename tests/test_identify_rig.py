@@ -326,7 +326,7 @@ def test_validate_on_a_run_of_the_same_model_and_on_another_rig(tmp_path, one_ru
 
 
 def test_validate_needs_the_valve_voltages(tmp_path, one_run):
-    path = bad_file(tmp_path, one_run, "nou.csv", lambda lines: [lines[0]] + [",".join(l.split(",")[:1] + l.split(",")[5:]) for l in lines[1:]])
+    path = bad_file(tmp_path, one_run, "nou.csv", lambda lines: [lines[0]] + [",".join(row.split(",")[:1] + row.split(",")[5:]) for row in lines[1:]])
     one_line_error(runner.invoke(app, ["validate", str(path)]), str(path), "no column u1, u2, u3, u4")
 
 
