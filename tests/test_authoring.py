@@ -240,7 +240,8 @@ def test_quiet_and_verbose(tmp_path):
     noted = pneumo("identify", "valve", "--simulate", "--voltages", "2.5,3.5,4.5", "--out", str(tmp_path / "notes"))
     silenced = pneumo("-q", "identify", "valve", "--simulate", "--voltages", "2.5,3.5,4.5", "--out", str(tmp_path / "quiet-notes"))
     assert noted.returncode == silenced.returncode == 0
-    assert "simulated 3 runs" in noted.stderr and "simulated" not in silenced.stderr
+    assert "3 runs in" in noted.stderr and "runs in" not in silenced.stderr  # the note, and only the note, is gone
+    assert all(line.startswith("warning: ") for line in silenced.stderr.splitlines()), silenced.stderr
     verbose = pneumo("-v", "sim", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "v"))
     assert verbose.returncode == 0
     assert "pneumo.controllers[open-loop] = pneumo_plugins.controllers.open_loop:ClippedSineOpenLoop from pneumo" in verbose.stderr

@@ -50,5 +50,5 @@ def test_files_the_design_notes_cite_exist():
     text = (ROOT / "docs" / "design.md").read_text(encoding="utf-8")
     cited = set(re.findall(r"`((?:pneumo_cli|plugins|tests|examples|bench|profiles|docs)/[\w./-]*\w)`", text))
     assert len(cited) > 15
-    missing = [c for c in sorted(cited) if not (ROOT / c).exists() and not c.startswith("pneumo_cli/tune/")]
+    missing = [c for c in sorted(cited) if not (ROOT / c).exists()]
     assert not missing, missing
