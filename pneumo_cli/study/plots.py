@@ -29,7 +29,7 @@ SIGNALS = {
     "v": ("velocity [mm/s]", lambda log: _true_or_measured(log, "v") * 1e3),
     "pa": ("$P_a$ [MPa]", lambda log: _true_or_measured(log, "pa") * 1e-6),
     "pb": ("$P_b$ [MPa]", lambda log: _true_or_measured(log, "pb") * 1e-6),
-    **{f"u{i}": (f"$u_{i}$ [V]", (lambda i: lambda log: log[f"u{i}"])(i)) for i in range(1, 5)},
+    **{f"u{i}": (f"$u_{i}$ [V]", (lambda i: lambda log: log[f"u{i}"])(i)) for i in range(1, 5)},  # noqa: B023 - i is bound by the inner call
 }
 DEFAULT_SIGNALS = ("y", "e")
 
