@@ -253,7 +253,7 @@ def execute(
     loop = system.loop
     period = loop.period_s
     folder = Path(out) if out is not None else default_folder(prepared)
-    n_ticks = int(round(prepared.duration_s / period))
+    n_ticks = int(round(prepared.duration_s / period))  # the nearest whole tick (0.7 s: 700); a half rounds to even
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{prepared.duration_s:g} s is less than one tick; a run needs at least one tick")
     budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
