@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+from typing import Callable
+
 import pytest
 
 from pneumo_cli.build import build_friction, build_valves
@@ -26,3 +30,18 @@ def make_plant(system):
         return Plant(constants, build_valves(sys_, valve_model), build_friction(sys_), substep, integrator)
 
     return make
+
+
+UPDATE_GOLDEN = os.environ.get("PNEUMO_UPDATE_GOLDEN") == "1"
+
+
+def golden_file(path: Path, write: Callable[[Path], None]) -> None:
+    """Make updating a golden file an explicit act: with PNEUMO_UPDATE_GOLDEN=1 the file is written
+    by ``write(path)`` and the test fails saying so (review the diff, rerun without it); without,
+    a missing file fails the test (it is never silently created and passed)."""
+    if UPDATE_GOLDEN:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write(path)
+        pytest.fail(f"golden file {path.name} written (PNEUMO_UPDATE_GOLDEN=1); review `git diff {path}` and rerun without it")
+    if not path.is_file():
+        pytest.fail(f"golden file {path} is missing; create it deliberately with PNEUMO_UPDATE_GOLDEN=1")

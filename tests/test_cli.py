@@ -9,11 +9,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import golden_file
 
 from pneumo_cli import registry
 
 GOLDEN = Path(__file__).parent / "golden"
-UPDATE = os.environ.get("PNEUMO_UPDATE_GOLDEN") == "1"
 ENV = {**os.environ, "COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1", "PYTHONIOENCODING": "utf-8", "LANG": "C.UTF-8"}
 
 COMMANDS = [
@@ -44,12 +44,15 @@ def test_golden_help(name):
     args = [] if name == "pneumo" else [name]
     text = pneumo(*args, "--help").stdout
     path = GOLDEN / f"help-{name}.txt"
-    if UPDATE or not path.exists():
-        path.write_text(text)
+    golden_file(path, lambda p: p.write_text(text))
     assert text == path.read_text(), f"--help of {name} changed; if on purpose, rerun with PNEUMO_UPDATE_GOLDEN=1"
 
 
 def test_every_plugin_has_help_and_a_contract():
+    """Each schema field has an explicit YAML key (the attribute name is that key plus its SI unit,
+    e.g. k1 -> k1_per_s), and an unknown key is refused, not ignored."""
+    from pydantic import ValidationError
+
     for kind in registry.KINDS:
         for plugin in registry.find(kind):
             cls = registry.load(kind, plugin.name)
@@ -57,7 +60,10 @@ def test_every_plugin_has_help_and_a_contract():
             for schema in registry._REQUIRED_SCHEMAS[kind]:
                 model = getattr(cls, schema)
                 for field_name, field in model.model_fields.items():
-                    assert field.alias or field_name, plugin.label
+                    assert isinstance(field.alias, str) and field.alias, f"{plugin.label} {schema}.{field_name}: no YAML key"
+                    assert field_name == field.alias or field_name.startswith(field.alias + "_"), (plugin.label, field_name)
+                with pytest.raises(ValidationError, match="not_a_key|Extra inputs"):
+                    model.model_validate({"not_a_key": 1})
 
 
 def test_plugins_list_shows_kind_name_and_distribution():

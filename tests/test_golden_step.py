@@ -4,10 +4,10 @@ backstepping controller that moves the response shows up here."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+from conftest import golden_file
 
 from pneumo_cli.session import RunRequest, simulate
 
@@ -21,8 +21,7 @@ def test_reference_step_response(tmp_path):
     log = outcome.result.recorder.as_arrays()
     every = slice(0, None, 25)  # 40 samples per second
     table = np.column_stack([log[name][every] for name in COLUMNS])
-    if os.environ.get("PNEUMO_UPDATE_GOLDEN") == "1" or not GOLDEN.exists():
-        np.savetxt(GOLDEN, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g")
+    golden_file(GOLDEN, lambda path: np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g"))
     golden = np.loadtxt(GOLDEN, delimiter=",", skiprows=1)
     assert golden.shape == table.shape
     scale = np.maximum(np.max(np.abs(golden), axis=0), 1e-12)
