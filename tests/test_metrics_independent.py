@@ -86,8 +86,9 @@ def check_against_log(folder: Path, rise_end_s: float, ends_at_rest: bool, durat
     return metrics
 
 
-# (controller, trajectory, duration, rise end, ends at rest)
+# (controller, trajectory, duration, rise end, ends at rest[, sensors])
 RUNS = [
+    ("backstepping", "sine-1hz", "1.3", 0.5, False, "full"),  # noisy estimate: the error is the true position's
     ("backstepping", "step-20mm", "0.7", 1.0, True),      # shorter than the rise: no max error after it
     ("backstepping", "step-20mm", "2.7006", 1.0, True),   # 2700.6 ticks -> 2701; the last second is after the rise
     ("inverse-dynamics", "step-20mm", "1.4005", 1.0, True),  # an exact half tick -> even (1400)
@@ -96,10 +97,11 @@ RUNS = [
 ]
 
 
-@pytest.mark.parametrize("ctrl,traj,duration,rise_end,at_rest", RUNS, ids=[f"{c}-{t}-{d}" for c, t, d, *_ in RUNS])
-def test_metrics_json_matches_the_log_recomputed(tmp_path, ctrl, traj, duration, rise_end, at_rest):
+@pytest.mark.parametrize("run", RUNS, ids=[f"{c}-{t}-{d}" for c, t, d, *_ in RUNS])
+def test_metrics_json_matches_the_log_recomputed(tmp_path, run):
+    ctrl, traj, duration, rise_end, at_rest, *sensors = run
     request = RunRequest(profile="3sd-t", ctrl=ctrl, traj=traj, duration=float(duration), plots=False,
-                         out=tmp_path / "run", gains="simulation")
+                         out=tmp_path / "run", gains="simulation", sensors=sensors[0] if sensors else None)
     outcome = execute(prepare(request), request.out, plots=False)
     metrics = check_against_log(outcome.folder, rise_end, at_rest, duration)
     assert metrics["rmse_mm"] > 0
@@ -107,6 +109,9 @@ def test_metrics_json_matches_the_log_recomputed(tmp_path, ctrl, traj, duration,
         assert metrics["max_error_mm"] is None
     if not at_rest:
         assert metrics["sse_mm"] is None
+    if sensors:
+        log = read_log(outcome.folder / "log.csv")
+        assert max(abs(a - b) for a, b in zip(log["y"], log["y_true"])) > 1e-6, "the estimate differs from the truth"
 
 
 def test_the_sse_and_max_error_windows_differ_from_the_rmse(tmp_path):
