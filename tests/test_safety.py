@@ -318,8 +318,8 @@ def wait_for_ticks(log: Path, seconds: float, proc: subprocess.Popen, timeout: f
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.communicate()
         if log.is_file():
-            data = read_csv(log)
-            if len(data["t"]) and data["t"][-1] >= seconds:
+            data = read_csv(log)  # the file may exist before its header is flushed: no "t" yet
+            if len(data.get("t", ())) and data["t"][-1] >= seconds:
                 return
         time.sleep(0.02)
     raise AssertionError("the run did not get going")
