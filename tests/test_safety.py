@@ -356,7 +356,9 @@ def test_a_real_signal_drives_the_backend_to_the_safe_state(tmp_path, command, s
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["safe_state"]["mode"] == mode
     log = read_csv(out / "log.csv")
-    assert len(log["t"]) == metrics["ticks"], "every tick is in the log"
-    # A signal is an asynchronous exception: it may land between a tick's write and its log append,
-    # so at most that one written command is missing from the log.
-    assert metrics["ticks"] <= record["writes"] <= metrics["ticks"] + 1
+    rows, ticks = len(log["t"]), metrics["ticks"]
+    # A signal is an asynchronous exception inside a tick: it may land between the tick's write and
+    # its log append (that command is then not in the log), or between the append and the tick
+    # count (the log then has one row more than metrics.json counts). Never more than one.
+    assert rows <= record["writes"] <= rows + 1, "every command written but the interrupted tick's is logged"
+    assert ticks <= rows <= ticks + 1
