@@ -262,12 +262,14 @@ def test_the_plant_moves_the_piston_with_these_areas(integrator):
                 plant.pb * (AREA_B * (stroke - plant.y) + dead_b) ** kappa)
 
     before = invariants()
-    for _ in range(40):
-        plant.advance(0.0, 0.0, 0.0, 0.0, 1e-3)
-    after = invariants()
-    assert plant.y - y0 > 3e-3, "the piston must have travelled for the check to mean anything"
     rel = 1e-6 if integrator != "euler" else 2e-3
-    assert after[0] == pytest.approx(before[0], rel=rel) and after[1] == pytest.approx(before[1], rel=rel)
+    hit_the_stop = False
+    for _ in range(300):  # through the impact on the extended end stop (inelastic, P·V^κ kept)
+        plant.advance(0.0, 0.0, 0.0, 0.0, 1e-3)
+        after = invariants()
+        assert after[0] == pytest.approx(before[0], rel=rel) and after[1] == pytest.approx(before[1], rel=rel)
+        hit_the_stop = hit_the_stop or plant.y == stroke
+    assert plant.y - y0 > 3e-3 and hit_the_stop, "the piston must have travelled to the stop for the check to mean anything"
 
 
 def test_balanced_pressures_give_zero_net_force_with_the_rod():
