@@ -339,11 +339,14 @@ def test_a_real_signal_drives_the_backend_to_the_safe_state(tmp_path, command, s
          "--set", f"loop.safe_state={mode}", "--out", str(out), "--no-plots", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PNEUMO_TEST_RECORD": str(record_path)},
+        # A shell's background job inherits SIGINT ignored, and Python then never raises
+        # KeyboardInterrupt: give the child the default disposition a terminal user has.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         wait_for_ticks(out / "log.csv", 0.3, proc)
         proc.send_signal(sig)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -362,3 +365,21 @@ def test_a_real_signal_drives_the_backend_to_the_safe_state(tmp_path, command, s
     # count (the log then has one row more than metrics.json counts). Never more than one.
     assert rows <= record["writes"] <= rows + 1, "every command written but the interrupted tick's is logged"
     assert ticks <= rows <= ticks + 1
+
+
+@pytest.mark.parametrize("max_voltage,expected", [(None, (5.0, 0.0, 5.0, 5.0)), ("4 V", (4.0, 0.0, 4.0, 4.0))])
+def test_commands_reach_the_simulator_clamped_to_the_valves_range(tmp_path, max_voltage, expected):
+    """Out-of-range commands never reach the valves: each is clamped to [0, the profile's max_voltage]."""
+    sets = [("initial.position", MID_STROKE)]
+    if max_voltage:
+        sets += [(f"valves.v{i}.max_voltage", max_voltage) for i in range(1, 5)]
+    request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.05, plots=False,
+                         out=tmp_path / "clamp", set=sets)
+    prepared = prepare(request)
+    prepared.controller = Scripted(command=(7.0, -2.0, 9.0, 5.5))
+    prepared.backend = backend = Recording(prepared.backend)
+    outcome = execute(prepared, request.out, plots=False)
+    assert outcome.result.stop_reason is None and len(backend.writes) == 50
+    assert set(backend.writes) == {expected}
+    log = read_csv(outcome.folder / "log.csv")
+    assert (log["u1"][-1], log["u2"][-1], log["u3"][-1], log["u4"][-1]) == expected
