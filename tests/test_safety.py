@@ -160,12 +160,23 @@ SCENARIOS = {
                               "non-finite sensor estimate", 1),
     "pressure-b-sensor-nan": ([], dict(command=NEUTRAL), dict(sensor_from=120, channel="pb_V", reading=NAN), None,
                               "non-finite sensor estimate", 1),
+    "position-implausible": ([], dict(command=NEUTRAL),
+                             dict(sensor_from=125, channel="y_V", reading=lambda cal: cal.volts_position(30e-3)), None,
+                             "sensor fault: position 30.000 mm is outside the physical stroke", 1),
+    "pressure-a-below-vacuum": ([], dict(command=NEUTRAL),
+                                dict(sensor_from=126, channel="pa_V", reading=lambda cal: cal.volts_pressure_a(-0.05e6)), None,
+                                "sensor fault: chamber pressure -50000 Pa is outside the plausible", 1),
+    "pressure-b-far-above-supply": ([], dict(command=NEUTRAL),
+                                    dict(sensor_from=127, channel="pb_V", reading=lambda cal: cal.volts_pressure_b(1.2e6)), None,
+                                    "sensor fault: chamber pressure 1200000 Pa is outside the plausible", 1),
     "sensor-chain-fault": ([], dict(command=NEUTRAL), {}, 130, "sensor chain failed: ValueError: ADC channel overrange", 0),
     "controller-exception": ([], dict(command=NEUTRAL, raise_at=140), {}, None, "controller raised ZeroDivisionError", 1),
     "controller-nan": ([], dict(command=NEUTRAL, nan_at=150), {}, None, "controller gave a non-finite valve command", 1),
     "backend-read-fails": ([], dict(command=NEUTRAL), dict(fail_read_at=160), None, "backend read failed: OSError", 0),
     "backend-write-fails": ([], dict(command=NEUTRAL), dict(fail_write_at=170), None, "backend write failed: OSError", 1),
-    "overruns-abort": ([("loop.overrun.policy", "abort"), ("loop.overrun.max_consecutive", 3)],
+    # Paced (a virtual clock only reports the budget): the hardware-in-the-loop rehearsal of `pneumo run`.
+    "overruns-abort": ([("loop.overrun.policy", "abort"), ("loop.overrun.max_consecutive", 3),
+                        ("loop.missed_ticks.policy", "warn")],
                        dict(command=NEUTRAL, slow_from=180, slow_s=0.8e-3), {}, None,
                        "3 consecutive overruns of the 500 us budget", 0),
     "sigint": ([], dict(command=NEUTRAL, raise_at=190, exception=KeyboardInterrupt), {}, None, "interrupted (Ctrl-C)", 0),
@@ -183,8 +194,11 @@ def run_scenario(tmp_path: Path, name: str, mode: str, duration: float = 0.5):
     prepared.backend = backend = Recording(prepared.backend, **backend_kwargs)
     if chain_fail_at is not None:
         prepared.chain = FailingChain(prepared.chain, chain_fail_at)
-    outcome = execute(prepared, request.out, plots=False)
+    outcome = execute(prepared, request.out, plots=False, realtime=name in PACED)
     return outcome, backend
+
+
+PACED = {"overruns-abort"}
 
 
 @pytest.mark.parametrize("mode", MODES)
