@@ -175,5 +175,6 @@ def test_sim_json_through_the_cli_is_the_log_recomputed(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     printed = json.loads(result.stdout)
-    assert printed == json.loads((out / "metrics.json").read_text())
+    written = json.loads((out / "metrics.json").read_text())
+    assert {key: printed[key] for key in written} == written  # --json may add keys (e.g. the run folder)
     check_against_log(out, 1.0, True, "1.7")

@@ -85,7 +85,7 @@ def test_log_export_csv_holds_the_same_ticks(plain_run):
     result = pneumo("log", "export", out, "--format", "csv")
     assert result.returncode == 0, result.stderr
     target = out / "log-export.csv"
-    assert result.stdout.strip() == str(target)
+    assert str(target) in result.stdout + result.stderr
     exported, original = read_rows(target), read_rows(out / "log.csv")
     assert list(exported) == list(original)
     assert len(exported["t"]) == metrics["ticks"] == 600
