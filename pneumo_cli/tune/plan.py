@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.session import OPEN_LOOP
 
 #: Default search window: this factor either side of the start value.
 DEFAULT_SPAN = 10.0
@@ -25,7 +26,6 @@ SIGNIFICANT_DIGITS = 6
 DEFAULT_BUDGET = 150
 OBJECTIVES = ("mean", "max", "mean-ratio", "max-ratio")
 METHODS = ("nelder-mead", "cma")
-OPEN_LOOP = "open-loop"
 #: The parts of a system profile the simulated plant is built from (what ``--vary`` may change).
 PLANT_SECTIONS = ("cylinder", "load", "gas", "valves", "friction", "initial")
 
