@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 from pathlib import Path
 from typing import Callable
 
@@ -12,6 +13,12 @@ from pneumo_cli.build import build_friction, build_valves
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.plant import Plant
 from pneumo_cli.profiles.loader import load_system
+
+# A shell starts its background jobs with SIGINT ignored, and an ignored signal stays ignored across
+# exec: the subprocesses of the Ctrl-C tests would then never see their SIGINT. A handler of ours
+# resets to the default in every child, whoever started the test run.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

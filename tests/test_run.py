@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -163,8 +164,9 @@ def test_live_panel_shows_the_latest_tick():
     console.print(panel(recorder, budget, 5000, stats))
     text = console.export_text()
     for expected in ("1.234 s", "(1/5000 ticks)", "12.700 /   12.500 mm", "+0.2000 mm", "0.4100 / 0.3700 MPa",
-                     "3.20 1.60 1.60 4.10 V", "12.5 µs", "3", "missed ticks", "17  (worst lateness 4.20 ms)"):
+                     "3.20 1.60 1.60 4.10 V", "12.5 µs", "missed ticks", "17  (worst lateness 4.20 ms)"):
         assert expected in text, expected
+    assert re.search(r"^\W*overruns\W+3\W*$", text, re.MULTILINE), text  # the overruns row itself, not any "3"
 
 
 def test_timing_histogram_counts_every_finite_sample():
