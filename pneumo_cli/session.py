@@ -52,6 +52,7 @@ class RunRequest:
     backend: str | None = None
     open_loop_default: bool = True
     allow_hardware: bool = True  # False for `pneumo sim`: a backend that drives hardware is refused
+    tick_log: bool = True  # False: no log.csv / log.mat (tuning and study runs that keep only metrics)
 
 
 @dataclass
@@ -208,6 +209,7 @@ def execute(
     on_progress: Callable[[int], None] | None = None,
     monitor: Callable[..., Any] | None = None,
     on_warning: Callable[[str], None] | None = None,
+    tick_log: bool = True,
 ) -> RunOutcome:
     """Run a prepared setup and write its run folder (profile, tick log, metrics, plots).
 
@@ -237,6 +239,9 @@ def execute(
         on_warning(f"backend {system.backend.name}: software timing, since {fallback}")
     # The backend opens first: a board that is not there leaves no run folder behind.
     backend.open()
+    from pneumo_cli import fast  # the compiled twin when every plugin has one (pneumo_cli/fast)
+
+    twin, plain_reason = (None, "paced run") if realtime or monitor is not None else fast.plan(prepared, n_ticks, limits)
     recorder = None
     try:
         try:
@@ -244,19 +249,25 @@ def execute(
         except OSError as exc:
             raise PneumoError(f"--out {folder}: cannot create the run folder: {exc.strerror or exc}") from None
         (folder / "profile.yaml").write_text(loader.to_yaml(prepared.resolved), encoding="utf-8")
-        recorder = Recorder(folder / "log.csv", flush_every=max(1, int(round(loop.flush_interval_s / period))))
-        watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
-        # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
-        with watcher, (_realtime_process() if realtime else contextlib.nullcontext()), \
-                (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
-            if granted is not None and on_warning is not None:
-                for refusal in granted.refusals:
-                    on_warning(refusal)
-            result = run_loop(
-                backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
-                period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
-                missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
-            )
+        if twin is not None:
+            result = fast.run(prepared, twin, folder / "log.csv" if tick_log else None, budget, limits, on_progress)
+            recorder = result.recorder
+        else:
+            log_path = folder / "log.csv" if tick_log else None
+            recorder = Recorder(log_path, flush_every=max(1, int(round(loop.flush_interval_s / period))))
+            watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
+            # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
+            with watcher, (_realtime_process() if realtime else contextlib.nullcontext()), \
+                    (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
+                if granted is not None and on_warning is not None:
+                    for refusal in granted.refusals:
+                        on_warning(refusal)
+                result = run_loop(
+                    backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
+                    period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
+                    missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
+                )
+            result.extra["path"], result.extra["plain_reason"] = "python", plain_reason
     finally:
         if recorder is not None:
             recorder.close()
@@ -273,7 +284,8 @@ def execute(
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     from pneumo_cli import export
 
-    export.write_mat(folder / "log.mat", log)
+    if tick_log:
+        export.write_mat(folder / "log.mat", log)
     if plots and result.ticks > 1:
         from pneumo_cli import plots as plotting
 
@@ -335,11 +347,18 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict) -> dict:
         "sensors": prepared.system.sensors.mode,
         "valve_model": prepared.system.valves.model,
         "duration_s": prepared.duration_s,
+        "path": result.extra.get("path", "python"),  # "compiled": the numba twin ran (pneumo_cli/fast)
     }
+    if metrics["path"] == "compiled":  # no per-tick timing inside the kernel: none rather than NaN
+        for key in ("timing_us", "read_us", "write_us"):
+            metrics[key] = {"median": None, "p99": None, "max": None}
+    else:
+        metrics["plain_reason"] = result.extra.get("plain_reason")
     return metrics
 
 
 def simulate(request: RunRequest, on_progress: Callable[[int], None] | None = None) -> RunOutcome:
     """``pneumo sim`` as a function: prepare, then run on a virtual clock."""
     prepared = prepare(request)
-    return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress)
+    return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress,
+                   tick_log=request.tick_log)

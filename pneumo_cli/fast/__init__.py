@@ -1,0 +1,161 @@
+"""The compiled fast path: the closed loop of a simulated run in one numba kernel.
+
+:func:`plan` gives the twin of a prepared run when every plugin of it has one (else ``None`` and
+the reason), :func:`run` runs it and returns the same :class:`~pneumo_cli.executor.LoopResult` the
+plain executor does. numba is optional: without it (or with ``PNEUMO_FAST=0``) every run takes
+the plain Python path. The kernel is compiled once per machine and cached; a read-only install
+caches under the user's cache folder instead of the package's.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+CHUNK_TICKS = 1000  # ticks per kernel call: Ctrl-C and progress are seen between calls
+
+_kernel = None
+_why_not: str | None = None
+
+
+def disabled_reason() -> str | None:
+    """Why the fast path is off on this machine (None when it is on)."""
+    if os.environ.get("PNEUMO_FAST", "1").strip().lower() in ("0", "off", "no", "false"):
+        return "PNEUMO_FAST=0"
+    if importlib.util.find_spec("numba") is None:
+        return "numba is not installed (pip install 'pneumo[fast]')"
+    return None
+
+
+def _cache_dir() -> Path | None:
+    """Where numba keeps the compiled kernel: next to this file when that folder is writable,
+    else (a read-only install) under the user's cache folder, via NUMBA_CACHE_DIR."""
+    here = Path(__file__).parent
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    pycache = here / "__pycache__"
+    try:
+        pycache.mkdir(exist_ok=True)
+        probe = pycache / ".pneumo-write-test"
+        probe.write_text("")
+        probe.unlink()
+        return pycache
+    except OSError:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        folder = base / "pneumo" / "numba"
+        folder.mkdir(parents=True, exist_ok=True)
+        os.environ["NUMBA_CACHE_DIR"] = str(folder)  # numba reads it when first imported
+        return folder
+
+
+def _cached(folder: Path | None) -> bool:
+    return folder is not None and any(folder.rglob("kernel.run_ticks-*.nbi"))
+
+
+def load_kernel(notice: Callable[[str], None] | None = None):
+    """The compiled kernel module; compiles (with a one-line notice) the first time on a machine."""
+    global _kernel
+    if _kernel is not None:
+        return _kernel
+    folder = _cache_dir()
+    fresh = not _cached(folder)
+    if fresh:
+        (notice or _stderr)("pneumo: compiling the fast simulation kernel (once per machine, about a minute)…")
+    import pneumo_cli.fast.kernel as module
+
+    module.warm_up()
+    _kernel = module
+    return module
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def plan(prepared, n_ticks: int, limits):
+    """(twin, None) when the run can take the compiled path, else (None, why not)."""
+    reason = disabled_reason()
+    if reason is not None:
+        return None, reason
+    from pneumo_cli.fast.twin import NoTwin, build
+
+    try:
+        return build(prepared, n_ticks, limits), None
+    except NoTwin as exc:
+        return None, str(exc)
+    except (AttributeError, TypeError, KeyError) as exc:  # a built-in plugin changed shape: stay correct, go plain
+        return None, f"twin extraction failed: {type(exc).__name__}: {exc}"
+
+
+def stop_message(code: int, row, limits) -> str | None:
+    """The executor's stop reason for a kernel stop code (the same words, the same numbers)."""
+    from pneumo_cli.fast import layout as L
+
+    if code == L.RUNNING:
+        return None
+    if code == L.STOP_COMMAND:
+        return "controller gave a non-finite valve command"
+    if code == L.STOP_ESTIMATE:
+        return "non-finite sensor estimate"
+    if code == L.STOP_POSITION:
+        y = float(row[4])
+        return (f"position {y * 1e3:.3f} mm outside the stroke limits [{limits.y_min * 1e3:.3f}, "
+                f"{limits.y_max * 1e3:.3f}] mm")
+    return f"chamber pressure above the limit {limits.pressure_max:g} Pa"
+
+
+def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None, progress_every: int = 250,
+        notice: Callable[[str], None] | None = None):
+    """Run the twin in chunks; write the tick log (CSV, the recorder's format) as it goes. Ctrl-C
+    between chunks stops like the plain loop does: safe state, every tick so far kept."""
+    import numpy as np
+
+    from pneumo_cli.executor import LoopResult
+    from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
+    from pneumo_cli.fast.twin import write_back
+
+    k = load_kernel(notice)
+    n = twin.n_ticks
+    log = np.empty((n, 24))
+    writer = CsvWriter(log_path) if log_path is not None else None
+    done = 0
+    code = 0
+    interrupted = None
+    stop_reason = None
+    wall_start = time.perf_counter()
+    try:
+        while done < n and code == 0:
+            end = min(n, done + CHUNK_TICKS)
+            ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
+                                      twin.noise, twin.state, twin.held, log, done, end)
+            if writer is not None:
+                writer.write(log[done:done + ticks])
+            previous, done = done, done + ticks
+            if on_progress is not None:
+                for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
+                    if code == 0 or tick < done:
+                        on_progress(tick)
+    except KeyboardInterrupt:
+        interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
+    wall_s = time.perf_counter() - wall_start
+    if stop_reason is None:
+        stop_reason = stop_message(code, log[done - 1] if done else None, limits)
+    write_back(prepared, twin)
+    safe_at_tick = None
+    if stop_reason is not None:
+        try:
+            prepared.backend.safe()
+        except Exception:
+            pass
+        safe_at_tick = done
+    if writer is not None:
+        writer.close()
+    recorder = ArrayLog(log, done)
+    result = LoopResult(done, stop_reason, budget.overruns, 0, budget.limit_s, recorder, budget.worst_streak,
+                        interrupted, safe_at_tick, wall_s)
+    result.extra["path"] = "compiled"
+    return result

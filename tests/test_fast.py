@@ -1,0 +1,262 @@
+"""The compiled fast path against the plain Python path: the same run, tick by tick, bit for bit.
+
+Each case runs once on each path from its own freshly prepared setup; every logged column but the
+per-tick timings (which the kernel does not measure) must be equal, NaN where NaN. The cases
+cover every built-in controller, trajectory, valve model, friction model, sensor mode and
+integrator, sticking, the end stops, the safe stops and the seeded sensor noise.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from pneumo_cli import fast  # noqa: E402
+from pneumo_cli.executor import Budget, Limits, run_loop  # noqa: E402
+from pneumo_cli.recorder import COLUMNS, Recorder  # noqa: E402
+from pneumo_cli.session import RunRequest, execute, prepare  # noqa: E402
+
+TIMING = ("read_us", "compute_us", "write_us", "late_us")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernel():
+    """Compile (or load from the cache) once for the whole session."""
+    return fast.load_kernel()
+
+
+def _run(tmp_path, name, compiled, **request):
+    request.setdefault("plots", False)
+    previous = os.environ.get("PNEUMO_FAST")
+    os.environ["PNEUMO_FAST"] = "1" if compiled else "0"
+    try:
+        req = RunRequest(**request)
+        outcome = execute(prepare(req), tmp_path / f"{name}-{'fast' if compiled else 'plain'}", plots=False)
+    finally:
+        if previous is None:
+            os.environ.pop("PNEUMO_FAST", None)
+        else:
+            os.environ["PNEUMO_FAST"] = previous
+    assert outcome.metrics["path"] == ("compiled" if compiled else "python"), outcome.metrics.get("plain_reason")
+    return outcome
+
+
+def _assert_same_log(plain: dict, compiled: dict) -> None:
+    assert len(plain["t"]) == len(compiled["t"])
+    for name in COLUMNS:
+        if name in TIMING:
+            continue
+        a, b = plain[name], compiled[name]
+        same = (a == b) | (np.isnan(a) & np.isnan(b))
+        if not same.all():
+            i = int(np.flatnonzero(~same)[0])
+            pytest.fail(f"{name} differs first at tick {i}: plain {a[i]!r}, compiled {b[i]!r}")
+
+
+CASES = {
+    # controller, trajectory, duration, extra sets
+    "backstepping-sine-observer": ("backstepping", "sine-1hz", 1.5, []),
+    "backstepping-step-ideal": ("backstepping", "step-20mm", 1.5, [("sensors.mode", "ideal")]),
+    "backstepping-ramp-full": ("backstepping", "ramp-5mms", 1.0, [("sensors.mode", "full")]),
+    "inverse-dynamics-sine2-full-seed7": ("inverse-dynamics", "sine-2hz", 1.0,
+                                          [("sensors.mode", "full"), ("sensors.noise.seed", 7)]),
+    "inverse-dynamics-step-nozzle": ("inverse-dynamics", "step-20mm", 1.5, [("valves.model", "nozzle")]),
+    "backstepping-sine-iso6358-rk4": ("backstepping", "sine-1hz", 1.0,
+                                      [("valves.model", "iso6358"), ("backend.sim.integrator", "rk4")]),
+    "inverse-dynamics-step-ideal-valves": ("inverse-dynamics", "step-20mm", 1.0, [("valves.model", "ideal")]),
+    "backstepping-step-sectional-v1": ("backstepping", "step-20mm", 1.5, [("valves.v1.model", "sectional")]),
+    "backstepping-sine-lugre": ("backstepping", "sine-1hz", 1.0, [("friction.model", "lugre")]),
+    "backstepping-step-lugre-rk4-ideal": ("backstepping", "step-20mm", 1.0,
+                                          [("friction.model", "lugre"), ("backend.sim.integrator", "rk4"),
+                                           ("sensors.mode", "ideal")]),
+    "pva-step-observer": ("pva", "step-20mm", 2.0, []),
+    "pva-sine-euler-full": ("pva", "sine-1hz", 1.0, [("backend.sim.integrator", "euler"), ("sensors.mode", "full")]),
+    "pva-hold-lugre-euler": ("pva", "step-20mm", 1.0, [("friction.model", "lugre"), ("backend.sim.integrator", "euler")]),
+    "inverse-dynamics-mean-pressure-sliding": ("inverse-dynamics", "sine-1hz", 1.0, [
+        ("controllers.inverse-dynamics.settings.pressure_split", "mean-pressure"),
+        ("controllers.inverse-dynamics.settings.mean_pressure", "0.45 MPa"),
+        ("controllers.inverse-dynamics.settings.friction_rate", "sliding")]),
+    "backstepping-friction-rate-off-cutoff": ("backstepping", "step-20mm", 1.0, [
+        ("controllers.backstepping.settings.friction_rate", "off")]),
+    "inverse-dynamics-rate-cutoff": ("inverse-dynamics", "step-20mm", 1.0, [
+        ("controllers.inverse-dynamics.settings.friction_rate_cutoff", "50 Hz")]),
+    "open-loop-end-stops": ("open-loop", None, 3.0, []),
+    "open-loop-end-stops-lugre-full": ("open-loop", None, 2.5, [("friction.model", "lugre"), ("sensors.mode", "full")]),
+    "valve-step": ("valve-step", None, 0.5, [("controllers.valve-step.settings.valve", 3)]),
+    "plant-mismatch-valves": ("backstepping", "sine-1hz", 1.0, [("backend.sim.valve_model", "nozzle"),
+                                                                ("backend.sim.plant.load.moving_mass", "2.3 kg")]),
+    "hold-trajectory-sticks": ("backstepping", "HOLD", 1.0, []),
+}
+
+HOLD = "name: hold-10mm\nkind: hold\nposition: 10 mm\nduration: 2 s\n"
+
+
+def _hold_file(tmp_path):
+    path = tmp_path / "hold-10mm.yaml"
+    path.write_text(HOLD, encoding="utf-8")
+    return str(path)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_compiled_run_equals_plain_run_tick_by_tick(tmp_path, case):
+    ctrl, traj, duration, sets = CASES[case]
+    if traj == "HOLD":
+        traj = _hold_file(tmp_path)
+    request = dict(profile="3sd-t", ctrl=ctrl, traj=traj, duration=duration, set=sets)
+    if ctrl in ("backstepping", "inverse-dynamics"):
+        request["gains"] = "simulation"
+    plain = _run(tmp_path, case, False, **request)
+    compiled = _run(tmp_path, case, True, **request)
+    assert plain.result.stop_reason == compiled.result.stop_reason
+    assert plain.result.ticks == compiled.result.ticks
+    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    for key in ("rmse_mm", "max_error_mm", "sse_mm", "ticks", "stop_reason", "safe_state"):
+        assert plain.metrics[key] == compiled.metrics[key], key
+
+
+def test_the_cases_reach_sticking_and_both_end_stops(tmp_path):
+    """The comparisons above mean something only if the runs go through stick/slip and the stops."""
+    stroke = 25.4e-3
+    sweep = _run(tmp_path, "sweep", True, profile="3sd-t", ctrl="open-loop", duration=3.0).result.recorder.as_arrays()
+    assert (sweep["y_true"] == 0.0).any() and (sweep["y_true"] == stroke).any()
+    held = _run(tmp_path, "held", True, profile="3sd-t", ctrl="backstepping", traj=_hold_file(tmp_path),
+                gains="simulation", duration=1.0)
+    log = held.result.recorder.as_arrays()
+    stuck = (log["v_true"] == 0.0) & (log["y_true"] > 0.0) & (log["y_true"] < stroke)
+    assert stuck[1:].sum() > 10, "the piston must stick mid-stroke at some ticks"
+
+
+@pytest.mark.parametrize("sets, reason", [
+    ([("loop.stroke_margin", "3 mm")], "outside the stroke limits"),
+    ([("loop.pressure_limit", "0.651 MPa"), ("sensors.mode", "full")], "chamber pressure above the limit"),
+])
+def test_safe_stops_happen_at_the_same_tick_for_the_same_reason(tmp_path, sets, reason):
+    request = dict(profile="3sd-t", ctrl="open-loop", duration=3.0, set=sets)
+    plain = _run(tmp_path, "stop", False, **request)
+    compiled = _run(tmp_path, "stop", True, **request)
+    assert reason in plain.result.stop_reason
+    assert compiled.result.stop_reason == plain.result.stop_reason
+    assert compiled.result.safe_at_tick == plain.result.safe_at_tick < 3000
+    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    held = compiled.prepared.backend.command
+    assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)  # vented, as the plain path leaves it
+
+
+def _poisoned(compiled: bool):
+    """A run whose plant starts with a NaN chamber pressure: the guards must stop it at once."""
+    prepared = prepare(RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.2, plots=False))
+    prepared.backend.open()
+    prepared.backend.plant.pa = math.nan
+    limits = Limits(pressure_max=0.7e6)
+    budget = Budget(0.5e-3)
+    n = 200
+    if compiled:
+        twin, why = fast.plan(prepared, n, limits)
+        assert twin is not None, why
+        return fast.run(prepared, twin, None, budget, limits)
+    return run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(), 1e-3, n,
+                    budget, limits)
+
+
+def test_a_non_finite_state_stops_both_paths_alike():
+    plain, compiled = _poisoned(False), _poisoned(True)
+    assert plain.stop_reason is not None and "non-finite" in plain.stop_reason
+    assert compiled.stop_reason == plain.stop_reason
+    assert compiled.ticks == plain.ticks
+    _assert_same_log(plain.recorder.as_arrays(), compiled.recorder.as_arrays())
+
+
+def test_ctrl_c_keeps_every_tick_and_vents(tmp_path):
+    def interrupt_at_2000(k):
+        if k == 2000:
+            raise KeyboardInterrupt
+
+    prepared = prepare(RunRequest(profile="3sd-t", ctrl="backstepping", traj="sine-1hz", duration=4.0, plots=False))
+    outcome = execute(prepared, tmp_path / "interrupted", plots=False, on_progress=interrupt_at_2000)
+    assert outcome.metrics["path"] == "compiled"
+    assert outcome.result.interrupted == "SIGINT" and outcome.result.stop_reason == "interrupted (Ctrl-C)"
+    assert outcome.result.ticks == 2000
+    lines = (tmp_path / "interrupted" / "log.csv").read_text().splitlines()
+    assert len(lines) == 2001  # the header and every tick run
+    held = prepared.backend.command
+    assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)
+
+
+def test_the_compiled_csv_is_the_recorders_format(tmp_path):
+    request = dict(profile="3sd-t", ctrl="pva", traj="step-20mm", duration=0.5)
+    plain = _run(tmp_path, "csv", False, **request)
+    compiled = _run(tmp_path, "csv", True, **request)
+    plain_lines = (plain.folder / "log.csv").read_text().splitlines()
+    compiled_lines = (compiled.folder / "log.csv").read_text().splitlines()
+    assert plain_lines[0] == compiled_lines[0] == ",".join(COLUMNS)
+    assert len(plain_lines) == len(compiled_lines) == 501
+    width = len(COLUMNS) - len(TIMING)
+    for a, b in zip(plain_lines[1:], compiled_lines[1:]):
+        assert a.split(",")[:width] == b.split(",")[:width]
+    assert compiled.metrics["timing_us"]["median"] is None  # not measured per tick, and not made up
+
+
+def test_a_plugin_without_a_twin_takes_the_plain_path(tmp_path):
+    from pneumo_plugins.controllers.pva import PvaController
+
+    class MyPva(PvaController):  # a subclass may change the law: it does not inherit the twin
+        pass
+
+    prepared = prepare(RunRequest(profile="3sd-t", ctrl="pva", traj="step-20mm", duration=0.2, plots=False))
+    prepared.controller.__class__ = MyPva
+    outcome = execute(prepared, tmp_path / "third-party", plots=False)
+    assert outcome.metrics["path"] == "python"
+    assert "MyPva" in outcome.metrics["plain_reason"]
+
+
+def test_a_third_party_valve_can_offer_a_twin():
+    """``fast_twin()`` names a compiled law and gives its parameters (docs/fast-path.md)."""
+    from pneumo_cli.fast import layout as L
+    from pneumo_cli.fast.twin import NoTwin, valve_twin
+
+    class LinearValve:
+        def fast_twin(self):
+            return "ideal", (0.0, 5.0, 1e-3, 0.65e6, 101325.0, 1.0, 2e-4, 5e3)
+
+    kind, row = valve_twin(LinearValve())
+    assert kind == L.IDEAL and row[L.D_GAIN] == 2e-4 and row[L.V_CHARGING] == 1.0
+
+    class Mystery:
+        pass
+
+    with pytest.raises(NoTwin, match="Mystery"):
+        valve_twin(Mystery())
+
+
+def test_without_numba_every_run_is_plain(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
+    assert "numba is not installed" in fast.disabled_reason()
+    prepared = prepare(RunRequest(profile="3sd-t", ctrl="pva", traj="step-20mm", duration=0.1, plots=False))
+    twin, why = fast.plan(prepared, 100, Limits())
+    assert twin is None and "numba" in why
+
+
+def test_a_read_only_install_caches_under_the_users_folder(monkeypatch, tmp_path):
+    from pathlib import Path
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    real_write = Path.write_text
+
+    def read_only(self, *args, **kwargs):
+        if self.name == ".pneumo-write-test":
+            raise PermissionError(13, "Read-only file system")
+        return real_write(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", read_only)
+    folder = fast._cache_dir()
+    assert folder == tmp_path / "pneumo" / "numba" and folder.is_dir()
+    assert os.environ["NUMBA_CACHE_DIR"] == str(folder)
