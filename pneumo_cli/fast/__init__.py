@@ -64,7 +64,7 @@ def load_kernel(notice: Callable[[str], None] | None = None):
     folder = _cache_dir()
     fresh = not _cached(folder)
     if fresh:
-        (notice or _stderr)("pneumo: compiling the fast simulation kernel (once per machine, about a minute)…")
+        (notice or _stderr)("pneumo: compiling the fast simulation kernel (once per machine, takes a few seconds)…")
     import pneumo_cli.fast.kernel as module
 
     module.warm_up()
