@@ -16,15 +16,17 @@ def _pyplot():
     return plt
 
 
-def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True) -> list[Path]:
-    """Write ``overview.png`` (stacked panels) and one PNG per panel; returns the paths.
-    ``reference=False`` (an open-loop run) drops the desired position and the error panel."""
+def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, panels: bool = False) -> list[Path]:
+    """Write ``overview.png`` (stacked panels) and, with ``panels``, one PNG per panel; returns the
+    paths. ``reference=False`` (an open-loop run) drops the desired position and the error panel.
+    ``pneumo sim`` draws the overview alone (one figure is most of the plotting time saved);
+    ``pneumo log plot`` draws the panels too."""
     plt = _pyplot()
     t = log["t"]
     y = log["y_true"] if np.all(np.isfinite(log["y_true"])) else log["y"]
     pa = log["pa_true"] if np.all(np.isfinite(log["pa_true"])) else log["pa"]
     pb = log["pb_true"] if np.all(np.isfinite(log["pb_true"])) else log["pb"]
-    panels = {
+    drawers = {
         "position": lambda ax: (
             ax.plot(t, log["y_ref"] * 1e3, "--", color="0.4", label="desired"),
             ax.plot(t, y * 1e3, color="C0", label="actual"),
@@ -50,11 +52,11 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True) -
         ),
     }
     if not reference:
-        del panels["error"]
-        panels["position"] = lambda ax: (ax.plot(t, y * 1e3, color="C0"), ax.set_ylabel("position [mm]"))
+        del drawers["error"]
+        drawers["position"] = lambda ax: (ax.plot(t, y * 1e3, color="C0"), ax.set_ylabel("position [mm]"))
     paths = []
-    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 9.0), sharex=True)
-    for ax, draw in zip(axes, panels.values()):
+    fig, axes = plt.subplots(len(drawers), 1, figsize=(7.5, 9.0), sharex=True)
+    for ax, draw in zip(axes, drawers.values()):
         draw(ax)
         ax.grid(True, lw=0.4, alpha=0.6)
     axes[-1].set_xlabel("time [s]")
@@ -65,7 +67,7 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True) -
     fig.savefig(path, dpi=110)
     plt.close(fig)
     paths.append(path)
-    for name, draw in panels.items():
+    for name, draw in (drawers.items() if panels else ()):
         fig, ax = plt.subplots(figsize=(6.5, 2.8))
         draw(ax)
         ax.grid(True, lw=0.4, alpha=0.6)

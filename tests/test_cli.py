@@ -77,9 +77,9 @@ def test_sim_json_metrics_contract_and_run_folder(tmp_path):
         assert key in metrics
     assert set(metrics["timing_us"]) == {"median", "p99", "max"}
     assert metrics["ticks"] == 3000 and metrics["sse_mm"] is not None
-    for name in ("profile.yaml", "log.csv", "log.mat", "metrics.json", "overview.png", "position.png", "error.png",
-                 "pressures.png", "valves.png"):
+    for name in ("profile.yaml", "log.csv", "log.mat", "metrics.json", "overview.png"):
         assert (out / name).is_file(), name
+    assert not (out / "position.png").exists()  # one figure per sim; `pneumo log plot` draws the panels
     assert json.loads((out / "metrics.json").read_text()) == metrics
     # The resolved profile repeats the run: same controller, gains, trajectory, duration, result.
     again = pneumo("sim", "--profile", str(out), "--json", "--no-plots", "--out", str(tmp_path / "again"), cwd=tmp_path)

@@ -69,5 +69,5 @@ def plot(run: RunArg) -> None:
     from pneumo_cli.plots import plot_run
 
     path = _log_path(run)
-    for p in plot_run(read_csv(path), path.parent, title=str(run)):
+    for p in plot_run(read_csv(path), path.parent, title=str(run), panels=True):
         console.print(str(p))
