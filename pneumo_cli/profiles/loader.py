@@ -53,7 +53,12 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
     return parse_yaml(text, source), source
 
 
-class _StrictLoader(yaml.SafeLoader):
+# libyaml's C parser and emitter when PyYAML has them (its wheels do): 10x faster, the same documents.
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_SafeDumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+class _StrictLoader(_SafeLoader):
     """safe_load that refuses a key given twice in one mapping (the second would silently win)."""
 
 
@@ -254,4 +259,4 @@ def dump(model: BaseModel) -> dict[str, Any]:
 
 
 def to_yaml(data: dict[str, Any]) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
+    return yaml.dump(data, Dumper=_SafeDumper, sort_keys=False, default_flow_style=None, width=120, allow_unicode=False)
