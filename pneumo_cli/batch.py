@@ -120,6 +120,7 @@ def _request(spec: RunSpec, out: Path):
         profile=spec.profile, ctrl=spec.ctrl, traj=spec.traj, gains=spec.gains, gain=list(spec.gain),
         set=spec.overrides(), duration=spec.duration, out=out, sensors=spec.sensors,
         valve_model=spec.valve_model, plots=spec.plots,
+        tick_log=bool(spec.out),  # a run whose folder is thrown away writes no per-tick log
     )
 
 
