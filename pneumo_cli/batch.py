@@ -124,6 +124,15 @@ def _request(spec: RunSpec, out: Path):
     )
 
 
+def judge(prepared, metrics: dict, log: dict) -> tuple[RunStatus, str]:
+    """A finished run's status by the one criterion (shared by run_spec and the compiled batch)."""
+    status, reason = classify(log, prepared.trajectory.rise_end_s, prepared.system.cylinder.stroke_m,
+                              metrics.get("stop_reason"))
+    if status == RunStatus.OK and metrics.get("rmse_mm") is None and prepared.choice.name != "open-loop":
+        status, reason = RunStatus.UNSTABLE, "no finite RMSE"
+    return status, reason
+
+
 def run_spec(spec: RunSpec) -> Outcome:
     """Simulate one spec and classify it (a top-level function, so a worker process can run it).
 
@@ -143,13 +152,7 @@ def run_spec(spec: RunSpec) -> Outcome:
             if result.interrupted == "SIGTERM":
                 raise Terminated()
             metrics = outcome.metrics
-            log = result.recorder.as_arrays()
-            status, reason = classify(
-                log, outcome.prepared.trajectory.rise_end_s, outcome.prepared.system.cylinder.stroke_m,
-                metrics.get("stop_reason"),
-            )
-            if status == RunStatus.OK and metrics.get("rmse_mm") is None and outcome.prepared.choice.name != "open-loop":
-                status, reason = RunStatus.UNSTABLE, "no finite RMSE"
+            status, reason = judge(outcome.prepared, metrics, result.recorder.as_arrays())
             return Outcome(spec.key, status, reason, metrics, str(out) if spec.out else None,
                            time.perf_counter() - start)
     except (KeyboardInterrupt, Terminated):
@@ -303,6 +306,16 @@ def _sigterm_raises():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _compiled(specs, workers: int, on_outcome) -> dict:
+    from pneumo_cli import fast
+
+    if fast.disabled_reason() is not None or len(specs) < 2:
+        return {}
+    from pneumo_cli.fast.batch import run_specs
+
+    return run_specs(specs, workers, on_outcome)
+
+
 def run_batch(
     specs: Iterable[RunSpec],
     executor: Executor | None = None,
@@ -323,7 +336,12 @@ def run_batch(
     cancelled = False
     try:
         with _sigterm_raises():
-            for index, outcome in executor.imap_unordered(fn, specs):
+            if fn is run_spec:  # the compiled batch kernel takes what it can (pneumo_cli/fast/batch.py)
+                for index, outcome in _compiled(specs, executor.workers, on_outcome).items():
+                    outcomes[index] = outcome
+            rest = [i for i, o in enumerate(outcomes) if o is None]
+            for position, outcome in executor.imap_unordered(fn, [specs[i] for i in rest]):
+                index = rest[position]
                 outcomes[index] = outcome
                 if on_outcome is not None:
                     on_outcome(outcome)

@@ -201,6 +201,15 @@ def _realtime_process():
             signal.signal(signal.SIGTERM, previous_handler)
 
 
+def loop_setup(prepared: Prepared) -> tuple[int, Budget, Limits]:
+    """The tick count, the compute budget and the safety limits of a prepared run."""
+    loop = prepared.system.loop
+    period = loop.period_s
+    n_ticks = int(round(prepared.duration_s / period))
+    budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
+    return n_ticks, budget, _limits(prepared.system, prepared.backend)
+
+
 def execute(
     prepared: Prepared,
     out: Path | None = None,
@@ -221,10 +230,8 @@ def execute(
     loop = system.loop
     period = loop.period_s
     folder = Path(out) if out is not None else default_folder(prepared)
-    n_ticks = int(round(prepared.duration_s / period))
-    budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
+    n_ticks, budget, limits = loop_setup(prepared)
     backend = prepared.backend
-    limits = _limits(system, backend)
     missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive)
     stats = LoopStats()
     prepared.controller.reset()

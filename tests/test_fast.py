@@ -260,3 +260,46 @@ def test_a_read_only_install_caches_under_the_users_folder(monkeypatch, tmp_path
     folder = fast._cache_dir()
     assert folder == tmp_path / "pneumo" / "numba" and folder.is_dir()
     assert os.environ["NUMBA_CACHE_DIR"] == str(folder)
+
+
+def test_the_batch_kernel_gives_run_specs_outcomes(tmp_path, monkeypatch):
+    """run_batch hands what it can to the compiled batch kernel (prange over the cores); the
+    outcomes equal run_spec's on the plain path, and the rest still goes to the executor."""
+    from pneumo_cli.batch import RunSpec, SerialExecutor, run_batch, run_spec
+
+    specs = [
+        RunSpec(key="sine-heavy", ctrl="backstepping", traj="sine-1hz", gains="simulation", duration=1.2,
+                plant=(("load.moving_mass", "2.3 kg"),)),
+        RunSpec(key="step-full", ctrl="inverse-dynamics", traj="step-20mm", gains="simulation", duration=0.8,
+                sensors="full", seed=3),
+        RunSpec(key="pva-lugre", ctrl="pva", traj="ramp-5mms", duration=1.0, set=(("friction.model", "lugre"),)),
+        RunSpec(key="margin-stop", ctrl="open-loop", duration=2.0, set=(("loop.stroke_margin", "3 mm"),)),
+        RunSpec(key="kept", ctrl="pva", traj="step-20mm", duration=0.3, out=str(tmp_path / "kept")),
+        RunSpec(key="bad", ctrl="pva", traj="no-such-trajectory", duration=0.3),
+    ]
+    seen = []
+    compiled = run_batch(specs, SerialExecutor(), on_outcome=seen.append)
+    assert [o.key for o in compiled] == [s.key for s in specs] and sorted(o.key for o in seen) == sorted(s.key for s in specs)
+    assert [o.metrics.get("path") for o in compiled[:4]] == ["compiled-batch"] * 4
+    assert compiled[4].metrics["path"] == "compiled" and compiled[4].folder == str(tmp_path / "kept")
+    assert compiled[5].status.value == "error" and "no-such-trajectory" in compiled[5].reason
+    monkeypatch.setenv("PNEUMO_FAST", "0")
+    for spec, got in zip(specs[:4], compiled):
+        plain = run_spec(spec)
+        assert plain.metrics["path"] == "python"
+        assert (got.status, got.reason) == (plain.status, plain.reason), spec.key
+        for key in ("rmse_mm", "max_error_mm", "sse_mm", "ticks", "stop_reason", "safe_state"):
+            assert got.metrics[key] == plain.metrics[key], (spec.key, key)
+    assert compiled[3].stop_reason and "outside the stroke limits" in compiled[3].stop_reason
+
+
+def test_no_plots_never_imports_matplotlib(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom pneumo_cli.cli.app import main\nsys.argv = ['pneumo', 'sim', '--ctrl', 'pva', '--traj', "
+            f"'step-20mm', '--duration', '0.2', '--no-plots', '--json', '--out', {str(tmp_path / 'r')!r}]\n"
+            "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "assert 'matplotlib' not in sys.modules\nprint('ok')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr

@@ -1,0 +1,121 @@
+"""Many runs in one compiled call: the batch kernel behind :func:`pneumo_cli.batch.run_batch`.
+
+Each spec is prepared in this process (profiles, plugins, twin), then groups of them run in one
+call of :func:`pneumo_cli.fast.kernel.run_batch`, whose ``prange`` spreads the runs over the cores
+(numba threads, the GIL released): no worker processes to start, nothing pickled, no run folder
+written. A spec the kernel cannot take (a kept folder, plots, a plugin without a twin, a profile
+that fails to load) is left to the ordinary executor, so the outcomes are the ones ``run_spec``
+would give. Ctrl-C is seen between groups.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+GROUP_PER_THREAD = 4  # runs per thread in one kernel call: short calls keep Ctrl-C responsive
+
+
+def eligible(spec) -> bool:
+    return not spec.out and not spec.plots
+
+
+def _prepare(spec):
+    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it."""
+    from pneumo_cli import fast
+    from pneumo_cli.batch import _request
+    from pneumo_cli.session import loop_setup, prepare
+
+    try:
+        prepared = prepare(_request(spec, None))
+    except Exception:
+        return None  # run_spec reports it, in its own words
+    n_ticks, budget, limits = loop_setup(prepared)
+    prepared.controller.reset()
+    prepared.chain.reset()
+    prepared.backend.open()
+    twin, _ = fast.plan(prepared, n_ticks, limits)
+    if twin is None:
+        return None
+    return prepared, twin, n_ticks, limits, budget
+
+
+def _stack(twins):
+    """Arrays of one group, padded to the group's longest run (padding rows are never read)."""
+    n = len(twins)
+    longest = max(t.n_ticks for t in twins)
+    nsec = max(t.sos.shape[0] for t in twins)
+    noise_rows = max(t.noise.shape[0] for t in twins)
+    sos = np.zeros((n, nsec, 6))
+    zi = np.zeros((n, nsec, 2))
+    noise = np.zeros((n, noise_rows, 3))
+    for i, t in enumerate(twins):
+        sos[i, : t.sos.shape[0]] = t.sos
+        zi[i, : t.zi.shape[0]] = t.zi
+        noise[i, : t.noise.shape[0]] = t.noise
+    return (np.stack([t.config for t in twins]), np.stack([t.kinds for t in twins]), np.stack([t.valves for t in twins]),
+            sos, zi, np.zeros((n, 3, nsec, 2)), noise, np.stack([t.state for t in twins]),
+            np.stack([t.held for t in twins]), np.empty((n, longest, 24)), np.array([t.n_ticks for t in twins]))
+
+
+def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
+    """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran."""
+    import numba
+
+    from pneumo_cli import fast
+    from pneumo_cli.batch import Outcome, judge
+    from pneumo_cli.executor import LoopResult
+    from pneumo_cli.fast.logfile import ArrayLog
+    from pneumo_cli.fast.twin import write_back
+    from pneumo_cli.session import summarize
+
+    module = fast.load_kernel()
+    threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
+    group_size = GROUP_PER_THREAD * threads
+    candidates = [i for i, spec in enumerate(specs) if eligible(spec)]
+    done: dict = {}
+    previous_threads = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        for start in range(0, len(candidates), group_size):
+            began = time.perf_counter()
+            group = []
+            for index in candidates[start:start + group_size]:
+                ready = _prepare(specs[index])
+                if ready is not None:
+                    group.append((index, *ready))
+            if not group:
+                continue
+            arrays = _stack([g[2] for g in group])
+            log = arrays[9]
+            ticks = np.zeros(len(group), dtype=np.int64)
+            stops = np.zeros(len(group), dtype=np.int64)
+            kernel_began = time.perf_counter()
+            module.run_batch(*arrays, ticks, stops)
+            kernel_s = time.perf_counter() - kernel_began
+            share = (time.perf_counter() - began) / len(group)
+            for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
+                count = int(ticks[row])
+                twin.state[:] = arrays[7][row]
+                twin.filter_state = arrays[5][row]
+                write_back(prepared, twin)
+                reason = fast.stop_message(int(stops[row]), log[row, count - 1] if count else None, limits)
+                safe_at = None
+                if reason is not None:
+                    prepared.backend.safe()
+                    safe_at = count
+                recorder = ArrayLog(log[row], count)
+                result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at,
+                                    kernel_s / len(group))
+                result.extra["path"] = "compiled"
+                metrics = summarize(prepared, result, recorder.as_arrays())
+                metrics["path"] = "compiled-batch"
+                status, why = judge(prepared, metrics, recorder.as_arrays())
+                outcome = Outcome(specs[index].key, status, why, metrics, None, share)
+                done[index] = outcome
+                if on_outcome is not None:
+                    on_outcome(outcome)
+    finally:
+        numba.set_num_threads(previous_threads)
+    return done
