@@ -7,13 +7,14 @@ from pathlib import Path
 import numpy as np
 
 
-def _pyplot():
-    import matplotlib
+def _figure(**kwargs):
+    """A figure on the Agg canvas, without pyplot (no GUI backend lookup, no global figure list)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, panels: bool = False) -> list[Path]:
@@ -21,7 +22,6 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, p
     paths. ``reference=False`` (an open-loop run) drops the desired position and the error panel.
     ``pneumo sim`` draws the overview alone (one figure is most of the plotting time saved);
     ``pneumo log plot`` draws the panels too."""
-    plt = _pyplot()
     t = log["t"]
     y = log["y_true"] if np.all(np.isfinite(log["y_true"])) else log["y"]
     pa = log["pa_true"] if np.all(np.isfinite(log["pa_true"])) else log["pa"]
@@ -55,26 +55,27 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, p
         del drawers["error"]
         drawers["position"] = lambda ax: (ax.plot(t, y * 1e3, color="C0"), ax.set_ylabel("position [mm]"))
     paths = []
-    fig, axes = plt.subplots(len(drawers), 1, figsize=(7.5, 9.0), sharex=True)
+    fig = _figure(figsize=(7.5, 9.0))
+    axes = fig.subplots(len(drawers), 1, sharex=True)
     for ax, draw in zip(axes, drawers.values()):
         draw(ax)
         ax.grid(True, lw=0.4, alpha=0.6)
     axes[-1].set_xlabel("time [s]")
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # Fixed margins: tight_layout would draw the figure twice to measure it.
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.06, top=0.95 if title else 0.98, hspace=0.12)
     path = folder / "overview.png"
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     paths.append(path)
     for name, draw in (drawers.items() if panels else ()):
-        fig, ax = plt.subplots(figsize=(6.5, 2.8))
+        fig = _figure(figsize=(6.5, 2.8))
+        ax = fig.subplots()
         draw(ax)
         ax.grid(True, lw=0.4, alpha=0.6)
         ax.set_xlabel("time [s]")
         fig.tight_layout()
         path = folder / f"{name}.png"
         fig.savefig(path, dpi=100)
-        plt.close(fig)
         paths.append(path)
     return paths

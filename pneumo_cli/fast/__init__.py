@@ -17,14 +17,23 @@ from pathlib import Path
 from typing import Callable
 
 CHUNK_TICKS = 1000  # ticks per kernel call: Ctrl-C and progress are seen between calls
+#: Loading the compiled kernel into a new process costs ~0.5 s (numba's import and cache); the
+#: plain loop runs ~20 simulated s per wall s. So a short run in a fresh process stays plain
+#: unless told otherwise (PNEUMO_FAST=always), and the third simulation of a process loads it.
+COLD_MIN_TICKS = 15000
+COLD_PLAIN_RUNS = 2
 
 _kernel = None
-_why_not: str | None = None
+_cold_declined = 0
+
+
+def _setting() -> str:
+    return os.environ.get("PNEUMO_FAST", "auto").strip().lower()
 
 
 def disabled_reason() -> str | None:
     """Why the fast path is off on this machine (None when it is on)."""
-    if os.environ.get("PNEUMO_FAST", "1").strip().lower() in ("0", "off", "no", "false"):
+    if _setting() in ("0", "off", "no", "false"):
         return "PNEUMO_FAST=0"
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed (pip install 'pneumo[fast]')"
@@ -78,9 +87,13 @@ def _stderr(message: str) -> None:
 
 def plan(prepared, n_ticks: int, limits):
     """(twin, None) when the run can take the compiled path, else (None, why not)."""
+    global _cold_declined
     reason = disabled_reason()
     if reason is not None:
         return None, reason
+    if _kernel is None and _setting() != "always" and n_ticks < COLD_MIN_TICKS and _cold_declined < COLD_PLAIN_RUNS:
+        _cold_declined += 1
+        return None, "a short run in a fresh process: loading the compiled kernel costs more than it saves"
     from pneumo_cli.fast.twin import NoTwin, build
 
     try:

@@ -1,0 +1,168 @@
+"""The compiled fast path against the plain Python path, in one run: per core, batched, whole sim.
+
+All speeds are simulated seconds per wall second; every ratio is against the plain Python
+reference measured in this same run (the closed loop of ``executor.run_loop`` with no files), so
+a loaded machine slows both sides alike.
+
+1. per core: one closed loop (backstepping on sine-1hz by default), plain loop vs compiled kernel;
+2. batched: a robust-tuning-like batch (trajectories × payloads × gain variants) through
+   ``batch.run_batch`` (the compiled batch kernel over every core), and optionally the same batch
+   on the plain path (``--plain-batch``, slow);
+3. whole ``pneumo sim`` (a new process: imports, profile, loop, files, one figure) against a bare
+   reference script that does the same simulation in plain Python and writes nothing. A short
+   run in a fresh process takes the plain path by default (loading the kernel costs more than
+   it saves); ``PNEUMO_FAST=always`` shows the compiled one.
+
+    python bench/bench_fast.py [--duration 5] [--gain-variants 4] [--repeat 3] [--plain-batch]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+TRAJECTORIES = ("sine-1hz", "step-20mm", "ramp-5mms")
+PAYLOADS = ("1.2 kg", "1.532 kg", "2.3 kg")
+
+BARE_REFERENCE = """
+import sys
+from pneumo_cli.executor import run_loop
+from pneumo_cli.recorder import Recorder
+from pneumo_cli.session import RunRequest, loop_setup, prepare
+prepared = prepare(RunRequest(ctrl=sys.argv[1], traj=sys.argv[2], duration=float(sys.argv[3])))
+n, budget, limits = loop_setup(prepared)
+prepared.backend.open()
+run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(),
+         prepared.system.loop.period_s, n, budget, limits)
+"""
+
+
+def plain_loop(ctrl: str, traj: str, duration: float) -> float:
+    """Wall seconds of the plain closed loop alone (no files), on one core."""
+    from pneumo_cli.executor import run_loop
+    from pneumo_cli.recorder import Recorder
+    from pneumo_cli.session import RunRequest, loop_setup, prepare
+
+    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
+    n, budget, limits = loop_setup(prepared)
+    prepared.backend.open()
+    return run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(),
+                    prepared.system.loop.period_s, n, budget, limits).wall_s
+
+
+def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
+    """Wall seconds of the compiled kernel alone on the same run, on one core."""
+    import numpy as np
+
+    from pneumo_cli import fast
+    from pneumo_cli.session import RunRequest, loop_setup, prepare
+
+    kernel = fast.load_kernel()
+    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
+    n, budget, limits = loop_setup(prepared)
+    prepared.backend.open()
+    twin, why = fast.plan(prepared, n, limits)
+    assert twin is not None, why
+    log = np.empty((n, 24))
+    start = time.perf_counter()
+    kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
+                     twin.state, twin.held, log, 0, n)
+    return time.perf_counter() - start
+
+
+def tuning_batch(ctrl: str, variants: int, duration: float | None = None):
+    """Each case at its trajectory's own duration (sine 5 s, step 3 s, ramp 4 s) unless ``duration``."""
+    from pneumo_cli.batch import RunSpec
+
+    gains = {"backstepping": "k1", "inverse-dynamics": "lambda", "pva": "kp"}[ctrl]
+    base = {"backstepping": 60.0, "inverse-dynamics": 70.0, "pva": 350.0}[ctrl]
+    return [
+        RunSpec(key=f"{traj}-{mass}-{g}", ctrl=ctrl, traj=traj, gains=None if ctrl == "pva" else "simulation",
+                duration=duration, plant=(("load.moving_mass", mass),), gain=((gains, base * (1 + 0.05 * g)),))
+        for traj in TRAJECTORIES for mass in PAYLOADS for g in range(variants)
+    ]
+
+
+def run_batch_timed(specs, plain: bool) -> tuple[float, float, list]:
+    from pneumo_cli.batch import make_executor, run_batch
+
+    previous = os.environ.get("PNEUMO_FAST")
+    os.environ["PNEUMO_FAST"] = "0" if plain else "1"
+    try:
+        executor = make_executor("local")
+        start = time.perf_counter()
+        outcomes = run_batch(specs, executor)
+        wall = time.perf_counter() - start
+        executor.close()
+    finally:
+        if previous is None:
+            os.environ.pop("PNEUMO_FAST", None)
+        else:
+            os.environ["PNEUMO_FAST"] = previous
+    simulated = sum(o.metrics.get("duration_s", 0.0) for o in outcomes)
+    seen = sorted({str(o.metrics.get("path")) for o in outcomes} | {o.status.value for o in outcomes})
+    return wall, simulated, seen
+
+
+def process_seconds(argv: list[str], repeat: int, fast: str = "auto") -> float:
+    best = float("inf")
+    env = {**os.environ, "PNEUMO_FAST": fast}
+    for _ in range(repeat):
+        start = time.perf_counter()
+        done = subprocess.run(argv, capture_output=True, text=True, env=env)
+        best = min(best, time.perf_counter() - start)
+        if done.returncode != 0:
+            raise SystemExit(f"{' '.join(argv)} failed:\n{done.stderr}")
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ctrl", default="backstepping")
+    parser.add_argument("--traj", default="sine-1hz")
+    parser.add_argument("--duration", type=float, default=5.0)
+    parser.add_argument("--gain-variants", type=int, default=4, help="gain sets per trajectory x payload (9 cases each)")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--plain-batch", action="store_true", help="also run the batch on the plain path (slow)")
+    args = parser.parse_args()
+    from pneumo_cli import fast
+
+    if fast.disabled_reason():
+        raise SystemExit(f"the fast path is off: {fast.disabled_reason()}")
+    fast.load_kernel()
+    d = args.duration
+    plain = min(plain_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
+    compiled = min(compiled_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
+    reference = d / plain
+    print(f"{args.ctrl} on {args.traj}, {d:g} s simulated (os.cpu_count() = {os.cpu_count()})")
+    print(f"  per core   plain loop (reference) : {reference:8.1f} sim s/s")
+    print(f"             compiled kernel        : {d / compiled:8.1f} sim s/s   {plain / compiled:6.1f}x")
+    specs = tuning_batch(args.ctrl, args.gain_variants)
+    run_batch_timed(specs[:2], plain=False)  # loads the batch kernel (compiled once per machine)
+    wall, simulated, seen = run_batch_timed(specs, plain=False)
+    print(f"  batched    {len(specs)} runs (3 traj x 3 payloads x {args.gain_variants} gains, {simulated:g} sim s), run_batch:")
+    print(f"             compiled batch kernel  : {simulated / wall:8.1f} sim s/s   {simulated / wall / reference:6.1f}x  {seen}")
+    if args.plain_batch:
+        wall, simulated, seen = run_batch_timed(specs, plain=True)
+        print(f"             plain, local processes : {simulated / wall:8.1f} sim s/s   {simulated / wall / reference:6.1f}x  {seen}")
+    with tempfile.TemporaryDirectory() as scratch:
+        bare = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d)], args.repeat)
+        sim = [sys.executable, "-m", "pneumo_cli", "sim", "--ctrl", args.ctrl, "--traj", args.traj, "--duration", str(d),
+               "--json", "--out"]
+        whole = process_seconds(sim + [str(Path(scratch) / "plots")], args.repeat)
+        no_plots = process_seconds(sim + [str(Path(scratch) / "no-plots"), "--no-plots"], args.repeat)
+        forced = process_seconds(sim + [str(Path(scratch) / "forced"), "--no-plots"], args.repeat, fast="always")
+    print("  whole process, best of", args.repeat)
+    print(f"             bare reference script  : {bare:6.2f} s")
+    print(f"             pneumo sim (plots)     : {whole:6.2f} s   {whole / bare:5.2f}x the reference")
+    print(f"             pneumo sim --no-plots  : {no_plots:6.2f} s   {no_plots / bare:5.2f}x the reference")
+    print(f"             ... PNEUMO_FAST=always : {forced:6.2f} s   {forced / bare:5.2f}x the reference (kernel load included)")
+
+
+if __name__ == "__main__":
+    main()
