@@ -37,8 +37,13 @@ from pneumo_cli.session import RunRequest, loop_setup, prepare
 prepared = prepare(RunRequest(ctrl=sys.argv[1], traj=sys.argv[2], duration=float(sys.argv[3])))
 n, budget, limits = loop_setup(prepared)
 prepared.backend.open()
-run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(),
+recorder = Recorder()
+run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
          prepared.system.loop.period_s, n, budget, limits)
+if len(sys.argv) > 4:  # the same figure as pneumo sim's, drawn by the reference too
+    from pathlib import Path
+    from pneumo_cli.plots import plot_run
+    plot_run(recorder.as_arrays(), Path(sys.argv[4]))
 """
 
 
@@ -152,14 +157,17 @@ def main() -> None:
         print(f"             plain, local processes : {simulated / wall:8.1f} sim s/s   {simulated / wall / reference:6.1f}x  {seen}")
     with tempfile.TemporaryDirectory() as scratch:
         bare = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d)], args.repeat)
+        bare_plot = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d), scratch],
+                                    args.repeat)
         sim = [sys.executable, "-m", "pneumo_cli", "sim", "--ctrl", args.ctrl, "--traj", args.traj, "--duration", str(d),
                "--json", "--out"]
         whole = process_seconds(sim + [str(Path(scratch) / "plots")], args.repeat)
         no_plots = process_seconds(sim + [str(Path(scratch) / "no-plots"), "--no-plots"], args.repeat)
         forced = process_seconds(sim + [str(Path(scratch) / "forced"), "--no-plots"], args.repeat, fast="always")
     print("  whole process, best of", args.repeat)
-    print(f"             bare reference script  : {bare:6.2f} s")
-    print(f"             pneumo sim (plots)     : {whole:6.2f} s   {whole / bare:5.2f}x the reference")
+    print(f"             bare reference script  : {bare:6.2f} s   (with the same figure: {bare_plot:.2f} s)")
+    print(f"             pneumo sim (plots)     : {whole:6.2f} s   {whole / bare:5.2f}x the reference, "
+          f"{whole / bare_plot:5.2f}x the reference with its figure")
     print(f"             pneumo sim --no-plots  : {no_plots:6.2f} s   {no_plots / bare:5.2f}x the reference")
     print(f"             ... PNEUMO_FAST=always : {forced:6.2f} s   {forced / bare:5.2f}x the reference (kernel load included)")
 

@@ -303,3 +303,36 @@ def test_no_plots_never_imports_matplotlib(tmp_path):
             "assert 'matplotlib' not in sys.modules\nprint('ok')\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr
+
+
+def test_a_short_run_in_a_fresh_process_stays_plain_until_it_pays(monkeypatch):
+    """PNEUMO_FAST=auto: loading the kernel (~0.5 s) is not worth it for one short run; the third
+    simulation of a process (or a long run, or PNEUMO_FAST=always) takes the compiled path."""
+    monkeypatch.setattr(fast, "_kernel", None)
+    monkeypatch.setattr(fast, "_cold_declined", 0)
+    monkeypatch.delenv("PNEUMO_FAST", raising=False)
+
+    def plan(n):
+        prepared = prepare(RunRequest(profile="3sd-t", ctrl="pva", traj="step-20mm", duration=0.1, plots=False))
+        prepared.backend.open()
+        return fast.plan(prepared, n, Limits())
+
+    assert plan(fast.COLD_MIN_TICKS)[0] is not None  # long enough to pay for the load
+    first, why = plan(100)
+    assert first is None and "short run" in why
+    assert plan(100)[0] is None
+    assert plan(100)[0] is not None  # the third
+    monkeypatch.setattr(fast, "_cold_declined", 0)
+    monkeypatch.setenv("PNEUMO_FAST", "always")
+    assert plan(100)[0] is not None
+
+
+def test_compiling_says_so_in_one_line(monkeypatch):
+    lines = []
+    monkeypatch.setattr(fast, "_kernel", None)
+    monkeypatch.setattr(fast, "_cached", lambda folder: False)
+    assert fast.load_kernel(lines.append) is not None
+    assert len(lines) == 1 and "compiling" in lines[0] and "\n" not in lines[0]
+    lines.clear()
+    fast.load_kernel(lines.append)  # loaded: nothing more to say
+    assert lines == []
