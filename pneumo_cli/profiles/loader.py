@@ -77,7 +77,29 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
+#: Parsed documents by (source, text): a batch prepares hundreds of runs from the same few files.
+#: Keyed on the text itself, so an edited file is parsed again; callers get their own copy.
+_PARSED: dict[tuple[str, str], dict[str, Any]] = {}
+
+
+def _copy_tree(value):
+    if isinstance(value, dict):
+        return {k: _copy_tree(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_copy_tree(v) for v in value]
+    return value  # YAML scalars are immutable
+
+
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    key = (source, text)
+    if key not in _PARSED:
+        if len(_PARSED) >= 64:
+            _PARSED.clear()
+        _PARSED[key] = _parse_yaml(text, source)
+    return _copy_tree(_PARSED[key])
+
+
+def _parse_yaml(text: str, source: str) -> dict[str, Any]:
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader: no arbitrary objects
     except yaml.YAMLError as exc:
