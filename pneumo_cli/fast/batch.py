@@ -60,9 +60,68 @@ def _stack(twins):
 
 
 def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
-    """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran."""
+    """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran.
+
+    A pipeline of two: while the kernel runs one group in a helper thread (numba releases the GIL),
+    this thread prepares the next, so the Python half of each run overlaps the compiled half."""
+    import concurrent.futures
+
     import numba
 
+    from pneumo_cli import fast
+
+    module = fast.load_kernel()
+    threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
+    group_size = GROUP_PER_THREAD * threads
+    candidates = [i for i, spec in enumerate(specs) if eligible(spec)]
+    groups = [candidates[i:i + group_size] for i in range(0, len(candidates), group_size)]
+    done: dict = {}
+    previous_threads = numba.get_num_threads()
+    numba.set_num_threads(threads)
+
+    def prepared_group(indices):
+        group = []
+        for index in indices:
+            ready = _prepare(specs[index])
+            if ready is not None:
+                group.append((index, *ready))
+        return group
+
+    def launch(pool, group):
+        if not group:
+            return None
+        arrays = _stack([g[2] for g in group])
+        ticks = np.zeros(len(group), dtype=np.int64)
+        stops = np.zeros(len(group), dtype=np.int64)
+        began = time.perf_counter()
+
+        def work():
+            module.run_batch(*arrays, ticks, stops)
+            return time.perf_counter() - began
+
+        return pool.submit(work), group, arrays, ticks, stops
+
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-batch") as pool:
+            began = time.perf_counter()
+            running = launch(pool, prepared_group(groups[0])) if groups else None
+            for g in range(len(groups)):
+                following = prepared_group(groups[g + 1]) if g + 1 < len(groups) else None
+                if running is not None:
+                    future, group, arrays, ticks, stops = running
+                    kernel_s = future.result()
+                    share = (time.perf_counter() - began) / len(group)
+                    began = time.perf_counter()
+                    running = launch(pool, following) if following else None
+                    _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
+                elif following:
+                    running = launch(pool, following)
+    finally:
+        numba.set_num_threads(previous_threads)
+    return done
+
+
+def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome) -> None:
     from pneumo_cli import fast
     from pneumo_cli.batch import Outcome, judge
     from pneumo_cli.executor import LoopResult
@@ -70,52 +129,25 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
     from pneumo_cli.fast.twin import write_back
     from pneumo_cli.session import summarize
 
-    module = fast.load_kernel()
-    threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
-    group_size = GROUP_PER_THREAD * threads
-    candidates = [i for i, spec in enumerate(specs) if eligible(spec)]
-    done: dict = {}
-    previous_threads = numba.get_num_threads()
-    numba.set_num_threads(threads)
-    try:
-        for start in range(0, len(candidates), group_size):
-            began = time.perf_counter()
-            group = []
-            for index in candidates[start:start + group_size]:
-                ready = _prepare(specs[index])
-                if ready is not None:
-                    group.append((index, *ready))
-            if not group:
-                continue
-            arrays = _stack([g[2] for g in group])
-            log = arrays[9]
-            ticks = np.zeros(len(group), dtype=np.int64)
-            stops = np.zeros(len(group), dtype=np.int64)
-            kernel_began = time.perf_counter()
-            module.run_batch(*arrays, ticks, stops)
-            kernel_s = time.perf_counter() - kernel_began
-            share = (time.perf_counter() - began) / len(group)
-            for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
-                count = int(ticks[row])
-                twin.state[:] = arrays[7][row]
-                twin.filter_state = arrays[5][row]
-                write_back(prepared, twin)
-                reason = fast.stop_message(int(stops[row]), log[row, count - 1] if count else None, limits)
-                safe_at = None
-                if reason is not None:
-                    prepared.backend.safe()
-                    safe_at = count
-                recorder = ArrayLog(log[row], count)
-                result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at,
-                                    kernel_s / len(group))
-                result.extra["path"] = "compiled"
-                metrics = summarize(prepared, result, recorder.as_arrays())
-                metrics["path"] = "compiled-batch"
-                status, why = judge(prepared, metrics, recorder.as_arrays())
-                outcome = Outcome(specs[index].key, status, why, metrics, None, share)
-                done[index] = outcome
-                if on_outcome is not None:
-                    on_outcome(outcome)
-    finally:
-        numba.set_num_threads(previous_threads)
-    return done
+    log = arrays[9]
+    for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
+        count = int(ticks[row])
+        twin.state[:] = arrays[7][row]
+        twin.filter_state = arrays[5][row]
+        write_back(prepared, twin)
+        reason = fast.stop_message(int(stops[row]), log[row, count - 1] if count else None, limits)
+        safe_at = None
+        if reason is not None:
+            prepared.backend.safe()
+            safe_at = count
+        recorder = ArrayLog(log[row], count)
+        result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at, kernel_s / len(group))
+        result.extra["path"] = "compiled"
+        columns = recorder.as_arrays()
+        metrics = summarize(prepared, result, columns)
+        metrics["path"] = "compiled-batch"
+        status, why = judge(prepared, metrics, columns)
+        outcome = Outcome(specs[index].key, status, why, metrics, None, share)
+        done[index] = outcome
+        if on_outcome is not None:
+            on_outcome(outcome)
