@@ -10,6 +10,7 @@ start-up time of a general units library on every command.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 
@@ -109,6 +110,7 @@ def _symbol(symbol: str) -> tuple[float, Dim]:
     raise UnitError(f"unknown unit {symbol!r}")
 
 
+@functools.lru_cache(maxsize=1024)  # pure, and a batch parses the same few units thousands of times
 def parse_unit(text: str) -> tuple[float, Dim]:
     """Parse a unit expression such as ``N*s/m``, ``m^3``, ``J/(kg*K)`` into (scale, dimension)."""
     text = text.strip().replace("·", "*").replace(" ", "*")

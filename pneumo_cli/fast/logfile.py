@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from pneumo_cli.recorder import COLUMNS
 
 _BLOCK_ROWS = 2000
@@ -26,8 +28,8 @@ class ArrayLog:
         return float(self._table[self.count - 1, self._index[name]])
 
     def as_arrays(self) -> dict:
-        table = self._table[: self.count]
-        return {name: table[:, i].copy() for i, name in enumerate(COLUMNS)}
+        columns = np.ascontiguousarray(self._table[: self.count].T)  # one copy, then contiguous rows
+        return {name: columns[i] for i, name in enumerate(COLUMNS)}
 
     def flush(self) -> None:
         pass
