@@ -123,11 +123,15 @@ def stop_message(code: int, row, limits) -> str | None:
 
 def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None, progress_every: int = 250,
         notice: Callable[[str], None] | None = None):
-    """Run the twin in chunks; write the tick log (CSV, the recorder's format) as it goes. Ctrl-C
-    between chunks stops like the plain loop does: safe state, every tick so far kept."""
+    """Run the twin in chunks of :data:`CHUNK_TICKS` and write the tick log (CSV, the recorder's
+    format) as it goes: the kernel computes chunk i+1 in a helper thread (it releases the GIL)
+    while this thread writes chunk i. Ctrl-C or SIGTERM between chunks stops like the plain loop
+    does: the safe state, and every tick computed so far kept and logged."""
+    import concurrent.futures
+
     import numpy as np
 
-    from pneumo_cli.executor import LoopResult
+    from pneumo_cli.executor import LoopResult, Terminated
     from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
     from pneumo_cli.fast.twin import write_back
 
@@ -136,24 +140,40 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     log = np.empty((n, 24))
     writer = CsvWriter(log_path) if log_path is not None else None
     done = 0
+    written = 0
     code = 0
     interrupted = None
     stop_reason = None
+
+    def chunk(start):
+        return k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
+                           twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+
     wall_start = time.perf_counter()
-    try:
-        while done < n and code == 0:
-            end = min(n, done + CHUNK_TICKS)
-            ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
-                                      twin.noise, twin.state, twin.held, log, done, end)
-            if writer is not None:
-                writer.write(log[done:done + ticks])
-            previous, done = done, done + ticks
-            if on_progress is not None:
-                for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
-                    if code == 0 or tick < done:
-                        on_progress(tick)
-    except KeyboardInterrupt:
-        interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-kernel") as pool:
+        running = pool.submit(chunk, 0) if n else None
+        try:
+            while running is not None:
+                ticks, code = running.result()
+                running = None
+                previous, done = done, done + ticks
+                if on_progress is not None:
+                    for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
+                        if code == 0 or tick < done:
+                            on_progress(tick)
+                if code == 0 and done < n:
+                    running = pool.submit(chunk, done)
+                if writer is not None:
+                    writer.write(log[written:done])
+                    written = done
+        except (KeyboardInterrupt, Terminated) as exc:
+            interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
+            stop_reason = "interrupted (Ctrl-C)" if interrupted == "SIGINT" else "terminated (SIGTERM)"
+            if running is not None:  # the chunk under way finishes (milliseconds): its ticks are kept
+                ticks, code = running.result()
+                done += ticks
+    if writer is not None and written < done:
+        writer.write(log[written:done])
     wall_s = time.perf_counter() - wall_start
     if stop_reason is None:
         stop_reason = stop_message(code, log[done - 1] if done else None, limits)
