@@ -80,6 +80,7 @@ def print_summary(outcome: RunOutcome) -> None:
                                     f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
+    table.add_row("loop", str(m.get("path", "python")))  # compiled (pneumo_cli/fast) or python
     table.add_row("run folder", str(outcome.folder))
     console.print(table)
 
