@@ -336,3 +336,53 @@ def test_compiling_says_so_in_one_line(monkeypatch):
     lines.clear()
     fast.load_kernel(lines.append)  # loaded: nothing more to say
     assert lines == []
+
+
+# Runs drawn at random (hypothesis), not chosen by the author of the kernel: every plugin option,
+# perturbed gains, payloads, start positions, seeds and durations.
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+GAIN_NAMES = {"backstepping": ("k1", "k2", "k3", "k4"), "inverse-dynamics": ("lambda", "ks", "lambda_a", "lambda_b"),
+              "pva": ("kp", "kv", "ka")}
+
+
+@st.composite
+def random_runs(draw):
+    ctrl = draw(st.sampled_from(["backstepping", "inverse-dynamics", "pva", "open-loop"]))
+    traj = draw(st.sampled_from(["sine-1hz", "sine-2hz", "step-20mm", "ramp-5mms"]))
+    sets = [
+        ("sensors.mode", draw(st.sampled_from(["ideal", "observer", "full"]))),
+        ("sensors.noise.seed", draw(st.integers(0, 10_000))),
+        ("friction.model", draw(st.sampled_from(["stribeck", "lugre"]))),
+        ("backend.sim.integrator", draw(st.sampled_from(["rk2", "rk4", "euler"]))),
+        ("backend.sim.valve_model", draw(st.sampled_from(["bipolynomial", "nozzle", "iso6358", "ideal"]))),
+        ("backend.sim.plant.load.moving_mass", f"{draw(st.floats(0.8, 3.0)):.4f} kg"),
+        ("friction.coulomb", f"{draw(st.floats(1.0, 5.0)):.4f} N"),
+    ]
+    gains = ()
+    if ctrl in GAIN_NAMES:
+        chosen = "simulation" if ctrl != "pva" else None
+        scale = draw(st.floats(0.5, 1.5))
+        name = draw(st.sampled_from(GAIN_NAMES[ctrl]))
+        gains = (chosen, name, scale)
+    return ctrl, traj, sets, gains, draw(st.floats(0.2, 0.8))
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(run=random_runs())
+def test_random_runs_agree_bit_for_bit(tmp_path_factory, run):
+    from pneumo_cli.session import RunRequest, prepare as prep
+
+    ctrl, traj, sets, gains, duration = run
+    request = dict(profile="3sd-t", ctrl=ctrl, traj=traj, set=sets, duration=duration)
+    if gains:
+        chosen, name, scale = gains
+        base = prep(RunRequest(profile="3sd-t", ctrl=ctrl, traj=traj, gains=chosen)).choice.gains_dump
+        request["gains"] = chosen
+        request["gain"] = [(name, float(base[name]) * scale)]
+    tmp = tmp_path_factory.mktemp("random")
+    plain = _run(tmp, "r", False, **request)
+    compiled = _run(tmp, "r", True, **request)
+    assert compiled.result.stop_reason == plain.result.stop_reason
+    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
