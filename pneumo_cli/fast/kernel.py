@@ -156,24 +156,36 @@ def hold_valve(kind, w, u, held):
     held[7] = f + 2.0 * i * u
 
 
+# A held valve as one tuple of floats: its 20 parameters, then what hold_valve kept (u, active,
+# m0, m1, m2, s0, s1, s2). Tuples pass by value; array arguments cost ~25 ns a call in numba.
+H_U, H_ACTIVE, H_M0, H_M1, H_M2, H_S0, H_S1, H_S2 = 20, 21, 22, 23, 24, 25, 26, 27
+
+
 @njit(**JIT)
-def held_flow(kind, w, held, p):
+def pack_valve(w, held):
+    return (w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7], w[8], w[9], w[10], w[11], w[12], w[13], w[14],
+            w[15], w[16], w[17], w[18], w[19], held[0], held[1], held[2], held[3], held[4], held[5], held[6],
+            held[7])
+
+
+@njit(**JIT)
+def held_flow(kind, t, p):
     """``q(p)`` of Plant.advance: the held valve's flow at pressure ``p`` (0 for a shut one)."""
-    if held[1] == 0.0:
+    if t[H_ACTIVE] == 0.0:
         return 0.0
     if kind != BIPOLYNOMIAL:
-        return valve_flow(kind, w, held[0], p)
-    if w[V_CHARGING] != 0.0:
-        if p >= w[V_PS]:
+        return valve_flow(kind, t, t[H_U], p)
+    if t[V_CHARGING] != 0.0:
+        if p >= t[V_PS]:
             return 0.0
-    elif p <= w[V_P0]:
+    elif p <= t[V_P0]:
         return 0.0
-    if held[5] + (held[6] + held[7] * p) * p < -1e-12 * abs(w[9] + (w[10] + w[11] * p) * p):
+    if t[H_S0] + (t[H_S1] + t[H_S2] * p) * p < -1e-12 * abs(t[9] + (t[10] + t[11] * p) * p):
         return 0.0
-    m = held[2] + (held[3] + held[4] * p) * p
+    m = t[H_M0] + (t[H_M1] + t[H_M2] * p) * p
     if m <= 0.0:
         return 0.0
-    cap = w[V_CAP]
+    cap = t[V_CAP]
     return cap if m > cap else m
 
 
@@ -280,45 +292,57 @@ def voltage_for(kind, w, flow, p):
 # --- plant -------------------------------------------------------------------------------------
 
 
+# The plant's constants as one tuple (see above: no array arguments in the sub-step loop).
+(P_AREA_A, P_AREA_B, P_STROKE, P_DEAD_A, P_DEAD_B, P_KAPPA, P_KRT, P_P0ROD, P_LOAD, P_INV_MASS, P_BREAKAWAY,
+ P_STICK_V, P_FC, P_EXCESS, P_INV_VS, P_FV, P_SIGMA0, P_SIGMA1, P_DYNAMIC) = range(19)
+
+
 @njit(**JIT)
-def rates(c, kinds, valves, held, y, v, pa, pb, z, mode):
+def plant_constants(c):
+    return (c[C_AREA_A], c[C_AREA_B], c[C_STROKE], c[C_DEAD_A], c[C_DEAD_B], c[C_KAPPA], c[C_KRT], c[C_P0ROD],
+            c[C_LOAD], c[C_INV_MASS], c[C_BREAKAWAY], c[C_STICK_V], c[C_FC], c[C_EXCESS], c[C_INV_VS], c[C_FV],
+            c[C_SIGMA0], c[C_SIGMA1], c[C_DYNAMIC])
+
+
+@njit(**JIT)
+def rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y, v, pa, pb, z, mode):
     """The closures ``rates`` of Plant._make_rates (static and dynamic friction)."""
-    area_a = c[C_AREA_A]
-    area_b = c[C_AREA_B]
-    va = area_a * y + c[C_DEAD_A]
-    vb = area_b * (c[C_STROKE] - y) + c[C_DEAD_B]
-    ma = held_flow(kinds[0], valves[0], held[0], pa) - held_flow(kinds[1], valves[1], held[1], pa)
-    mb = held_flow(kinds[2], valves[2], held[2], pb) - held_flow(kinds[3], valves[3], held[3], pb)
-    krt = c[C_KRT]
-    dpa = (krt * ma - c[C_KAPPA] * area_a * pa * v) / va
-    dpb = (krt * mb + c[C_KAPPA] * area_b * pb * v) / vb
+    area_a = pc[P_AREA_A]
+    area_b = pc[P_AREA_B]
+    va = area_a * y + pc[P_DEAD_A]
+    vb = area_b * (pc[P_STROKE] - y) + pc[P_DEAD_B]
+    ma = held_flow(k0, t0, pa) - held_flow(k1, t1, pa)
+    mb = held_flow(k2, t2, pb) - held_flow(k3, t3, pb)
+    krt = pc[P_KRT]
+    dpa = (krt * ma - pc[P_KAPPA] * area_a * pa * v) / va
+    dpb = (krt * mb + pc[P_KAPPA] * area_b * pb * v) / vb
     if mode == 0.0:
         return 0.0, 0.0, dpa, dpb, 0.0
-    inv_vs = c[C_INV_VS]
-    if c[C_DYNAMIC] != 0.0:
+    inv_vs = pc[P_INV_VS]
+    if pc[P_DYNAMIC] != 0.0:
         x = v * inv_vs
-        g = c[C_FC] + c[C_EXCESS] * math.exp(-x * x)
-        dz = v - c[C_SIGMA0] * abs(v) * z / g
-        friction = c[C_SIGMA0] * z + c[C_SIGMA1] * dz + c[C_FV] * v
-        force = pa * area_a - pb * area_b - c[C_P0ROD] - c[C_LOAD] - friction
-        return v, force * c[C_INV_MASS], dpa, dpb, dz
+        g = pc[P_FC] + pc[P_EXCESS] * math.exp(-x * x)
+        dz = v - pc[P_SIGMA0] * abs(v) * z / g
+        friction = pc[P_SIGMA0] * z + pc[P_SIGMA1] * dz + pc[P_FV] * v
+        force = pa * area_a - pb * area_b - pc[P_P0ROD] - pc[P_LOAD] - friction
+        return v, force * pc[P_INV_MASS], dpa, dpb, dz
     x = v * inv_vs
-    friction = mode * (c[C_FC] + c[C_EXCESS] * math.exp(-x * x)) + c[C_FV] * v
-    force = pa * area_a - pb * area_b - c[C_P0ROD] - c[C_LOAD] - friction
-    return v, force * c[C_INV_MASS], dpa, dpb, 0.0
+    friction = mode * (pc[P_FC] + pc[P_EXCESS] * math.exp(-x * x)) + pc[P_FV] * v
+    force = pa * area_a - pb * area_b - pc[P_P0ROD] - pc[P_LOAD] - friction
+    return v, force * pc[P_INV_MASS], dpa, dpb, 0.0
 
 
 @njit(**JIT)
-def end_stops_and_sticking(c, y, v, pa, pb, mode, dynamic, offset):
+def end_stops_and_sticking(pc, y, v, pa, pb, mode, dynamic, offset):
     """The end-stop and stick/slip rules after each sub-step of Plant.advance."""
-    stroke = c[C_STROKE]
-    area_a = c[C_AREA_A]
-    area_b = c[C_AREA_B]
+    stroke = pc[P_STROKE]
+    area_a = pc[P_AREA_A]
+    area_b = pc[P_AREA_B]
     if y < 0.0 or y > stroke:
         clamped = 0.0 if y < 0.0 else stroke
-        kappa = c[C_KAPPA]
-        pa *= ((area_a * y + c[C_DEAD_A]) / (area_a * clamped + c[C_DEAD_A])) ** kappa
-        pb *= ((area_b * (stroke - y) + c[C_DEAD_B]) / (area_b * (stroke - clamped) + c[C_DEAD_B])) ** kappa
+        kappa = pc[P_KAPPA]
+        pa *= ((area_a * y + pc[P_DEAD_A]) / (area_a * clamped + pc[P_DEAD_A])) ** kappa
+        pb *= ((area_b * (stroke - y) + pc[P_DEAD_B]) / (area_b * (stroke - clamped) + pc[P_DEAD_B])) ** kappa
         y = clamped
     if y <= 0.0:
         if v < 0.0:
@@ -330,9 +354,9 @@ def end_stops_and_sticking(c, y, v, pa, pb, mode, dynamic, offset):
             mode = 0.0
     if not dynamic and mode != 0.0:
         reversed_ = v * mode <= 0.0
-        stick_velocity = c[C_STICK_V]
+        stick_velocity = pc[P_STICK_V]
         if reversed_ or -stick_velocity < v < stick_velocity:
-            breakaway = c[C_BREAKAWAY]
+            breakaway = pc[P_BREAKAWAY]
             f_ext = pa * area_a - pb * area_b - offset
             if -breakaway <= f_ext <= breakaway:
                 mode = 0.0
@@ -348,30 +372,33 @@ def advance(c, kinds, valves, held, s):
     """Plant.advance over one loop period with the held voltages s[S_U1..S_U4]."""
     for j in range(4):
         hold_valve(kinds[j], valves[j], s[S_U1 + j], held[j])
+    pc = plant_constants(c)
+    k0, k1, k2, k3 = kinds[0], kinds[1], kinds[2], kinds[3]
+    t0 = pack_valve(valves[0], held[0])
+    t1 = pack_valve(valves[1], held[1])
+    t2 = pack_valve(valves[2], held[2])
+    t3 = pack_valve(valves[3], held[3])
     steps = int(c[C_STEPS])
     h = c[C_H]
-    stroke = c[C_STROKE]
-    area_a = c[C_AREA_A]
-    area_b = c[C_AREA_B]
-    offset = c[C_P0ROD] + c[C_LOAD]
-    breakaway = c[C_BREAKAWAY]
-    dynamic = c[C_DYNAMIC] != 0.0
+    stroke = pc[P_STROKE]
+    area_a = pc[P_AREA_A]
+    area_b = pc[P_AREA_B]
+    offset = pc[P_P0ROD] + pc[P_LOAD]
+    breakaway = pc[P_BREAKAWAY]
+    dynamic = pc[P_DYNAMIC] != 0.0
     integrator = int(c[C_INTEGRATOR])
     y, v, pa, pb, z, mode = s[S_Y], s[S_V], s[S_PA], s[S_PB], s[S_Z], s[S_MODE]
     if integrator == INTEGRATOR_RK2 and not dynamic:
         # Plant._advance_heun_static
-        k0, k1, k2, k3 = kinds[0], kinds[1], kinds[2], kinds[3]
-        w0, w1, w2, w3 = valves[0], valves[1], valves[2], valves[3]
-        q0, q1, q2, q3 = held[0], held[1], held[2], held[3]
-        dead_a = c[C_DEAD_A]
-        dead_b = c[C_DEAD_B]
-        krt = c[C_KRT]
-        kaa = c[C_KAPPA] * area_a
-        kab = c[C_KAPPA] * area_b
-        p0_rod = c[C_P0ROD]
-        load = c[C_LOAD]
-        inv_mass = c[C_INV_MASS]
-        fc, excess, inv_vs, fv = c[C_FC], c[C_EXCESS], c[C_INV_VS], c[C_FV]
+        dead_a = pc[P_DEAD_A]
+        dead_b = pc[P_DEAD_B]
+        krt = pc[P_KRT]
+        kaa = pc[P_KAPPA] * area_a
+        kab = pc[P_KAPPA] * area_b
+        p0_rod = pc[P_P0ROD]
+        load = pc[P_LOAD]
+        inv_mass = pc[P_INV_MASS]
+        fc, excess, inv_vs, fv = pc[P_FC], pc[P_EXCESS], pc[P_INV_VS], pc[P_FV]
         h2 = 0.5 * h
         for _ in range(steps):
             if mode == 0.0:
@@ -382,14 +409,14 @@ def advance(c, kinds, valves, held, s):
                     mode = -1.0
             va = area_a * y + dead_a
             vb = area_b * (stroke - y) + dead_b
-            ma = held_flow(k0, w0, q0, pa) - held_flow(k1, w1, q1, pa)
-            mb = held_flow(k2, w2, q2, pb) - held_flow(k3, w3, q3, pb)
+            ma = held_flow(k0, t0, pa) - held_flow(k1, t1, pa)
+            mb = held_flow(k2, t2, pb) - held_flow(k3, t3, pb)
             dpa1 = (krt * ma - kaa * pa * v) / va
             dpb1 = (krt * mb + kab * pb * v) / vb
             if mode == 0.0:
                 pae, pbe = pa + h * dpa1, pb + h * dpb1
-                ma = held_flow(k0, w0, q0, pae) - held_flow(k1, w1, q1, pae)
-                mb = held_flow(k2, w2, q2, pbe) - held_flow(k3, w3, q3, pbe)
+                ma = held_flow(k0, t0, pae) - held_flow(k1, t1, pae)
+                mb = held_flow(k2, t2, pbe) - held_flow(k3, t3, pbe)
                 pa += h2 * (dpa1 + (krt * ma - kaa * pae * v) / va)
                 pb += h2 * (dpb1 + (krt * mb + kab * pbe * v) / vb)
             else:
@@ -399,8 +426,8 @@ def advance(c, kinds, valves, held, s):
                 ye, ve, pae, pbe = y + h * v, v + h * dv1, pa + h * dpa1, pb + h * dpb1
                 va = area_a * ye + dead_a
                 vb = area_b * (stroke - ye) + dead_b
-                ma = held_flow(k0, w0, q0, pae) - held_flow(k1, w1, q1, pae)
-                mb = held_flow(k2, w2, q2, pbe) - held_flow(k3, w3, q3, pbe)
+                ma = held_flow(k0, t0, pae) - held_flow(k1, t1, pae)
+                mb = held_flow(k2, t2, pbe) - held_flow(k3, t3, pbe)
                 x = ve * inv_vs
                 fr = mode * (fc + excess * math.exp(-x * x)) + fv * ve
                 dv2 = (pae * area_a - pbe * area_b - p0_rod - load - fr) * inv_mass
@@ -408,7 +435,7 @@ def advance(c, kinds, valves, held, s):
                 v += h2 * (dv1 + dv2)
                 pa += h2 * (dpa1 + (krt * ma - kaa * pae * ve) / va)
                 pb += h2 * (dpb1 + (krt * mb + kab * pbe * ve) / vb)
-            y, v, pa, pb, mode = end_stops_and_sticking(c, y, v, pa, pb, mode, False, offset)
+            y, v, pa, pb, mode = end_stops_and_sticking(pc, y, v, pa, pb, mode, False, offset)
         s[S_Y], s[S_V], s[S_PA], s[S_PB], s[S_MODE] = y, v, pa, pb, mode
         return
     for _ in range(steps):
@@ -422,9 +449,9 @@ def advance(c, kinds, valves, held, s):
             elif f_ext < -breakaway and y > 0.0:
                 mode = -1.0
         if integrator == INTEGRATOR_RK2 or integrator == INTEGRATOR_RK2_GENERIC:
-            dy1, dv1, dpa1, dpb1, dz1 = rates(c, kinds, valves, held, y, v, pa, pb, z, mode)
-            dy2, dv2, dpa2, dpb2, dz2 = rates(c, kinds, valves, held, y + h * dy1, v + h * dv1, pa + h * dpa1,
-                                              pb + h * dpb1, z + h * dz1, mode)
+            dy1, dv1, dpa1, dpb1, dz1 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y, v, pa, pb, z, mode)
+            dy2, dv2, dpa2, dpb2, dz2 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y + h * dy1, v + h * dv1,
+                                              pa + h * dpa1, pb + h * dpb1, z + h * dz1, mode)
             h2 = 0.5 * h
             y += h2 * (dy1 + dy2)
             v += h2 * (dv1 + dv2)
@@ -433,13 +460,13 @@ def advance(c, kinds, valves, held, s):
             z += h2 * (dz1 + dz2)
         elif integrator == INTEGRATOR_RK4:
             h2 = 0.5 * h
-            dy1, dv1, dpa1, dpb1, dz1 = rates(c, kinds, valves, held, y, v, pa, pb, z, mode)
-            dy2, dv2, dpa2, dpb2, dz2 = rates(c, kinds, valves, held, y + h2 * dy1, v + h2 * dv1, pa + h2 * dpa1,
-                                              pb + h2 * dpb1, z + h2 * dz1, mode)
-            dy3, dv3, dpa3, dpb3, dz3 = rates(c, kinds, valves, held, y + h2 * dy2, v + h2 * dv2, pa + h2 * dpa2,
-                                              pb + h2 * dpb2, z + h2 * dz2, mode)
-            dy4, dv4, dpa4, dpb4, dz4 = rates(c, kinds, valves, held, y + h * dy3, v + h * dv3, pa + h * dpa3,
-                                              pb + h * dpb3, z + h * dz3, mode)
+            dy1, dv1, dpa1, dpb1, dz1 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y, v, pa, pb, z, mode)
+            dy2, dv2, dpa2, dpb2, dz2 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y + h2 * dy1, v + h2 * dv1,
+                                              pa + h2 * dpa1, pb + h2 * dpb1, z + h2 * dz1, mode)
+            dy3, dv3, dpa3, dpb3, dz3 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y + h2 * dy2, v + h2 * dv2,
+                                              pa + h2 * dpa2, pb + h2 * dpb2, z + h2 * dz2, mode)
+            dy4, dv4, dpa4, dpb4, dz4 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y + h * dy3, v + h * dv3,
+                                              pa + h * dpa3, pb + h * dpb3, z + h * dz3, mode)
             h6 = h / 6.0
             y += h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4)
             v += h6 * (dv1 + 2.0 * (dv2 + dv3) + dv4)
@@ -447,20 +474,26 @@ def advance(c, kinds, valves, held, s):
             pb += h6 * (dpb1 + 2.0 * (dpb2 + dpb3) + dpb4)
             z += h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4)
         else:
-            dy1, dv1, dpa1, dpb1, dz1 = rates(c, kinds, valves, held, y, v, pa, pb, z, mode)
+            dy1, dv1, dpa1, dpb1, dz1 = rates(pc, k0, k1, k2, k3, t0, t1, t2, t3, y, v, pa, pb, z, mode)
             v += h * dv1
             y += h * (v if (dynamic or mode != 0.0) else 0.0)
             pa += h * dpa1
             pb += h * dpb1
             z += h * dz1
-        y, v, pa, pb, mode = end_stops_and_sticking(c, y, v, pa, pb, mode, dynamic, offset)
+        y, v, pa, pb, mode = end_stops_and_sticking(pc, y, v, pa, pb, mode, dynamic, offset)
     s[S_Y], s[S_V], s[S_PA], s[S_PB], s[S_Z], s[S_MODE] = y, v, pa, pb, z, mode
 
 
 @njit(**JIT)
 def plant_accel(c, kinds, valves, held, s):
     """Plant.accel"""
-    return rates(c, kinds, valves, held, s[S_Y], s[S_V], s[S_PA], s[S_PB], s[S_Z], s[S_MODE])[1]
+    pc = plant_constants(c)
+    t0 = pack_valve(valves[0], held[0])
+    t1 = pack_valve(valves[1], held[1])
+    t2 = pack_valve(valves[2], held[2])
+    t3 = pack_valve(valves[3], held[3])
+    return rates(pc, kinds[0], kinds[1], kinds[2], kinds[3], t0, t1, t2, t3, s[S_Y], s[S_V], s[S_PA], s[S_PB],
+                 s[S_Z], s[S_MODE])[1]
 
 
 # --- trajectories ------------------------------------------------------------------------------
