@@ -73,7 +73,7 @@ def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
     prepared.backend.open()
     twin, why = fast.plan(prepared, n, limits)
     assert twin is not None, why
-    log = np.empty((n, 24))
+    log = np.empty((24, n))
     start = time.perf_counter()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
                      twin.state, twin.held, log, 0, n)

@@ -137,7 +137,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
 
     k = load_kernel(notice)
     n = twin.n_ticks
-    log = np.empty((n, 24))
+    log = np.empty((24, n))  # one row per column of the tick log
     writer = CsvWriter(log_path) if log_path is not None else None
     done = 0
     written = 0
@@ -164,7 +164,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
                 if code == 0 and done < n:
                     running = pool.submit(chunk, done)
                 if writer is not None:
-                    writer.write(log[written:done])
+                    writer.write(log[:, written:done].T)
                     written = done
         except (KeyboardInterrupt, Terminated) as exc:
             interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
@@ -173,10 +173,10 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
                 ticks, code = running.result()
                 done += ticks
     if writer is not None and written < done:
-        writer.write(log[written:done])
+        writer.write(log[:, written:done].T)
     wall_s = time.perf_counter() - wall_start
     if stop_reason is None:
-        stop_reason = stop_message(code, log[done - 1] if done else None, limits)
+        stop_reason = stop_message(code, log[:, done - 1] if done else None, limits)
     write_back(prepared, twin)
     safe_at_tick = None
     if stop_reason is not None:

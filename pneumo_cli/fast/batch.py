@@ -56,7 +56,7 @@ def _stack(twins):
         noise[i, : t.noise.shape[0]] = t.noise
     return (np.stack([t.config for t in twins]), np.stack([t.kinds for t in twins]), np.stack([t.valves for t in twins]),
             sos, zi, np.zeros((n, 3, nsec, 2)), noise, np.stack([t.state for t in twins]),
-            np.stack([t.held for t in twins]), np.empty((n, longest, 24)), np.array([t.n_ticks for t in twins]))
+            np.stack([t.held for t in twins]), np.empty((n, 24, longest)), np.array([t.n_ticks for t in twins]))
 
 
 def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
@@ -126,16 +126,12 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
     from pneumo_cli.batch import Outcome, judge
     from pneumo_cli.executor import LoopResult
     from pneumo_cli.fast.logfile import ArrayLog
-    from pneumo_cli.fast.twin import write_back
     from pneumo_cli.session import summarize
 
     log = arrays[9]
     for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
         count = int(ticks[row])
-        twin.state[:] = arrays[7][row]
-        twin.filter_state = arrays[5][row]
-        write_back(prepared, twin)
-        reason = fast.stop_message(int(stops[row]), log[row, count - 1] if count else None, limits)
+        reason = fast.stop_message(int(stops[row]), log[row, :, count - 1] if count else None, limits)
         safe_at = None
         if reason is not None:
             prepared.backend.safe()

@@ -727,7 +727,7 @@ def sos_update(sos, state, nsec, x):
 def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k_end):
     """Ticks ``k_start`` to ``k_end`` of executor.run_loop on a virtual clock: read (SimBackend.read),
     estimate (SensorChain.update), reference, control, guard and clamp, write (Plant.advance),
-    record into ``log[k]``. Returns (ticks recorded, stop code); the state stays in ``s``."""
+    record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``."""
     out = np.empty(4)
     period = c[C_PERIOD]
     umax = c[C_UMAX]
@@ -804,23 +804,22 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
             stop = STOP_POSITION
         elif epa > p_max or epb > p_max:
             stop = STOP_PRESSURE
-        row = log[k]
-        row[0], row[1], row[2], row[3] = t, ry, rv, ra
-        row[4], row[5], row[6], row[7], row[8] = ey, ev, ea, epa, epb
-        row[13], row[14], row[15], row[16] = ty, tv, tpa, tpb
-        row[17], row[18], row[19] = y_v, pa_v, pb_v
-        row[20] = row[21] = row[22] = math.nan  # not timed per tick
-        row[23] = 0.0  # a virtual clock is never late
+        log[0, k], log[1, k], log[2, k], log[3, k] = t, ry, rv, ra
+        log[4, k], log[5, k], log[6, k], log[7, k], log[8, k] = ey, ev, ea, epa, epb
+        log[13, k], log[14, k], log[15, k], log[16, k] = ty, tv, tpa, tpb
+        log[17, k], log[18, k], log[19, k] = y_v, pa_v, pb_v
+        log[20, k] = log[21, k] = log[22, k] = math.nan  # not timed per tick
+        log[23, k] = 0.0  # a virtual clock is never late
         ticks += 1
         if stop != RUNNING:
-            row[9] = row[10] = row[11] = row[12] = math.nan
+            log[9, k] = log[10, k] = log[11, k] = log[12, k] = math.nan
             return ticks, stop
         s[S_U1] = 0.0 if u1 < 0.0 else umax if u1 > umax else u1
         s[S_U2] = 0.0 if u2 < 0.0 else umax if u2 > umax else u2
         s[S_U3] = 0.0 if u3 < 0.0 else umax if u3 > umax else u3
         s[S_U4] = 0.0 if u4 < 0.0 else umax if u4 > umax else u4
         advance(c, kinds, valves, held, s)
-        row[9], row[10], row[11], row[12] = s[S_U1], s[S_U2], s[S_U3], s[S_U4]
+        log[9, k], log[10, k], log[11, k], log[12, k] = s[S_U1], s[S_U2], s[S_U3], s[S_U4]
     return ticks, RUNNING
 
 
@@ -841,4 +840,4 @@ def warm_up() -> None:
 
     run_ticks(np.zeros(CONFIG_WIDTH), np.zeros(8, dtype=np.int64), np.zeros((8, VALVE_WIDTH)), np.zeros((1, 6)),
               np.zeros((1, 2)), np.zeros((3, 1, 2)), np.zeros((0, 3)), np.zeros(STATE_WIDTH),
-              np.zeros((4, HELD_WIDTH)), np.zeros((0, 24)), 0, 0)
+              np.zeros((4, HELD_WIDTH)), np.zeros((24, 0)), 0, 0)

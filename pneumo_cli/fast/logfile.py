@@ -7,15 +7,14 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
-
 from pneumo_cli.recorder import COLUMNS
 
 _BLOCK_ROWS = 2000
 
 
 class ArrayLog:
-    """What callers use of a :class:`~pneumo_cli.recorder.Recorder` after a run."""
+    """What callers use of a :class:`~pneumo_cli.recorder.Recorder` after a run, over the kernel's
+    log: one row per column of :data:`~pneumo_cli.recorder.COLUMNS`, one column per tick."""
 
     def __init__(self, table, count: int):
         self._table = table
@@ -25,11 +24,10 @@ class ArrayLog:
     def latest(self, name: str) -> float:
         if not self.count:
             return math.nan
-        return float(self._table[self.count - 1, self._index[name]])
+        return float(self._table[self._index[name], self.count - 1])
 
     def as_arrays(self) -> dict:
-        columns = np.ascontiguousarray(self._table[: self.count].T)  # one copy, then contiguous rows
-        return {name: columns[i] for i, name in enumerate(COLUMNS)}
+        return {name: self._table[i, : self.count].copy() for i, name in enumerate(COLUMNS)}
 
     def flush(self) -> None:
         pass
