@@ -56,8 +56,10 @@ def plain_loop(ctrl: str, traj: str, duration: float) -> float:
     prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
     n, budget, limits = loop_setup(prepared)
     prepared.backend.open()
-    return run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(),
+    cpu = time.process_time()
+    wall = run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(),
                     prepared.system.loop.period_s, n, budget, limits).wall_s
+    return wall, time.process_time() - cpu
 
 
 def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
@@ -74,10 +76,10 @@ def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
     twin, why = fast.plan(prepared, n, limits)
     assert twin is not None, why
     log = np.empty((24, n))
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
                      twin.state, twin.held, log, 0, n)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def tuning_batch(ctrl: str, variants: int, duration: float | None = None):
@@ -93,16 +95,16 @@ def tuning_batch(ctrl: str, variants: int, duration: float | None = None):
     ]
 
 
-def run_batch_timed(specs, plain: bool) -> tuple[float, float, list]:
+def run_batch_timed(specs, plain: bool) -> tuple[float, float, float, list]:
     from pneumo_cli.batch import make_executor, run_batch
 
     previous = os.environ.get("PNEUMO_FAST")
     os.environ["PNEUMO_FAST"] = "0" if plain else "1"
     try:
         executor = make_executor("local")
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         outcomes = run_batch(specs, executor)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu  # cpu: this process's threads
         executor.close()
     finally:
         if previous is None:
@@ -111,7 +113,7 @@ def run_batch_timed(specs, plain: bool) -> tuple[float, float, list]:
             os.environ["PNEUMO_FAST"] = previous
     simulated = sum(o.metrics.get("duration_s", 0.0) for o in outcomes)
     seen = sorted({str(o.metrics.get("path")) for o in outcomes} | {o.status.value for o in outcomes})
-    return wall, simulated, seen
+    return wall, cpu, simulated, seen
 
 
 def process_seconds(argv: list[str], repeat: int, fast: str = "auto") -> float:
@@ -141,20 +143,26 @@ def main() -> None:
         raise SystemExit(f"the fast path is off: {fast.disabled_reason()}")
     fast.load_kernel()
     d = args.duration
-    plain = min(plain_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
-    compiled = min(compiled_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
+    plain, plain_cpu = min(plain_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
+    compiled, compiled_cpu = min(compiled_loop(args.ctrl, args.traj, d) for _ in range(args.repeat))
     reference = d / plain
-    print(f"{args.ctrl} on {args.traj}, {d:g} s simulated (os.cpu_count() = {os.cpu_count()})")
-    print(f"  per core   plain loop (reference) : {reference:8.1f} sim s/s")
-    print(f"             compiled kernel        : {d / compiled:8.1f} sim s/s   {plain / compiled:6.1f}x")
+    n = d / 1e-3
+    print(f"{args.ctrl} on {args.traj}, {d:g} s simulated (os.cpu_count() = {os.cpu_count()}; "
+          f"load average {os.getloadavg()[0]:.1f})")
+    print("  speeds in simulated s per wall s; [CPU time per tick, which a busy machine disturbs less]")
+    print(f"  per core   plain loop (reference) : {reference:8.1f}            [{plain_cpu / n * 1e6:6.2f} us/tick]")
+    print(f"             compiled kernel        : {d / compiled:8.1f}  {plain / compiled:6.1f}x   "
+          f"[{compiled_cpu / n * 1e6:6.2f} us/tick, {plain_cpu / compiled_cpu:5.1f}x]")
     specs = tuning_batch(args.ctrl, args.gain_variants)
     run_batch_timed(specs[:2], plain=False)  # loads the batch kernel (compiled once per machine)
-    wall, simulated, seen = run_batch_timed(specs, plain=False)
+    wall, cpu, simulated, seen = run_batch_timed(specs, plain=False)
+    reference_cpu = d / plain_cpu
     print(f"  batched    {len(specs)} runs (3 traj x 3 payloads x {args.gain_variants} gains, {simulated:g} sim s), run_batch:")
-    print(f"             compiled batch kernel  : {simulated / wall:8.1f} sim s/s   {simulated / wall / reference:6.1f}x  {seen}")
+    print(f"             compiled batch kernel  : {simulated / wall:8.1f}  {simulated / wall / reference:6.1f}x   "
+          f"[{simulated / cpu:7.1f} sim s per CPU s, {simulated / cpu / reference_cpu:5.1f}x]  {seen}")
     if args.plain_batch:
-        wall, simulated, seen = run_batch_timed(specs, plain=True)
-        print(f"             plain, local processes : {simulated / wall:8.1f} sim s/s   {simulated / wall / reference:6.1f}x  {seen}")
+        wall, _, simulated, seen = run_batch_timed(specs, plain=True)
+        print(f"             plain, local processes : {simulated / wall:8.1f}  {simulated / wall / reference:6.1f}x  {seen}")
     with tempfile.TemporaryDirectory() as scratch:
         bare = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d)], args.repeat)
         bare_plot = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d), scratch],
