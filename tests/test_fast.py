@@ -276,20 +276,27 @@ def test_the_batch_kernel_gives_run_specs_outcomes(tmp_path, monkeypatch):
         RunSpec(key="margin-stop", ctrl="open-loop", duration=2.0, set=(("loop.stroke_margin", "3 mm"),)),
         RunSpec(key="kept", ctrl="pva", traj="step-20mm", duration=0.3, out=str(tmp_path / "kept")),
         RunSpec(key="bad", ctrl="pva", traj="no-such-trajectory", duration=0.3),
+        # two candidates of one tuning: they share a prepared base, each with its own controller
+        RunSpec(key="gain-a", ctrl="backstepping", traj="sine-2hz", gains="simulation", duration=0.8, gain=(("k1", 40.0),)),
+        RunSpec(key="gain-b", ctrl="backstepping", traj="sine-2hz", gains="simulation", duration=0.8, gain=(("k1", 90.0),)),
+        RunSpec(key="gain-c", ctrl="backstepping", traj="sine-2hz", gains="experiment", duration=0.8),
     ]
     seen = []
     compiled = run_batch(specs, SerialExecutor(), on_outcome=seen.append)
     assert [o.key for o in compiled] == [s.key for s in specs] and sorted(o.key for o in seen) == sorted(s.key for s in specs)
-    assert [o.metrics.get("path") for o in compiled[:4]] == ["compiled-batch"] * 4
+    batched = [i for i in range(len(specs)) if i not in (4, 5)]
+    assert [compiled[i].metrics.get("path") for i in batched] == ["compiled-batch"] * len(batched)
     assert compiled[4].metrics["path"] == "compiled" and compiled[4].folder == str(tmp_path / "kept")
     assert compiled[5].status.value == "error" and "no-such-trajectory" in compiled[5].reason
     monkeypatch.setenv("PNEUMO_FAST", "0")
-    for spec, got in zip(specs[:4], compiled):
+    for spec, got in ((specs[i], compiled[i]) for i in batched):
         plain = run_spec(spec)
         assert plain.metrics["path"] == "python"
         assert (got.status, got.reason) == (plain.status, plain.reason), spec.key
         for key in ("rmse_mm", "max_error_mm", "sse_mm", "ticks", "stop_reason", "safe_state"):
             assert got.metrics[key] == plain.metrics[key], (spec.key, key)
+        assert got.metrics["gain_set"] == plain.metrics["gain_set"]
+    assert len({compiled[i].metrics["rmse_mm"] for i in (6, 7, 8)}) == 3  # the gains made a difference
     assert compiled[3].stop_reason and "outside the stroke limits" in compiled[3].stop_reason
 
 

@@ -21,14 +21,20 @@ def eligible(spec) -> bool:
     return not spec.out and not spec.plots
 
 
-def _prepare(spec):
-    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it."""
+def _prepare(spec, shared: dict):
+    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it.
+
+    Specs that differ only in their gains (a tuning's candidates) share one loaded profile,
+    trajectory and resolved settings (``shared``); each still gets its own controller, backend and
+    sensor chain, built exactly as :func:`pneumo_cli.session.prepare` builds them."""
     from pneumo_cli import fast
     from pneumo_cli.batch import _request
     from pneumo_cli.session import loop_setup, prepare
 
     try:
-        prepared = prepare(_request(spec, None))
+        prepared = _shared_prepare(spec, shared)
+        if prepared is None:
+            prepared = prepare(_request(spec, None))
     except Exception:
         return None  # run_spec reports it, in its own words
     n_ticks, budget, limits = loop_setup(prepared)
@@ -39,6 +45,47 @@ def _prepare(spec):
     if twin is None:
         return None
     return prepared, twin, n_ticks, limits, budget
+
+
+def _shared_prepare(spec, shared: dict):
+    """The spec prepared from the shared base of its gain-less twin spec; None when there is none
+    yet (the base is then prepared and kept) or the profile is a run folder (whose own gains mix
+    with the spec's)."""
+    import dataclasses
+
+    from pneumo_cli import build
+    from pneumo_cli.batch import _request
+    from pneumo_cli.profiles import loader
+    from pneumo_cli.session import OPEN_LOOP, prepare
+    from pneumo_cli.signals import SensorChain
+
+    try:
+        key = dataclasses.replace(spec, key="", gain=(), gains=None)
+        hash(key)
+    except TypeError:
+        return None
+    if key not in shared:
+        if loader.run_settings(spec.profile):
+            shared[key] = None
+            return None
+        base = prepare(_request(dataclasses.replace(key, key=spec.key), None))
+        shared[key] = base
+    base = shared[key]
+    if base is None:
+        return None
+    request = _request(spec, None)
+    system, source = base.system, base.source
+    ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
+    choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
+    run = {**base.resolved["run"], "controller": choice.name, "gain_set": choice.gain_set,
+           "gains": choice.gains_dump, "settings": choice.settings_dump}
+    return dataclasses.replace(
+        base, choice=choice,
+        controller=build.build_controller(system, choice, None, source),
+        backend=build.build_backend(system, base.trajectory.at(0.0).y, None, source),
+        chain=SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz),
+        resolved={**base.resolved, "run": run},
+    )
 
 
 def _stack(twins):
@@ -79,10 +126,12 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
     previous_threads = numba.get_num_threads()
     numba.set_num_threads(threads)
 
+    shared: dict = {}
+
     def prepared_group(indices):
         group = []
         for index in indices:
-            ready = _prepare(specs[index])
+            ready = _prepare(specs[index], shared)
             if ready is not None:
                 group.append((index, *ready))
         return group
