@@ -104,7 +104,7 @@ def plan(prepared, n_ticks: int, limits):
         return None, f"twin extraction failed: {type(exc).__name__}: {exc}"
 
 
-def stop_message(code: int, row, limits) -> str | None:
+def stop_message(code: int, row, limits, pinned: int = 0) -> str | None:
     """The executor's stop reason for a kernel stop code (the same words, the same numbers)."""
     from pneumo_cli.fast import layout as L
 
@@ -114,6 +114,18 @@ def stop_message(code: int, row, limits) -> str | None:
         return "controller gave a non-finite valve command"
     if code == L.STOP_ESTIMATE:
         return "non-finite sensor estimate"
+    if code == L.STOP_IMPLAUSIBLE_Y:
+        y = float(row[4])
+        low, high = limits.plausible_y
+        return (f"sensor fault: position {y * 1e3:.3f} mm is outside the physical stroke "
+                f"[{low * 1e3:.3f}, {high * 1e3:.3f}] mm (with its tolerance)")
+    if code == L.STOP_IMPLAUSIBLE_P:
+        pa, pb = float(row[7]), float(row[8])
+        low, high = limits.plausible_p
+        worst = max(pa, pb) if pa > high or pb > high else min(pa, pb)
+        return f"sensor fault: chamber pressure {worst:.0f} Pa is outside the plausible [{low:.0f}, {high:.0f}] Pa"
+    if code == L.STOP_RAIL:
+        return f"sensor fault: an input pinned at the ADC rail (±{limits.rail_V:g} V) for {pinned} ticks"
     if code == L.STOP_POSITION:
         y = float(row[4])
         return (f"position {y * 1e3:.3f} mm outside the stroke limits [{limits.y_min * 1e3:.3f}, "
@@ -132,6 +144,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     import numpy as np
 
     from pneumo_cli.executor import LoopResult, Terminated
+    from pneumo_cli.fast import layout as L
     from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
     from pneumo_cli.fast.twin import write_back
 
@@ -176,7 +189,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
         writer.write(log[:, written:done].T)
     wall_s = time.perf_counter() - wall_start
     if stop_reason is None:
-        stop_reason = stop_message(code, log[:, done - 1] if done else None, limits)
+        stop_reason = stop_message(code, log[:, done - 1] if done else None, limits, int(twin.state[L.S_PINNED]))
     write_back(prepared, twin)
     safe_at_tick = None
     if stop_reason is not None:

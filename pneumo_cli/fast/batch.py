@@ -173,6 +173,7 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
 def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome) -> None:
     from pneumo_cli import fast
     from pneumo_cli.batch import Outcome, judge
+    from pneumo_cli.fast import layout as L
     from pneumo_cli.executor import LoopResult
     from pneumo_cli.fast.logfile import ArrayLog
     from pneumo_cli.session import summarize
@@ -180,7 +181,8 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
     log = arrays[9]
     for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
         count = int(ticks[row])
-        reason = fast.stop_message(int(stops[row]), log[row, :, count - 1] if count else None, limits)
+        reason = fast.stop_message(int(stops[row]), log[row, :, count - 1] if count else None, limits,
+                                   int(arrays[7][row][L.S_PINNED]))
         safe_at = None
         if reason is not None:
             prepared.backend.safe()
@@ -191,6 +193,9 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
         columns = recorder.as_arrays()
         metrics = summarize(prepared, result, columns)
         metrics["path"] = "compiled-batch"
+        metrics["clock"] = "virtual"  # as session.execute adds them
+        metrics["backend"] = getattr(prepared.backend, "run_info", None) or {"name": prepared.system.backend.name}
+        metrics["realtime_policy"] = None
         status, why = judge(prepared, metrics, columns)
         outcome = Outcome(specs[index].key, status, why, metrics, None, share)
         done[index] = outcome

@@ -730,8 +730,10 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
     record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``."""
     out = np.empty(4)
     period = c[C_PERIOD]
-    umax = c[C_UMAX]
+    u1max, u2max, u3max, u4max = c[C_UMAX1], c[C_UMAX2], c[C_UMAX3], c[C_UMAX4]
     y_min, y_max, p_max = c[C_YMIN], c[C_YMAX], c[C_PMAX]
+    y_low, y_high, p_low, p_high = c[C_PY_LOW], c[C_PY_HIGH], c[C_PP_LOW], c[C_PP_HIGH]
+    rail, rail_ticks = c[C_RAIL], c[C_RAIL_TICKS]
     sensors = int(c[C_SENSORS])
     nsec = int(c[C_NSEC])
     lsb = c[C_LSB]
@@ -800,10 +802,21 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
         elif not (math.isfinite(ey) and math.isfinite(ev) and math.isfinite(ea) and math.isfinite(epa)
                   and math.isfinite(epb)):
             stop = STOP_ESTIMATE
+        elif ey < y_low or ey > y_high:
+            stop = STOP_IMPLAUSIBLE_Y
+        elif epa < p_low or epa > p_high or epb < p_low or epb > p_high:
+            stop = STOP_IMPLAUSIBLE_P
         elif ey < y_min or ey > y_max:
             stop = STOP_POSITION
         elif epa > p_max or epb > p_max:
             stop = STOP_PRESSURE
+        else:
+            if -rail < pa_v < rail and -rail < pb_v < rail and -rail < y_v < rail:
+                s[S_PINNED] = 0.0
+            else:
+                s[S_PINNED] += 1.0
+                if s[S_PINNED] >= rail_ticks:
+                    stop = STOP_RAIL
         log[0, k], log[1, k], log[2, k], log[3, k] = t, ry, rv, ra
         log[4, k], log[5, k], log[6, k], log[7, k], log[8, k] = ey, ev, ea, epa, epb
         log[13, k], log[14, k], log[15, k], log[16, k] = ty, tv, tpa, tpb
@@ -814,10 +827,10 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
         if stop != RUNNING:
             log[9, k] = log[10, k] = log[11, k] = log[12, k] = math.nan
             return ticks, stop
-        s[S_U1] = 0.0 if u1 < 0.0 else umax if u1 > umax else u1
-        s[S_U2] = 0.0 if u2 < 0.0 else umax if u2 > umax else u2
-        s[S_U3] = 0.0 if u3 < 0.0 else umax if u3 > umax else u3
-        s[S_U4] = 0.0 if u4 < 0.0 else umax if u4 > umax else u4
+        s[S_U1] = 0.0 if u1 < 0.0 else u1max if u1 > u1max else u1
+        s[S_U2] = 0.0 if u2 < 0.0 else u2max if u2 > u2max else u2
+        s[S_U3] = 0.0 if u3 < 0.0 else u3max if u3 > u3max else u3
+        s[S_U4] = 0.0 if u4 < 0.0 else u4max if u4 > u4max else u4
         advance(c, kinds, valves, held, s)
         log[9, k], log[10, k], log[11, k], log[12, k] = s[S_U1], s[S_U2], s[S_U3], s[S_U4]
     return ticks, RUNNING

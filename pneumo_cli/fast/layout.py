@@ -28,7 +28,9 @@ BISECTION_STEPS = 48
  C_CTRL) = range(58)
 # controller parameters start here
 C_K = 58
-CONFIG_WIDTH = C_K + 40
+# the executor's per-valve clamps and plausibility bounds (after the controller's block)
+(C_UMAX1, C_UMAX2, C_UMAX3, C_UMAX4, C_PY_LOW, C_PY_HIGH, C_PP_LOW, C_PP_HIGH, C_RAIL, C_RAIL_TICKS) = range(C_K + 40, C_K + 50)
+CONFIG_WIDTH = C_K + 50
 
 INTEGRATOR_RK4, INTEGRATOR_RK2, INTEGRATOR_EULER, INTEGRATOR_RK2_GENERIC = 0, 1, 2, 3  # the last: Plant.generic_only
 SENSORS_IDEAL, SENSORS_OBSERVER, SENSORS_FULL = 0, 1, 2
@@ -48,10 +50,10 @@ RATE_NUMERIC, RATE_SLIDING, RATE_OFF = 0, 1, 2
 (S_Y, S_V, S_PA, S_PB, S_Z, S_MODE, S_U1, S_U2, S_U3, S_U4,
  S_STARTED, S_VEL_PREV, S_VEL_VALUE, S_ACC_PREV, S_ACC_VALUE,
  S_PHASE0, S_PHASE1, S_PHASE2, S_READS,
- S_FF_BRANCH, S_FF_DERIV, S_RATE_PREV, S_RATE_RATE, S_RATE_PRIMED) = range(24)
-STATE_WIDTH = 24
+ S_FF_BRANCH, S_FF_DERIV, S_RATE_PREV, S_RATE_RATE, S_RATE_PRIMED, S_PINNED) = range(25)
+STATE_WIDTH = 25
 HELD_WIDTH = 8  # per plant valve: u, active, m0, m1, m2, s0, s1, s2
 
 # --- stop codes --------------------------------------------------------------------------------
-RUNNING, STOP_COMMAND, STOP_ESTIMATE, STOP_POSITION, STOP_PRESSURE = 0, 1, 2, 3, 4
+RUNNING, STOP_COMMAND, STOP_ESTIMATE, STOP_POSITION, STOP_PRESSURE, STOP_IMPLAUSIBLE_Y, STOP_IMPLAUSIBLE_P, STOP_RAIL = range(8)
 NCOLS = 24

@@ -308,6 +308,11 @@ def build(prepared, n_ticks: int, limits) -> Twin:
         noise = np.array([(gauss(0.0, w0), gauss(0.0, w1), gauss(0.0, w2)) for _ in range(n_ticks)], dtype=float).reshape(-1, 3)
     c[L.C_PERIOD] = period
     c[L.C_UMAX], c[L.C_YMIN], c[L.C_YMAX], c[L.C_PMAX] = limits.umax, limits.y_min, limits.y_max, limits.pressure_max
+    umax_each = getattr(limits, "umax_each", None) or (limits.umax,) * 4
+    c[L.C_UMAX1], c[L.C_UMAX2], c[L.C_UMAX3], c[L.C_UMAX4] = umax_each
+    c[L.C_PY_LOW], c[L.C_PY_HIGH] = getattr(limits, "plausible_y", (-math.inf, math.inf))
+    c[L.C_PP_LOW], c[L.C_PP_HIGH] = getattr(limits, "plausible_p", (-math.inf, math.inf))
+    c[L.C_RAIL], c[L.C_RAIL_TICKS] = getattr(limits, "rail_V", math.inf), getattr(limits, "rail_ticks", 5)
     traj_kind, traj = trajectory_twin(prepared.trajectory)
     c[L.C_TRAJ] = traj_kind
     c[L.C_T0:L.C_T0 + len(traj)] = traj
