@@ -159,16 +159,30 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     stop_reason = None
 
     def chunk(start):
-        return k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
-                           twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+        began = time.perf_counter()
+        ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
+                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+        return ticks, code, time.perf_counter() - began
+
+    def account(ticks: int, seconds: float) -> None:
+        """The budget as far as the kernel can see it: it does not time single ticks, so the ticks
+        of a chunk whose mean time per tick (plant included) exceeds the budget count as overruns.
+        Only reported: a virtual clock never acts on the budget."""
+        if ticks and seconds / ticks > budget.limit_s:
+            budget.overruns += ticks
+            budget.consecutive += ticks
+            budget.worst_streak = max(budget.worst_streak, budget.consecutive)
+        else:
+            budget.consecutive = 0
 
     wall_start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-kernel") as pool:
         running = pool.submit(chunk, 0) if n else None
         try:
             while running is not None:
-                ticks, code = running.result()
+                ticks, code, seconds = running.result()
                 running = None
+                account(ticks, seconds)
                 previous, done = done, done + ticks
                 if on_progress is not None:
                     for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
@@ -183,7 +197,8 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
             interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
             stop_reason = "interrupted (Ctrl-C)" if interrupted == "SIGINT" else "terminated (SIGTERM)"
             if running is not None:  # the chunk under way finishes (milliseconds): its ticks are kept
-                ticks, code = running.result()
+                ticks, code, seconds = running.result()
+                account(ticks, seconds)
                 done += ticks
     if writer is not None and written < done:
         writer.write(log[:, written:done].T)
