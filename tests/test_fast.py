@@ -395,3 +395,32 @@ def test_random_runs_agree_bit_for_bit(tmp_path_factory, run):
     compiled = _run(tmp, "r", True, **request)
     assert compiled.result.stop_reason == plain.result.stop_reason
     _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+
+
+def test_a_third_party_friction_and_trajectory_can_offer_twins(tmp_path, monkeypatch):
+    """A plugin outside the built-ins runs compiled when its fast_twin names a compiled law, and
+    gives the plain path's run when its own code computes that law."""
+    from pneumo_plugins.friction import StribeckFriction
+    from pneumo_plugins.trajectories import Sine
+
+    class MyFriction(StribeckFriction):
+        def fast_twin(self):
+            return "stribeck", (self.coulomb, self.excess, self.inv_vs, self.viscous, self.breakaway_force,
+                                self.stick_velocity, 0.0, 0.0)
+
+    class MySine(Sine):
+        def fast_twin(self):
+            return "sine", (self.centre, self.amplitude, self.omega, self.half_period)
+
+    def run(compiled):
+        monkeypatch.setenv("PNEUMO_FAST", "always" if compiled else "0")
+        prepared = prepare(RunRequest(profile="3sd-t", ctrl="backstepping", traj="sine-1hz", gains="simulation",
+                                      duration=0.6, plots=False))
+        prepared.backend.plant.friction.__class__ = MyFriction
+        prepared.controller.friction.steady_force.__self__.__class__ = MyFriction
+        prepared.trajectory.__class__ = MySine
+        return execute(prepared, tmp_path / f"third-{compiled}", plots=False)
+
+    plain, compiled = run(False), run(True)
+    assert compiled.metrics["path"] == "compiled", compiled.metrics.get("plain_reason")
+    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
