@@ -240,6 +240,7 @@ def test_without_numba_every_run_is_plain(monkeypatch):
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else real(name, *a))
+    monkeypatch.setattr(fast, "_numba_installed", fast._numba_installed.__wrapped__)  # ask again, uncached
     assert "numba is not installed" in fast.disabled_reason()
     prepared = prepare(RunRequest(profile="3sd-t", ctrl="pva", traj="step-20mm", duration=0.1, plots=False))
     twin, why = fast.plan(prepared, 100, Limits())

@@ -9,6 +9,7 @@ caches under the user's cache folder instead of the package's.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 import sys
@@ -27,6 +28,11 @@ _kernel = None
 _cold_declined = 0
 
 
+@functools.lru_cache(maxsize=1)
+def _numba_installed() -> bool:
+    return importlib.util.find_spec("numba") is not None
+
+
 def _setting() -> str:
     return os.environ.get("PNEUMO_FAST", "auto").strip().lower()
 
@@ -35,7 +41,7 @@ def disabled_reason() -> str | None:
     """Why the fast path is off on this machine (None when it is on)."""
     if _setting() in ("0", "off", "no", "false"):
         return "PNEUMO_FAST=0"
-    if importlib.util.find_spec("numba") is None:
+    if not _numba_installed():
         return "numba is not installed (pip install 'pneumo[fast]')"
     return None
 

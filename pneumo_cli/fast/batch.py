@@ -187,7 +187,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
         if reason is not None:
             prepared.backend.safe()
             safe_at = count
-        recorder = ArrayLog(log[row], count)
+        recorder = ArrayLog(log[row], count, copy=False)
         result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at, kernel_s / len(group))
         result.extra["path"] = "compiled"
         columns = recorder.as_arrays()

@@ -16,8 +16,9 @@ class ArrayLog:
     """What callers use of a :class:`~pneumo_cli.recorder.Recorder` after a run, over the kernel's
     log: one row per column of :data:`~pneumo_cli.recorder.COLUMNS`, one column per tick."""
 
-    def __init__(self, table, count: int):
+    def __init__(self, table, count: int, copy: bool = True):
         self._table = table
+        self._copy = copy  # False: the columns are views (a batch's log, which nothing reuses)
         self.count = count
         self._index = {name: i for i, name in enumerate(COLUMNS)}
 
@@ -27,7 +28,8 @@ class ArrayLog:
         return float(self._table[self._index[name], self.count - 1])
 
     def as_arrays(self) -> dict:
-        return {name: self._table[i, : self.count].copy() for i, name in enumerate(COLUMNS)}
+        table = self._table[:, : self.count]
+        return {name: table[i].copy() if self._copy else table[i] for i, name in enumerate(COLUMNS)}
 
     def flush(self) -> None:
         pass
