@@ -250,7 +250,8 @@ def test_without_numba_every_run_is_plain(monkeypatch):
 def test_a_read_only_install_caches_under_the_users_folder(monkeypatch, tmp_path):
     from pathlib import Path
 
-    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", "unset-after-the-test")  # so that teardown restores the real value
+    monkeypatch.delenv("NUMBA_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     real_write = Path.write_text
 

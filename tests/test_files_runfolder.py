@@ -25,7 +25,9 @@ from pneumo_cli.session import RunRequest, simulate
 def run(tmp_path_factory):
     """One real closed-loop run (1.2 s, a step: the rise ends at 1 s, so there is an after-rise part)."""
     folder = tmp_path_factory.mktemp("runs") / "step"
-    outcome = simulate(RunRequest(ctrl="backstepping", traj="step-20mm", duration=1.2, plots=False, out=folder))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PNEUMO_FAST", "0")  # the plain loop: these tests need its per-tick timings
+        outcome = simulate(RunRequest(ctrl="backstepping", traj="step-20mm", duration=1.2, plots=False, out=folder))
     return outcome
 
 

@@ -79,7 +79,8 @@ def load_kernel(notice: Callable[[str], None] | None = None):
     folder = _cache_dir()
     fresh = not _cached(folder)
     if fresh:
-        (notice or _stderr)("pneumo: compiling the fast simulation kernel (once per machine, takes a few seconds)…")
+        # "warning:" like the CLI's other one-line notes on stderr (scripts read the one "error:" line)
+        (notice or _stderr)("warning: compiling the fast simulation kernel (once per machine, takes a few seconds)…")
     import pneumo_cli.fast.kernel as module
 
     module.warm_up()
