@@ -22,6 +22,13 @@ class ArrayLog:
         self.count = count
         self._index = {name: i for i, name in enumerate(COLUMNS)}
 
+    in_memory = True  # the whole run is here: its metrics are exact
+    error = None  # no write error (the CSV is written by CsvWriter)
+
+    @property
+    def written(self) -> int:
+        return self.count
+
     def latest(self, name: str) -> float:
         if not self.count:
             return math.nan
