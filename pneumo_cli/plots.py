@@ -7,6 +7,16 @@ from pathlib import Path
 import numpy as np
 
 
+def _pyplot():
+    """pyplot on the Agg backend (for the identification plots; plot_run needs no pyplot)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _figure(**kwargs):
     """A figure on the Agg canvas, without pyplot (no GUI backend lookup, no global figure list)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
