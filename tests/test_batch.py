@@ -124,7 +124,10 @@ def _gone(pid: int, within_s: float = 10.0) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("how, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130), (signal.SIGKILL, -9)])
 def test_interrupting_a_batch_leaves_no_worker_alive(how, code):
-    process = subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE, text=True)
+    # The plain path: this is about worker processes (the compiled batch kernel would run the
+    # whole batch in this process, in well under the second the test waits).
+    env = {**os.environ, "PNEUMO_FAST": "0"}
+    process = subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE, text=True, env=env)
     try:
         pids = [int(p) for p in process.stdout.readline().split()]
         assert len(pids) == 2

@@ -426,3 +426,19 @@ def test_a_third_party_friction_and_trajectory_can_offer_twins(tmp_path, monkeyp
     plain, compiled = run(False), run(True)
     assert compiled.metrics["path"] == "compiled", compiled.metrics.get("plain_reason")
     _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+
+
+def test_ctrl_c_during_a_compiled_batch_reaches_the_caller_after_the_finished_runs():
+    from pneumo_cli.batch import RunSpec, SerialExecutor, run_batch
+
+    specs = [RunSpec(key=f"r{i}", ctrl="pva", traj="step-20mm", duration=0.3) for i in range(12)]
+    seen = []
+
+    def on_outcome(outcome):
+        seen.append(outcome.key)
+        if len(seen) == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(specs, SerialExecutor(), on_outcome=on_outcome)
+    assert seen == ["r0", "r1", "r2"]  # the batch stopped there; what had finished was reported
