@@ -165,6 +165,16 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
                     _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
                 elif following:
                     running = launch(pool, following)
+        # Runs that keep their folder (no plots): here, one after another on the loaded kernel, rather
+        # than in worker processes that would each first load it (or run plain).
+        from pneumo_cli.batch import run_spec
+
+        for index, spec in enumerate(specs):
+            if spec.out and not spec.plots and index not in done and _prepare(spec, {}) is not None:
+                outcome = run_spec(spec)
+                done[index] = outcome
+                if on_outcome is not None:
+                    on_outcome(outcome)
     finally:
         numba.set_num_threads(previous_threads)
     return done
