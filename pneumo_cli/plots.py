@@ -7,14 +7,31 @@ from pathlib import Path
 import numpy as np
 
 
+class _AggFigures:
+    """The pyplot calls pneumo's plots use (figure, subplots, close), on matplotlib's object API with its Agg canvas: drawing a
+    run's plots never switches (or needs) the caller's pyplot backend."""
+
+    @staticmethod
+    def figure(figsize=None, **kwargs):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=figsize, **kwargs)
+        FigureCanvasAgg(fig)
+        return fig
+
+    @staticmethod
+    def subplots(nrows: int = 1, ncols: int = 1, figsize=None, **kwargs):
+        fig = _AggFigures.figure(figsize=figsize)
+        return fig, fig.subplots(nrows, ncols, **kwargs)
+
+    @staticmethod
+    def close(fig) -> None:
+        pass  # a Figure not made by pyplot is freed with its last reference
+
+
 def _pyplot():
-    """pyplot on the Agg backend (for the identification plots; plot_run needs no pyplot)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return _AggFigures
 
 
 def _figure(**kwargs):
