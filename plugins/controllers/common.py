@@ -3,7 +3,7 @@
 * :class:`FrictionFeedforward` — the friction estimate F̂f of eq. 4.3.17, driven by the *desired*
   velocity (feedforward friction compensation), with the velocity threshold ``v_th`` and the two
   stationary branches on F_ext = F_p − F_l − P0·A_rod (the force currently applied, from the
-  measured pressures; DESIGN decision). Also its time derivative dF̂f/dt for 4.3.30 / 4.4.22.
+  measured pressures; docs/design.md, decisions). Also its time derivative dF̂f/dt for 4.3.30 / 4.4.22.
 * :class:`PressureSplit` and its strategies — the "second objective" of step (2) of 4.3.1: a
   desired driven force F_pd is split into two desired chamber pressures satisfying 4.3.18
   (P_ad·A_a − P_bd·A_b = F_pd) plus one more constraint. ``mid-range`` is 4.3.19–4.3.21 (and
@@ -29,10 +29,11 @@ from typing import ClassVar, Literal
 from pydantic import Field, field_validator, model_validator
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.interfaces import ValveCommand
+from pneumo_cli.interfaces import FrictionModelBase, ValveCommand
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.profiles.quantities import Frequency, Pressure, Velocity
 from pneumo_cli.profiles.schema import Strict
+from pneumo_cli.signals import VelocityObserver
 
 class SettingsError(PneumoError, ValueError):
     """A controller setting that only the built controller can check (it needs the system's numbers)."""
@@ -47,43 +48,24 @@ class SettingsError(PneumoError, ValueError):
 FRICTION_RATES = ("numeric", "sliding", "off")
 
 
-class RateEstimator:
-    """Backward difference ``(x[k] − x[k−1])/dt``, optionally low-passed: ``d[k] = α·d[k−1] + (1 − α)·Δx/dt``
-    with ``α = exp(−2π·fc·dt)`` (``fc = 0``: the raw difference).
+class RateEstimator(VelocityObserver):
+    """The backward difference ``(x[k] − x[k−1])/dt``, optionally low-passed at ``cutoff_Hz``
+    (``α = exp(−2π·fc·dt)``; ``fc = 0``: the raw difference): the differentiator of
+    :class:`~pneumo_cli.signals.VelocityObserver`, parameterised by a cut-off frequency.
+    :meth:`reset` forgets everything; the first update after it gives a zero rate."""
 
-    :meth:`restart` forgets the previous sample, so the next :meth:`update` returns the filtered
-    value of a zero difference (used where the input jumps on purpose).
-    """
-
-    __slots__ = ("inv_dt", "alpha", "beta", "previous", "rate", "primed")
+    __slots__ = ()
 
     def __init__(self, dt: float, cutoff_Hz: float = 0.0):
-        self.inv_dt = 1.0 / dt
-        self.alpha = math.exp(-2.0 * math.pi * cutoff_Hz * dt) if cutoff_Hz > 0.0 else 0.0
-        self.beta = 1.0 - self.alpha
-        self.previous = 0.0
-        self.rate = 0.0
+        super().__init__(2.0 * math.pi * cutoff_Hz, dt)
+
+    def reset(self, x: float = 0.0) -> None:
+        super().reset(x)
         self.primed = False
 
-    def reset(self) -> None:
-        self.previous = 0.0
-        self.rate = 0.0
-        self.primed = False
-
-    def restart(self) -> None:
-        self.primed = False
-
-    def update(self, x: float) -> float:
-        """**real-time** The rate of ``x`` at this sample."""
-        if self.primed:
-            raw = (x - self.previous) * self.inv_dt
-        else:
-            raw = 0.0
-            self.primed = True
-        self.previous = x
-        rate = self.alpha * self.rate + self.beta * raw
-        self.rate = rate
-        return rate
+    @property
+    def rate(self) -> float:
+        return self.value
 
 
 class FrictionFeedforward:
@@ -108,8 +90,8 @@ class FrictionFeedforward:
     """
 
     __slots__ = (
-        "steady_force", "v_th", "fs", "offset", "area_a", "area_b", "mode", "rate", "branch", "derivative",
-        "_stribeck", "_fv", "_excess", "_inv_vs", "_h",
+        "steady_force", "steady_slope", "v_th", "fs", "offset", "area_a", "area_b", "mode", "rate", "branch",
+        "derivative",
     )
 
     def __init__(self, friction, constants: PlantConstants, velocity_threshold: float, dt: float,
@@ -127,13 +109,8 @@ class FrictionFeedforward:
         self.rate = RateEstimator(dt, cutoff_Hz)
         self.branch = 0  # 0 stationary, ±1 sliding in that direction
         self.derivative = 0.0
-        # A Stribeck curve (3.5.1) has a closed-form slope; anything else gets a central difference.
-        names = ("coulomb", "excess", "viscous", "inv_vs")
-        self._stribeck = all(hasattr(friction, n) for n in names)
-        self._fv = float(getattr(friction, "viscous", 0.0))
-        self._excess = float(getattr(friction, "excess", 0.0))
-        self._inv_vs = float(getattr(friction, "inv_vs", 0.0))
-        self._h = 1e-6  # m/s, the central-difference step for a non-Stribeck model
+        # A Stribeck curve (3.5.1) has a closed-form slope; the default is a central difference.
+        self.steady_slope = FrictionModelBase.member(friction, "steady_slope")
 
     def reset(self) -> None:
         self.rate.reset()
@@ -144,13 +121,8 @@ class FrictionFeedforward:
         return pa * self.area_a - pb * self.area_b - self.offset
 
     def slope(self, v: float) -> float:
-        """∂F/∂v of the sliding friction at ``v`` ≠ 0."""
-        if self._stribeck:
-            x = v * self._inv_vs
-            e = self._excess * math.exp(-x * x) * 2.0 * x * self._inv_vs
-            return self._fv - e if v > 0.0 else self._fv + e
-        h = self._h
-        return (self.steady_force(v + h) - self.steady_force(v - h)) / (2.0 * h)
+        """∂F/∂v of the sliding friction at ``v`` ≠ 0 (the model's ``steady_slope``)."""
+        return self.steady_slope(v)
 
     def estimate(self, v_d: float, f_ext: float) -> float:
         """**real-time** F̂f of 4.3.17 alone (no derivative state is touched)."""
@@ -170,7 +142,7 @@ class FrictionFeedforward:
         if v_d > v_th or v_d < -v_th:
             ff = self.steady_force(v_d)
             branch = 1 if v_d > 0.0 else -1
-            self.derivative = 0.0 if self.mode == "off" else self.slope(v_d) * a_d
+            self.derivative = 0.0 if self.mode == "off" else self.steady_slope(v_d) * a_d
             if self.branch != branch:
                 self.branch = branch
                 self.rate.restart()
@@ -311,7 +283,7 @@ class FlowDistributor:
             raise ValueError(f"expected four valve models (V1..V4), got {len(valves)}")
         v1, v2, v3, v4 = valves
         self._vf1, self._vf2, self._vf3, self._vf4 = v1.voltage_for, v2.voltage_for, v3.voltage_for, v4.voltage_for
-        umax = [float(getattr(v, "max_voltage", 5.0)) for v in valves]
+        umax = [float(v.max_voltage) for v in valves]
         self.umax1, self.umax2, self.umax3, self.umax4 = umax
         closed = [min(max(float(v.voltage_for(0.0, mid_pressure)), 0.0), u) for v, u in zip(valves, umax)]
         self.closed1, self.closed2, self.closed3, self.closed4 = closed
@@ -349,7 +321,7 @@ class ModelBasedSettings(Strict):
 
     velocity_threshold_m_per_s: Velocity = Field(
         1e-3, alias="velocity_threshold", ge=0,
-        description="v_th of 4.3.17: below it the desired motion counts as stationary (DESIGN: 1 mm/s)",
+        description="v_th of 4.3.17: below it the desired motion counts as stationary (1 mm/s by default)",
     )
     pressure_split: str = Field(
         "mid-range", alias="pressure_split",

@@ -16,7 +16,8 @@ from rich.console import Console
 from pneumo_cli.exitcodes import ExitCode
 
 console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+err_console = Console(stderr=True, highlight=False)  # notes and progress: silenced by -q
+_alerts = Console(stderr=True, highlight=False)  # warnings and errors: always shown
 
 # What an ASCII-only terminal shows for the few non-ASCII characters pneumo prints.
 ASCII = {
@@ -52,8 +53,33 @@ def configure_terminal() -> None:
                 pass
 
 
+#: -1 quiet (errors only), 0 normal, 1+ verbose; set once by the root command's -q / -v.
+verbosity = 0
+
+
+def set_verbosity(level: int) -> None:
+    global verbosity
+    verbosity = level
+    err_console.quiet = level < 0
+
+
 def info(message: str) -> None:
-    err_console.print(message)
+    """A note on stderr; silent under -q."""
+    if verbosity >= 0:
+        err_console.print(message)
+
+
+def debug(message: str) -> None:
+    """Detail on stderr under -v."""
+    if verbosity > 0:
+        err_console.print(f"[dim]{message}[/]")
+
+
+def warn(message: str) -> None:
+    """``warning: message`` on stderr, also under -q."""
+    from rich.markup import escape
+
+    _alerts.print(f"[yellow]warning:[/] {escape(message)}", soft_wrap=True)
 
 
 def fail(message: str, code: int = ExitCode.BAD_INPUT):
@@ -61,7 +87,7 @@ def fail(message: str, code: int = ExitCode.BAD_INPUT):
     from rich.markup import escape
 
     one_line = " ".join(str(message).split())
-    err_console.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
+    _alerts.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
     sys.exit(int(code))
 
 
@@ -82,12 +108,16 @@ def handled(func):
         try:
             return func(*args, **kwargs)
         except PneumoError as err:
+            if verbosity > 0 and err.__cause__ is not None:
+                import traceback
+
+                err_console.print("".join(traceback.format_exception(err.__cause__)).rstrip(), markup=False)
             fail(str(err))
         except KeyboardInterrupt:
-            err_console.print("interrupted: valves driven to the safe state, log kept")
+            _alerts.print("interrupted: valves driven to the safe state, log kept")
             sys.exit(int(ExitCode.SIGINT))
         except Terminated:
-            err_console.print("terminated (SIGTERM): valves driven to the safe state, log kept")
+            _alerts.print("terminated (SIGTERM): valves driven to the safe state, log kept")
             sys.exit(int(ExitCode.SIGTERM))
         except RecursionError:
             if debugging():

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -26,7 +25,9 @@ def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, 
 
 
 def _warn(message: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {message}", soft_wrap=True)
+    from pneumo_cli.cli.context import warn  # shown under -q too, unlike the progress on err_console
+
+    warn(message)
 
 
 def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False) -> RunOutcome:
@@ -159,6 +160,7 @@ def print_timing(outcome: RunOutcome) -> None:
     else:
         from pneumo_cli.recorder import read_columns
 
+        assert recorder.path is not None  # a recorder not in memory writes a file
         log = read_columns(recorder.path, ("compute_us", "late_us"))
     console.print("[bold]compute time per tick[/] (estimate + control)")
     console.print(histogram(log["compute_us"]))
