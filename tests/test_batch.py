@@ -3,6 +3,7 @@ no worker behind."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys

@@ -189,7 +189,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
     from pneumo_cli.session import summarize
 
     log = arrays[9]
-    for row, (index, prepared, twin, n_ticks, limits, budget) in enumerate(group):
+    for row, (index, prepared, _twin, _n_ticks, limits, budget) in enumerate(group):
         count = int(ticks[row])
         reason = fast.stop_message(int(stops[row]), log[row, :, count - 1] if count else None, limits,
                                    int(arrays[7][row][L.S_PINNED]))
