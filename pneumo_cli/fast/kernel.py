@@ -554,14 +554,12 @@ def steady_force(c, v):
 
 @njit(**JIT)
 def rate_update(c, s, x):
-    """RateEstimator.update"""
-    if s[S_RATE_PRIMED] != 0.0:
-        raw = (x - s[S_RATE_PREV]) * c[K_RATE_INV_DT]
-    else:
-        raw = 0.0
+    """RateEstimator.update (VelocityObserver.update)"""
+    if s[S_RATE_PRIMED] == 0.0:
+        s[S_RATE_PREV] = x
         s[S_RATE_PRIMED] = 1.0
+    rate = c[K_RATE_ALPHA] * s[S_RATE_RATE] + c[K_RATE_BETA] * (x - s[S_RATE_PREV]) * c[K_RATE_INV_DT]
     s[S_RATE_PREV] = x
-    rate = c[K_RATE_ALPHA] * s[S_RATE_RATE] + c[K_RATE_BETA] * raw
     s[S_RATE_RATE] = rate
     return rate
 

@@ -178,14 +178,13 @@ def _miso(controller, c) -> None:
     c[k.K_AA_RT], c[k.K_AB_RT], c[k.K_INV_KRT] = controller.aa_rt, controller.ab_rt, controller.inv_krt
     c[k.K_DEAD_A], c[k.K_AB_L_VB0] = controller.dead_a, controller.ab_l_vb0
     ff = controller.friction
-    if not ff._stribeck:
-        raise NoTwin("the controller's friction model has no closed-form slope")
     curve = getattr(ff.steady_force, "__self__", None)
     law, params = friction_twin(curve)
+    slope_of = getattr(ff.steady_slope, "__self__", None)
+    if slope_of is not curve or type(curve).steady_slope is not _builtin_slope(curve):
+        raise NoTwin("the controller's friction slope is not its Stribeck curve's")
     c[k.K_VTH], c[k.K_FS], c[k.K_FF_OFFSET] = ff.v_th, ff.fs, ff.offset
-    c[k.K_FC], c[k.K_EXCESS], c[k.K_FV], c[k.K_INV_VS] = params[0], ff._excess, ff._fv, ff._inv_vs
-    if (params[1], params[3], params[2]) != (ff._excess, ff._fv, ff._inv_vs):
-        raise NoTwin("the controller's friction curve and its feedforward disagree")
+    c[k.K_FC], c[k.K_EXCESS], c[k.K_INV_VS], c[k.K_FV] = params[0], params[1], params[2], params[3]
     c[k.K_RATE_MODE] = {"numeric": k.RATE_NUMERIC, "sliding": k.RATE_SLIDING, "off": k.RATE_OFF}[ff.mode]
     c[k.K_RATE_INV_DT], c[k.K_RATE_ALPHA], c[k.K_RATE_BETA] = ff.rate.inv_dt, ff.rate.alpha, ff.rate.beta
     split = controller.split
@@ -195,6 +194,13 @@ def _miso(controller, c) -> None:
     d = controller.distributor
     c[k.K_CLOSED1], c[k.K_CLOSED2], c[k.K_CLOSED3], c[k.K_CLOSED4] = d.closed1, d.closed2, d.closed3, d.closed4
     c[k.K_UMAX1], c[k.K_UMAX2], c[k.K_UMAX3], c[k.K_UMAX4] = d.umax1, d.umax2, d.umax3, d.umax4
+
+
+def _builtin_slope(curve):
+    from pneumo_plugins.friction import LuGreFriction, StribeckFriction
+
+    return {StribeckFriction: StribeckFriction.steady_slope, LuGreFriction: LuGreFriction.steady_slope}.get(
+        type(curve), getattr(type(curve), "steady_slope", None))
 
 
 def controller_twin(controller, c, kinds, valves) -> None:
@@ -361,4 +367,4 @@ def write_back(prepared, twin: Twin) -> None:
     ff = getattr(prepared.controller, "friction", None)
     if ff is not None and hasattr(ff, "rate"):
         ff.branch, ff.derivative = int(s[L.S_FF_BRANCH]), float(s[L.S_FF_DERIV])
-        ff.rate.previous, ff.rate.rate, ff.rate.primed = float(s[L.S_RATE_PREV]), float(s[L.S_RATE_RATE]), bool(s[L.S_RATE_PRIMED])
+        ff.rate.previous, ff.rate.value, ff.rate.primed = float(s[L.S_RATE_PREV]), float(s[L.S_RATE_RATE]), bool(s[L.S_RATE_PRIMED])
