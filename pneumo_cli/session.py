@@ -51,6 +51,7 @@ class RunRequest:
     open_loop_default: bool = True
     allow_hardware: bool = True  # False for `pneumo sim`: a backend that drives hardware is refused
     overwrite: bool = False  # an existing non-empty run folder (one pneumo wrote) is emptied first
+    tick_log: bool = True  # False: no log.csv / log.mat (tuning and study runs that keep only metrics)
 
 
 @dataclass
@@ -230,6 +231,15 @@ def _realtime_process():
             signal.signal(signal.SIGTERM, previous_handler)
 
 
+def loop_setup(prepared: Prepared) -> tuple[int, Budget, Limits]:
+    """The tick count, the compute budget and the safety limits of a prepared run."""
+    loop = prepared.system.loop
+    period = loop.period_s
+    n_ticks = int(round(prepared.duration_s / period))  # the nearest whole tick (0.7 s: 700); a half rounds to even
+    budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
+    return n_ticks, budget, _limits(prepared.system, prepared.backend)
+
+
 def execute(
     prepared: Prepared,
     out: Path | None = None,
@@ -239,6 +249,7 @@ def execute(
     monitor: Callable[..., Any] | None = None,
     on_warning: Callable[[str], None] | None = None,
     overwrite: bool = False,
+    tick_log: bool = True,
 ) -> RunOutcome:
     """Run a prepared setup and write its run folder (profile, tick log, metrics, plots).
 
@@ -253,12 +264,10 @@ def execute(
     loop = system.loop
     period = loop.period_s
     folder = Path(out) if out is not None else default_folder(prepared)
-    n_ticks = int(round(prepared.duration_s / period))  # the nearest whole tick (0.7 s: 700); a half rounds to even
+    n_ticks, budget, limits = loop_setup(prepared)
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{prepared.duration_s:g} s is less than one tick; a run needs at least one tick")
-    budget = Budget(loop.budget_fraction * period, loop.overrun.policy, loop.overrun.max_consecutive)
     backend = prepared.backend
-    limits = _limits(system, backend)
     missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive)
     stats = LoopStats()
     prepared.controller.reset()
@@ -283,24 +292,34 @@ def execute(
                 with contextlib.suppress(OSError):
                     folder.rmdir()
             raise
+        from pneumo_cli import fast  # the compiled twin when every plugin has one (pneumo_cli/fast)
+
         recorder = None
         running = RunningMetrics(COLUMNS, prepared.trajectory.rise_end_s)
         try:
             runfolder.write_text(folder / runfolder.PROFILE, loader.to_yaml(prepared.resolved))
-            recorder = Recorder(folder / runfolder.LOG, flush_every=max(1, int(round(loop.flush_interval_s / period))),
-                                on_chunk=running)
-            watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
-            # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
-            with watcher, (_realtime_process() if realtime else _sigterm_stops_the_loop()), \
-                    (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
-                if granted is not None and on_warning is not None:
-                    for refusal in granted.refusals:
-                        on_warning(refusal)
-                result = run_loop(
-                    backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
-                    period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
-                    missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
-                )
+            twin, plain_reason = (None, "paced run") if realtime or monitor is not None else fast.plan(prepared, n_ticks, limits)
+            if twin is not None:
+                with _sigterm_stops_the_loop():
+                    result = fast.run(prepared, twin, folder / runfolder.LOG if tick_log else None, budget, limits,
+                                      on_progress)
+                recorder = result.recorder
+            else:
+                recorder = Recorder(folder / runfolder.LOG if tick_log else None,
+                                    flush_every=max(1, int(round(loop.flush_interval_s / period))), on_chunk=running)
+                watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
+                # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
+                with watcher, (_realtime_process() if realtime else _sigterm_stops_the_loop()), \
+                        (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
+                    if granted is not None and on_warning is not None:
+                        for refusal in granted.refusals:
+                            on_warning(refusal)
+                    result = run_loop(
+                        backend, prepared.chain, prepared.controller, prepared.trajectory, recorder,
+                        period, n_ticks, budget, limits, clock, on_progress=on_progress, on_warning=on_warning,
+                        missed_policy=missed_policy, stats=stats, flush_every_s=loop.flush_interval_s,
+                    )
+                result.extra["path"], result.extra["plain_reason"] = "python", plain_reason
         finally:
             if recorder is not None:
                 recorder.close()
@@ -327,7 +346,8 @@ def execute(
                     f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
             from pneumo_cli import export
 
-            export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
+            if tick_log:
+                export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
             if plots and result.ticks > 1:
                 if log is None:
                     log = read_decimated(folder / runfolder.LOG)
@@ -394,7 +414,13 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
         "sensors": prepared.system.sensors.mode,
         "valve_model": prepared.system.valves.model,
         "duration_s": prepared.duration_s,
+        "path": result.extra.get("path", "python"),  # "compiled": the numba twin ran (pneumo_cli/fast)
     }
+    if metrics["path"] == "compiled":  # no per-tick timing inside the kernel: none rather than NaN
+        for key in ("timing_us", "read_us", "write_us"):
+            metrics[key] = {"median": None, "p99": None, "max": None}
+    else:
+        metrics["plain_reason"] = result.extra.get("plain_reason")
     return metrics
 
 
@@ -402,4 +428,4 @@ def simulate(request: RunRequest, on_progress: Callable[[int], None] | None = No
     """``pneumo sim`` as a function: prepare, then run on a virtual clock."""
     prepared = prepare(request)
     return execute(prepared, request.out, realtime=request.realtime, plots=request.plots, on_progress=on_progress,
-                   overwrite=request.overwrite)
+                   overwrite=request.overwrite, tick_log=request.tick_log)

@@ -94,5 +94,5 @@ def plot(run: RunArg) -> None:
         open_loop = _metrics_beside(path).get("controller") == "open-loop"
     except runfolder.RunFolderError:  # the plots do not need the metrics; only the title does
         open_loop = False
-    for p in plot_log(log, path.parent, title=str(run), reference=not open_loop):
+    for p in plot_log(log, path.parent, title=str(run), reference=not open_loop, panels=True):
         console.print(str(p), markup=False, highlight=False, soft_wrap=True)

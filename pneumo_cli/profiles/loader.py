@@ -103,6 +103,9 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
     return parse_yaml(text, source), source
 
 
+_SafeDumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml's emitter: the same documents, 10x faster
+
+
 class _StrictLoader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):  # type: ignore[misc]  # libyaml's parser where present: 10x faster
     """safe_load that refuses a key given twice in one mapping (the second would silently win)."""
 
@@ -141,7 +144,29 @@ def _check_depth(text: str, source: str) -> None:
             depth -= 1
 
 
+#: Parsed documents by (source, text): a batch prepares hundreds of runs from the same few files.
+#: Keyed on the text itself, so an edited file is parsed again; callers get their own copy.
+_PARSED: dict[tuple[str, str], dict[str, Any]] = {}
+
+
+def _copy_tree(value):
+    if isinstance(value, dict):
+        return {k: _copy_tree(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_copy_tree(v) for v in value]
+    return value  # YAML scalars are immutable
+
+
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
+    key = (source, text)
+    if key not in _PARSED:
+        if len(_PARSED) >= 64:
+            _PARSED.clear()
+        _PARSED[key] = _parse_yaml(text, source)
+    return _copy_tree(_PARSED[key])
+
+
+def _parse_yaml(text: str, source: str) -> dict[str, Any]:
     if len(text) > MAX_YAML_BYTES:
         raise ProfileError(source, "", f"{len(text.encode('utf-8', 'replace')) / 1e3:.0f} kB, larger than the {MAX_YAML_BYTES // 1000} kB a profile may be")
     try:
@@ -373,4 +398,4 @@ def dump(model: BaseModel) -> dict[str, Any]:
 
 
 def to_yaml(data: dict[str, Any]) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=120)
+    return yaml.dump(data, Dumper=_SafeDumper, sort_keys=False, default_flow_style=None, width=120, allow_unicode=False)

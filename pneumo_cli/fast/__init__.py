@@ -1,0 +1,229 @@
+"""The compiled fast path: the closed loop of a simulated run in one numba kernel.
+
+:func:`plan` gives the twin of a prepared run when every plugin of it has one (else ``None`` and
+the reason), :func:`run` runs it and returns the same :class:`~pneumo_cli.executor.LoopResult` the
+plain executor does. numba is optional: without it (or with ``PNEUMO_FAST=0``) every run takes
+the plain Python path. The kernel is compiled once per machine and cached; a read-only install
+caches under the user's cache folder instead of the package's.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+CHUNK_TICKS = 1000  # ticks per kernel call: Ctrl-C and progress are seen between calls
+#: Loading the compiled kernel into a new process costs ~0.5 s (numba's import and cache); the
+#: plain loop runs ~20 simulated s per wall s. So a short run in a fresh process stays plain
+#: unless told otherwise (PNEUMO_FAST=always), and the third simulation of a process loads it.
+COLD_MIN_TICKS = 15000
+COLD_PLAIN_RUNS = 2
+
+_kernel = None
+_cold_declined = 0
+
+
+@functools.lru_cache(maxsize=1)
+def _numba_installed() -> bool:
+    return importlib.util.find_spec("numba") is not None
+
+
+def _setting() -> str:
+    return os.environ.get("PNEUMO_FAST", "auto").strip().lower()
+
+
+def disabled_reason() -> str | None:
+    """Why the fast path is off on this machine (None when it is on)."""
+    if _setting() in ("0", "off", "no", "false"):
+        return "PNEUMO_FAST=0"
+    if not _numba_installed():
+        return "numba is not installed (pip install 'pneumo[fast]')"
+    return None
+
+
+def _cache_dir() -> Path | None:
+    """Where numba keeps the compiled kernel: next to this file when that folder is writable,
+    else (a read-only install) under the user's cache folder, via NUMBA_CACHE_DIR."""
+    here = Path(__file__).parent
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    pycache = here / "__pycache__"
+    try:
+        pycache.mkdir(exist_ok=True)
+        probe = pycache / ".pneumo-write-test"
+        probe.write_text("")
+        probe.unlink()
+        return pycache
+    except OSError:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        folder = base / "pneumo" / "numba"
+        folder.mkdir(parents=True, exist_ok=True)
+        os.environ["NUMBA_CACHE_DIR"] = str(folder)  # numba reads it when first imported
+        return folder
+
+
+def _cached(folder: Path | None) -> bool:
+    return folder is not None and any(folder.rglob("kernel.run_ticks-*.nbi"))
+
+
+def load_kernel(notice: Callable[[str], None] | None = None):
+    """The compiled kernel module; compiles (with a one-line notice) the first time on a machine."""
+    global _kernel
+    if _kernel is not None:
+        return _kernel
+    folder = _cache_dir()
+    fresh = not _cached(folder)
+    if fresh:
+        # "warning:" like the CLI's other one-line notes on stderr (scripts read the one "error:" line)
+        (notice or _stderr)("warning: compiling the fast simulation kernel (once per machine, takes a few seconds)…")
+    import pneumo_cli.fast.kernel as module
+
+    module.warm_up()
+    _kernel = module
+    return module
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def plan(prepared, n_ticks: int, limits):
+    """(twin, None) when the run can take the compiled path, else (None, why not)."""
+    global _cold_declined
+    reason = disabled_reason()
+    if reason is not None:
+        return None, reason
+    if _kernel is None and _setting() != "always" and n_ticks < COLD_MIN_TICKS and _cold_declined < COLD_PLAIN_RUNS:
+        _cold_declined += 1
+        return None, "a short run in a fresh process: loading the compiled kernel costs more than it saves"
+    from pneumo_cli.fast.twin import NoTwin, build
+
+    try:
+        return build(prepared, n_ticks, limits), None
+    except NoTwin as exc:
+        return None, str(exc)
+    except (AttributeError, TypeError, KeyError) as exc:  # a built-in plugin changed shape: stay correct, go plain
+        return None, f"twin extraction failed: {type(exc).__name__}: {exc}"
+
+
+def stop_message(code: int, row, limits, pinned: int = 0) -> str | None:
+    """The executor's stop reason for a kernel stop code (the same words, the same numbers)."""
+    from pneumo_cli.fast import layout as L
+
+    if code == L.RUNNING:
+        return None
+    if code == L.STOP_COMMAND:
+        return "controller gave a non-finite valve command"
+    if code == L.STOP_ESTIMATE:
+        return "non-finite sensor estimate"
+    if code == L.STOP_IMPLAUSIBLE_Y:
+        y = float(row[4])
+        low, high = limits.plausible_y
+        return (f"sensor fault: position {y * 1e3:.3f} mm is outside the physical stroke "
+                f"[{low * 1e3:.3f}, {high * 1e3:.3f}] mm (with its tolerance)")
+    if code == L.STOP_IMPLAUSIBLE_P:
+        pa, pb = float(row[7]), float(row[8])
+        low, high = limits.plausible_p
+        worst = max(pa, pb) if pa > high or pb > high else min(pa, pb)
+        return f"sensor fault: chamber pressure {worst:.0f} Pa is outside the plausible [{low:.0f}, {high:.0f}] Pa"
+    if code == L.STOP_RAIL:
+        return f"sensor fault: an input pinned at the ADC rail (±{limits.rail_V:g} V) for {pinned} ticks"
+    if code == L.STOP_POSITION:
+        y = float(row[4])
+        return (f"position {y * 1e3:.3f} mm outside the stroke limits [{limits.y_min * 1e3:.3f}, "
+                f"{limits.y_max * 1e3:.3f}] mm")
+    return f"chamber pressure above the limit {limits.pressure_max:g} Pa"
+
+
+def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None, progress_every: int = 250,
+        notice: Callable[[str], None] | None = None):
+    """Run the twin in chunks of :data:`CHUNK_TICKS` and write the tick log (CSV, the recorder's
+    format) as it goes: the kernel computes chunk i+1 in a helper thread (it releases the GIL)
+    while this thread writes chunk i. Ctrl-C or SIGTERM between chunks stops like the plain loop
+    does: the safe state, and every tick computed so far kept and logged."""
+    import concurrent.futures
+
+    import numpy as np
+
+    from pneumo_cli.executor import LoopResult, Terminated
+    from pneumo_cli.fast import layout as L
+    from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
+    from pneumo_cli.fast.twin import write_back
+
+    k = load_kernel(notice)
+    n = twin.n_ticks
+    log = np.empty((24, n))  # one row per column of the tick log
+    writer = CsvWriter(log_path) if log_path is not None else None
+    done = 0
+    written = 0
+    code = 0
+    interrupted = None
+    stop_reason = None
+
+    def chunk(start):
+        began = time.perf_counter()
+        ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
+                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+        return ticks, code, time.perf_counter() - began
+
+    def account(ticks: int, seconds: float) -> None:
+        """The budget as far as the kernel can see it: it does not time single ticks, so the ticks
+        of a chunk whose mean time per tick (plant included) exceeds the budget count as overruns.
+        Only reported: a virtual clock never acts on the budget."""
+        if ticks and seconds / ticks > budget.limit_s:
+            budget.overruns += ticks
+            budget.consecutive += ticks
+            budget.worst_streak = max(budget.worst_streak, budget.consecutive)
+        else:
+            budget.consecutive = 0
+
+    wall_start = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-kernel") as pool:
+        running = pool.submit(chunk, 0) if n else None
+        try:
+            while running is not None:
+                ticks, code, seconds = running.result()
+                running = None
+                account(ticks, seconds)
+                previous, done = done, done + ticks
+                if on_progress is not None:
+                    for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
+                        if code == 0 or tick < done:
+                            on_progress(tick)
+                if code == 0 and done < n:
+                    running = pool.submit(chunk, done)
+                if writer is not None:
+                    writer.write(log[:, written:done].T)
+                    written = done
+        except (KeyboardInterrupt, Terminated) as exc:
+            interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
+            stop_reason = "interrupted (Ctrl-C)" if interrupted == "SIGINT" else "terminated (SIGTERM)"
+            if running is not None:  # the chunk under way finishes (milliseconds): its ticks are kept
+                ticks, code, seconds = running.result()
+                account(ticks, seconds)
+                done += ticks
+    if writer is not None and written < done:
+        writer.write(log[:, written:done].T)
+    wall_s = time.perf_counter() - wall_start
+    if stop_reason is None:
+        stop_reason = stop_message(code, log[:, done - 1] if done else None, limits, int(twin.state[L.S_PINNED]))
+    write_back(prepared, twin)
+    safe_at_tick = None
+    if stop_reason is not None:
+        try:
+            prepared.backend.safe()
+        except Exception:
+            pass
+        safe_at_tick = done
+    if writer is not None:
+        writer.close()
+    recorder = ArrayLog(log, done)
+    result = LoopResult(done, stop_reason, budget.overruns, 0, budget.limit_s, recorder, budget.worst_streak,
+                        interrupted, safe_at_tick, wall_s)
+    result.extra["path"] = "compiled"
+    return result

@@ -1,0 +1,213 @@
+"""Many runs in one compiled call: the batch kernel behind :func:`pneumo_cli.batch.run_batch`.
+
+Each spec is prepared in this process (profiles, plugins, twin), then groups of them run in one
+call of :func:`pneumo_cli.fast.kernel.run_batch`, whose ``prange`` spreads the runs over the cores
+(numba threads, the GIL released): no worker processes to start, nothing pickled, no run folder
+written. A spec the kernel cannot take (a kept folder, plots, a plugin without a twin, a profile
+that fails to load) is left to the ordinary executor, so the outcomes are the ones ``run_spec``
+would give. Ctrl-C is seen between groups.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+GROUP_PER_THREAD = 4  # runs per thread in one kernel call: short calls keep Ctrl-C responsive
+
+
+def eligible(spec) -> bool:
+    return not spec.out and not spec.plots
+
+
+def _prepare(spec, shared: dict):
+    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it.
+
+    Specs that differ only in their gains (a tuning's candidates) share one loaded profile,
+    trajectory and resolved settings (``shared``); each still gets its own controller, backend and
+    sensor chain, built exactly as :func:`pneumo_cli.session.prepare` builds them."""
+    from pneumo_cli import fast
+    from pneumo_cli.batch import _request
+    from pneumo_cli.session import loop_setup, prepare
+
+    try:
+        prepared = _shared_prepare(spec, shared)
+        if prepared is None:
+            prepared = prepare(_request(spec, None))
+    except Exception:
+        return None  # run_spec reports it, in its own words
+    n_ticks, budget, limits = loop_setup(prepared)
+    prepared.controller.reset()
+    prepared.chain.reset()
+    prepared.backend.open()
+    twin, _ = fast.plan(prepared, n_ticks, limits)
+    if twin is None:
+        return None
+    return prepared, twin, n_ticks, limits, budget
+
+
+def _shared_prepare(spec, shared: dict):
+    """The spec prepared from the shared base of its gain-less twin spec; None when there is none
+    yet (the base is then prepared and kept) or the profile is a run folder (whose own gains mix
+    with the spec's)."""
+    import dataclasses
+
+    from pneumo_cli import build
+    from pneumo_cli.batch import _request
+    from pneumo_cli.profiles import loader
+    from pneumo_cli.session import OPEN_LOOP, prepare
+    from pneumo_cli.signals import SensorChain
+
+    try:
+        key = dataclasses.replace(spec, key="", gain=(), gains=None)
+        hash(key)
+    except TypeError:
+        return None
+    if key not in shared:
+        if loader.run_settings(spec.profile):
+            shared[key] = None
+            return None
+        base = prepare(_request(dataclasses.replace(key, key=spec.key), None))
+        shared[key] = base
+    base = shared[key]
+    if base is None:
+        return None
+    request = _request(spec, None)
+    system, source = base.system, base.source
+    ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
+    choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
+    run = {**base.resolved["run"], "controller": choice.name, "gain_set": choice.gain_set,
+           "gains": choice.gains_dump, "settings": choice.settings_dump}
+    return dataclasses.replace(
+        base, choice=choice,
+        controller=build.build_controller(system, choice, None, source),
+        backend=build.build_backend(system, base.trajectory.at(0.0).y, None, source),
+        chain=SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz),
+        resolved={**base.resolved, "run": run},
+    )
+
+
+def _stack(twins):
+    """Arrays of one group, padded to the group's longest run (padding rows are never read)."""
+    n = len(twins)
+    longest = max(t.n_ticks for t in twins)
+    nsec = max(t.sos.shape[0] for t in twins)
+    noise_rows = max(t.noise.shape[0] for t in twins)
+    sos = np.zeros((n, nsec, 6))
+    zi = np.zeros((n, nsec, 2))
+    noise = np.zeros((n, noise_rows, 3))
+    for i, t in enumerate(twins):
+        sos[i, : t.sos.shape[0]] = t.sos
+        zi[i, : t.zi.shape[0]] = t.zi
+        noise[i, : t.noise.shape[0]] = t.noise
+    return (np.stack([t.config for t in twins]), np.stack([t.kinds for t in twins]), np.stack([t.valves for t in twins]),
+            sos, zi, np.zeros((n, 3, nsec, 2)), noise, np.stack([t.state for t in twins]),
+            np.stack([t.held for t in twins]), np.empty((n, 24, longest)), np.array([t.n_ticks for t in twins]))
+
+
+def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
+    """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran.
+
+    A pipeline of two: while the kernel runs one group in a helper thread (numba releases the GIL),
+    this thread prepares the next, so the Python half of each run overlaps the compiled half."""
+    import concurrent.futures
+
+    import numba
+
+    from pneumo_cli import fast
+
+    module = fast.load_kernel()
+    threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
+    group_size = GROUP_PER_THREAD * threads
+    candidates = [i for i, spec in enumerate(specs) if eligible(spec)]
+    groups = [candidates[i:i + group_size] for i in range(0, len(candidates), group_size)]
+    done: dict = {}
+    previous_threads = numba.get_num_threads()
+    numba.set_num_threads(threads)
+
+    shared: dict = {}
+
+    def prepared_group(indices):
+        group = []
+        for index in indices:
+            ready = _prepare(specs[index], shared)
+            if ready is not None:
+                group.append((index, *ready))
+        return group
+
+    def launch(pool, group):
+        if not group:
+            return None
+        arrays = _stack([g[2] for g in group])
+        ticks = np.zeros(len(group), dtype=np.int64)
+        stops = np.zeros(len(group), dtype=np.int64)
+        began = time.perf_counter()
+
+        def work():
+            module.run_batch(*arrays, ticks, stops)
+            return time.perf_counter() - began
+
+        return pool.submit(work), group, arrays, ticks, stops
+
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-batch") as pool:
+            began = time.perf_counter()
+            running = launch(pool, prepared_group(groups[0])) if groups else None
+            for g in range(len(groups)):
+                following = prepared_group(groups[g + 1]) if g + 1 < len(groups) else None
+                if running is not None:
+                    future, group, arrays, ticks, stops = running
+                    kernel_s = future.result()
+                    share = (time.perf_counter() - began) / len(group)
+                    began = time.perf_counter()
+                    running = launch(pool, following) if following else None
+                    _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
+                elif following:
+                    running = launch(pool, following)
+        # Runs that keep their folder (no plots): here, one after another on the loaded kernel, rather
+        # than in worker processes that would each first load it (or run plain).
+        from pneumo_cli.batch import run_spec
+
+        for index, spec in enumerate(specs):
+            if spec.out and not spec.plots and index not in done and _prepare(spec, {}) is not None:
+                outcome = run_spec(spec)
+                done[index] = outcome
+                if on_outcome is not None:
+                    on_outcome(outcome)
+    finally:
+        numba.set_num_threads(previous_threads)
+    return done
+
+
+def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome) -> None:
+    from pneumo_cli import fast
+    from pneumo_cli.batch import Outcome, judge
+    from pneumo_cli.fast import layout as L
+    from pneumo_cli.executor import LoopResult
+    from pneumo_cli.fast.logfile import ArrayLog
+    from pneumo_cli.session import summarize
+
+    log = arrays[9]
+    for row, (index, prepared, _twin, _n_ticks, limits, budget) in enumerate(group):
+        count = int(ticks[row])
+        reason = fast.stop_message(int(stops[row]), log[row, :, count - 1] if count else None, limits,
+                                   int(arrays[7][row][L.S_PINNED]))
+        safe_at = None
+        if reason is not None:
+            prepared.backend.safe()
+            safe_at = count
+        recorder = ArrayLog(log[row], count, copy=False)
+        result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at, kernel_s / len(group))
+        result.extra["path"] = "compiled"
+        columns = recorder.as_arrays()
+        metrics = summarize(prepared, result, columns)
+        metrics["path"] = "compiled-batch"
+        metrics["clock"] = "virtual"  # as session.execute adds them
+        metrics["backend"] = getattr(prepared.backend, "run_info", None) or {"name": prepared.system.backend.name}
+        metrics["realtime_policy"] = None
+        status, why = judge(prepared, metrics, columns)
+        outcome = Outcome(specs[index].key, status, why, metrics, None, share)
+        done[index] = outcome
+        if on_outcome is not None:
+            on_outcome(outcome)
