@@ -80,6 +80,10 @@ def check_against_log(folder: Path, rise_end_s: float, ends_at_rest: bool, durat
     for column, key in (("compute_us", "timing_us"), ("read_us", "read_us"), ("write_us", "write_us")):
         values = [v for v in log[column] if math.isfinite(v)]
         stats = metrics[key]
+        if metrics.get("path", "python") != "python":
+            # The compiled kernel times no single tick: its log's timing columns are empty, and so are the stats.
+            assert values == [] and all(stats[q] is None for q in ("max", "median", "p99")), (column, stats)
+            continue
         assert stats["max"] == pytest.approx(max(values), rel=1e-9), column
         assert stats["median"] == pytest.approx(percentile(values, 50), rel=1e-9), column
         assert stats["p99"] == pytest.approx(percentile(values, 99), rel=1e-9), column
@@ -97,13 +101,23 @@ RUNS = [
 ]
 
 
+@pytest.fixture(params=["0", "always"], ids=["python", "compiled"])
+def loop_path(request, monkeypatch):
+    """Each run on the plain loop and on the compiled kernel (where numba is installed)."""
+    if request.param == "always":
+        pytest.importorskip("numba")
+    monkeypatch.setenv("PNEUMO_FAST", request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("run", RUNS, ids=[f"{c}-{t}-{d}" for c, t, d, *_ in RUNS])
-def test_metrics_json_matches_the_log_recomputed(tmp_path, run):
+def test_metrics_json_matches_the_log_recomputed(tmp_path, run, loop_path):
     ctrl, traj, duration, rise_end, at_rest, *sensors = run
     request = RunRequest(profile="3sd-t", ctrl=ctrl, traj=traj, duration=float(duration), plots=False,
                          out=tmp_path / "run", gains="simulation", sensors=sensors[0] if sensors else None)
     outcome = execute(prepare(request), request.out, plots=False)
     metrics = check_against_log(outcome.folder, rise_end, at_rest, duration)
+    assert metrics["path"] == ("python" if loop_path == "0" else "compiled"), metrics["path"]
     assert metrics["rmse_mm"] > 0
     if float(duration) <= rise_end:
         assert metrics["max_error_mm"] is None

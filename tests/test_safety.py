@@ -352,7 +352,9 @@ def test_a_real_signal_drives_the_backend_to_the_safe_state(tmp_path, command, s
         [sys.executable, str(driver), command, "--ctrl", "backstepping", "--traj", "sine-1hz", "--duration", duration,
          "--set", f"loop.safe_state={mode}", "--out", str(out), "--no-plots", "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PNEUMO_TEST_RECORD": str(record_path)},
+        # The plain loop: it is the one that writes each tick's command to the backend, which this test
+        # observes (the compiled kernel's signal handling is pinned by tests/test_fast.py).
+        env={**os.environ, "PNEUMO_TEST_RECORD": str(record_path), "PNEUMO_FAST": "0"},
         # A shell's background job inherits SIGINT ignored, and Python then never raises
         # KeyboardInterrupt: give the child the default disposition a terminal user has.
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),

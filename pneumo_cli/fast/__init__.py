@@ -155,10 +155,10 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
     from pneumo_cli.fast.twin import write_back
 
+    writer = CsvWriter(log_path) if log_path is not None else None  # before the kernel loads, which may take seconds
     k = load_kernel(notice)
     n = twin.n_ticks
     log = np.empty((24, n))  # one row per column of the tick log
-    writer = CsvWriter(log_path) if log_path is not None else None
     done = 0
     written = 0
     code = 0

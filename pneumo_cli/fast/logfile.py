@@ -51,6 +51,7 @@ class CsvWriter:
     def __init__(self, path: Path):
         self._file = open(path, "w", encoding="utf-8", newline="")
         self._file.write(",".join(COLUMNS) + "\n")
+        self._file.flush()  # the header is on disk before the first tick: a reader (or a kill) finds a log, not nothing
         self._row = ",".join(["%.12g"] * len(COLUMNS)) + "\n"
 
     def write(self, rows) -> None:
