@@ -24,14 +24,13 @@ import multiprocessing
 import os
 import signal
 import tempfile
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.executor import Terminated
+from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.metrics import CRITERION, RunStatus, classify
 
 __all__ = [
@@ -293,24 +292,6 @@ def make_executor(text: str | None = None, workers: int | None = None) -> Execut
     raise PneumoError(f"--executor {text}: unknown executor; expected serial, local, local:N or dask://HOST:PORT")
 
 
-@contextlib.contextmanager
-def _sigterm_raises():
-    """SIGTERM raises :class:`Terminated` in the main thread while a batch runs, so that the batch
-    is cancelled and its workers terminated instead of the process vanishing with orphans."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_sigterm(signum, frame):
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _compiled(specs, workers: int, on_outcome) -> dict:
     from pneumo_cli import fast
 
@@ -340,7 +321,7 @@ def run_batch(
     outcomes: list[Outcome | None] = [None] * len(specs)
     cancelled = False
     try:
-        with _sigterm_raises():
+        with sigterm_raises():
             if fn is run_spec:  # the compiled batch kernel takes what it can (pneumo_cli/fast/batch.py)
                 for index, outcome in _compiled(specs, executor.workers, on_outcome).items():
                     outcomes[index] = outcome

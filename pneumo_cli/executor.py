@@ -10,7 +10,10 @@ apply; a virtual clock only reports the budget. Sensor plausibility is checked o
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
@@ -411,3 +414,22 @@ def _record(append, t, ref, est, raw, out, read_s, compute_s, write_s, late_s, n
         raw.y_V, raw.pa_V, raw.pb_V,
         read_s * 1e6, compute_s * 1e6, write_s * 1e6, late_s * 1e6,
     ))
+
+
+@contextlib.contextmanager
+def sigterm_raises():
+    """While the block runs, SIGTERM raises :class:`Terminated` in the main thread, so that it ends
+    a loop or a batch the way Ctrl-C does (safe state, workers ended, results kept) instead of the
+    process vanishing. Elsewhere than in the main thread, signals cannot be caught: a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigterm(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -20,7 +20,7 @@ from typing import Any, Callable
 from pneumo_cli import build, runfolder
 from pneumo_cli.errors import ProfileError
 from pneumo_cli.executor import (BackendClock, Budget, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock, Terminated,
-                                 VirtualClock, run_loop)
+                                 VirtualClock, run_loop, sigterm_raises)
 from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
@@ -187,23 +187,6 @@ def default_folder(prepared: Prepared, root: Path = runfolder.RUNS_ROOT) -> Path
 
 
 @contextlib.contextmanager
-def _sigterm_stops_the_loop():
-    """SIGTERM ends the loop the way Ctrl-C does (safe state, metrics written, exit 143)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_sigterm(signum, frame):
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
 def _realtime_process():
     """For a paced run: SIGTERM stops the loop like Ctrl-C does (safe state, log kept), a short GIL
     switch interval keeps helper threads (the live view) from delaying a tick, and the cyclic
@@ -300,7 +283,7 @@ def execute(
             runfolder.write_text(folder / runfolder.PROFILE, loader.to_yaml(prepared.resolved))
             twin, plain_reason = (None, "paced run") if realtime or monitor is not None else fast.plan(prepared, n_ticks, limits)
             if twin is not None:
-                with _sigterm_stops_the_loop():
+                with sigterm_raises():
                     result = fast.run(prepared, twin, folder / runfolder.LOG if tick_log else None, budget, limits,
                                       on_progress)
                 recorder = result.recorder
@@ -309,7 +292,7 @@ def execute(
                                     flush_every=max(1, int(round(loop.flush_interval_s / period))), on_chunk=running)
                 watcher = monitor(recorder, budget, n_ticks, stats) if monitor is not None else contextlib.nullcontext()
                 # The watcher's thread starts first, so it does not inherit the loop's real-time policy.
-                with watcher, (_realtime_process() if realtime else _sigterm_stops_the_loop()), \
+                with watcher, (_realtime_process() if realtime else sigterm_raises()), \
                         (realtime_policy(loop.realtime) if realtime else contextlib.nullcontext()) as granted:
                     if granted is not None and on_warning is not None:
                         for refusal in granted.refusals:
@@ -330,7 +313,7 @@ def execute(
                 (on_warning or warnings.warn)(str(caught_warning.message))
         # SIGTERM while the folder is being written ends the command like Ctrl-C: every file either
         # whole or absent (no temporary left), a message, exit 143.
-        with _sigterm_stops_the_loop():
+        with sigterm_raises():
             # A short run is still whole in memory: its metrics are exact. A long one's come from the
             # streaming accumulators (timing quantiles then to within 0.23 %, see RunningMetrics).
             log = recorder.as_arrays() if recorder.in_memory else None

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -18,7 +15,7 @@ from pneumo_cli import runfolder
 from pneumo_cli import tune as tuning
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, handled
-from pneumo_cli.executor import Terminated
+from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.exitcodes import ExitCode
 
 app = typer.Typer(help="Tune controller gains in simulation.", no_args_is_help=True)
@@ -185,24 +182,6 @@ class _Progress:
             self.bar = None
 
 
-@contextlib.contextmanager
-def _sigterm_raises():
-    """SIGTERM raises Terminated for the whole run (not only while a batch runs), so the best so
-    far is written and the workers are ended."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_sigterm(signum, frame):
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 @app.command("gains")
 @handled
 def gains(
@@ -265,7 +244,7 @@ def gains(
         sensors=sensors, valve_model=valve_model, sets=opt.assignments(set_, "--set"), duration=duration,
         save_name=save, write_path=write, out=out, plots=plots, resume=resume,
     )
-    with _sigterm_raises():
+    with sigterm_raises():
         try:
             plan = tuning.plan_tuning(request)
             # Fix and check the folder now, so that the progress and the interrupted message can name it.
