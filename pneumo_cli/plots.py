@@ -36,12 +36,19 @@ def _pyplot():
 
 def _figure(**kwargs):
     """A figure on the Agg canvas, without pyplot (no GUI backend lookup, no global figure list)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    return _AggFigures.figure(**kwargs)
 
-    fig = Figure(**kwargs)
-    FigureCanvasAgg(fig)
-    return fig
+
+def save_figure(fig, path: Path, option: str = "--plot", dpi: int = 110) -> Path:
+    """Write ``fig`` to ``path`` (its folder made if needed); an unwritable path is one line naming ``option``."""
+    from pneumo_cli.errors import PneumoError
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=dpi)
+    except OSError as exc:
+        raise PneumoError(f"{option} {path}: cannot write: {exc.strerror or exc}") from None
+    return path
 
 
 def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, panels: bool = False) -> list[Path]:

@@ -403,7 +403,7 @@ def _sources(sources: Sequence[str]) -> str:
 def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
     """The averaged velocity-friction map and the fitted model, as Fig. 3.5.3 (bins with their
     standard errors, breakaway points marked)."""
-    from pneumo_cli.plots import _pyplot
+    from pneumo_cli.plots import _pyplot, save_figure
 
     plt = _pyplot()
     path = Path(path)
@@ -424,11 +424,4 @@ def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise PneumoError(f"--plot {path}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)

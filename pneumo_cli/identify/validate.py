@@ -80,7 +80,7 @@ def validate_model(recording: str | Path | Recording, profile: str | Path = "3sd
 
 def plot_validation(result: Validation, path: str | Path) -> Path:
     """Measured and simulated position and pressures, as Fig. 3.6.2."""
-    from pneumo_cli.plots import _pyplot
+    from pneumo_cli.plots import _pyplot, save_figure
 
     plt = _pyplot()
     path = Path(path)
@@ -96,12 +96,5 @@ def plot_validation(result: Validation, path: str | Path) -> Path:
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(f"open-loop validation (3.6) · {result.profile}")
     fig.tight_layout()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise PneumoError(f"--plot {path}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
 

@@ -496,7 +496,7 @@ def identify_valve(
 def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
     """Measured flow mesh (points) and each fitted model's surface (wireframe), as Figs. 3.4.5,
     3.4.9 and 3.4.10, one panel per model."""
-    from pneumo_cli.plots import _pyplot
+    from pneumo_cli.plots import _pyplot, save_figure
 
     plt = _pyplot()
     path = Path(path)
@@ -517,11 +517,4 @@ def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
         ax.set_zlabel("flow [1e-4 kg/s]")
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise PneumoError(f"--plot {path}: cannot write: {exc.strerror or exc}") from None
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path)
