@@ -292,14 +292,14 @@ def make_executor(text: str | None = None, workers: int | None = None) -> Execut
     raise PneumoError(f"--executor {text}: unknown executor; expected serial, local, local:N or dask://HOST:PORT")
 
 
-def _compiled(specs, workers: int, on_outcome) -> dict:
+def _compiled(specs, workers: int, on_outcome, cache) -> dict:
     from pneumo_cli import fast
 
     if fast.disabled_reason() is not None or len(specs) < 2:
         return {}
     from pneumo_cli.fast.batch import run_specs
 
-    return run_specs(specs, workers, on_outcome)
+    return run_specs(specs, workers, on_outcome, cache)
 
 
 def run_batch(
@@ -307,9 +307,13 @@ def run_batch(
     executor: Executor | None = None,
     on_outcome: Callable[[Outcome], None] | None = None,
     fn: Callable[[RunSpec], Outcome] = run_spec,
+    cache: Any = None,
 ) -> list[Outcome]:
     """Run every spec on ``executor`` (default: a :class:`LocalExecutor` on every core, closed at the
-    end) and return the outcomes in spec order; ``on_outcome`` sees each as it finishes."""
+    end) and return the outcomes in spec order; ``on_outcome`` sees each as it finishes.
+
+    ``cache``: a :class:`pneumo_cli.fast.batch.PreparedCache` that the caller keeps from one batch
+    to the next (a tuning's candidates), so that what the gains do not change is prepared once."""
     specs = list(specs)
     keys = [s.key for s in specs]
     if len(set(keys)) != len(keys):
@@ -323,7 +327,7 @@ def run_batch(
     try:
         with sigterm_raises():
             if fn is run_spec:  # the compiled batch kernel takes what it can (pneumo_cli/fast/batch.py)
-                for index, outcome in _compiled(specs, executor.workers, on_outcome).items():
+                for index, outcome in _compiled(specs, executor.workers, on_outcome, cache).items():
                     outcomes[index] = outcome
             rest = [i for i, o in enumerate(outcomes) if o is None]
             for position, outcome in executor.imap_unordered(fn, [specs[i] for i in rest]):

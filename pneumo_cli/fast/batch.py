@@ -14,29 +14,43 @@ import time
 
 import numpy as np
 
-GROUP_PER_THREAD = 4  # runs per thread in one kernel call: short calls keep Ctrl-C responsive
+#: Ticks per thread in one kernel call (~0.2 s of kernel): calls that short keep Ctrl-C responsive,
+#: and long enough that a tuning candidate's few runs go in one call, spread over every core.
+TICKS_PER_THREAD = 300_000
 
 
 def eligible(spec) -> bool:
     return not spec.out and not spec.plots
 
 
-def _prepare(spec, shared: dict):
-    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it.
+class PreparedCache:
+    """What a caller may keep from one batch to the next (a tuning keeps one for its whole search):
+    each spec's gain-less base, prepared once (profile, trajectory, plant, sensor chain, limits and
+    their twin), and each gain set's controller, built once.
 
-    Specs that differ only in their gains (a tuning's candidates) share one loaded profile,
-    trajectory and resolved settings (``shared``); each still gets its own controller, backend and
-    sensor chain, built exactly as :func:`pneumo_cli.session.prepare` builds them."""
+    A controller is built from the system profile and its gains alone, so the specs of one candidate
+    that differ in their trajectory, their plant-only overrides or their duration share one: that is
+    what a plant-only variant means (the controller keeps the profile's model)."""
+
+    def __init__(self) -> None:
+        self.bases: dict = {}
+        self.controllers: dict = {}
+
+
+class _Base:
+    """One gain-less spec, prepared and planned: the part of a run that its gains do not change."""
+
+    __slots__ = ("prepared", "twin", "n_ticks", "limits", "budget")
+
+    def __init__(self, prepared, twin, n_ticks, limits, budget):
+        self.prepared, self.twin, self.n_ticks, self.limits, self.budget = prepared, twin, n_ticks, limits, budget
+
+
+def _planned(prepared):
+    """(prepared, twin, n_ticks, limits, budget), or None when a plugin has no compiled twin."""
     from pneumo_cli import fast
-    from pneumo_cli.batch import _request
-    from pneumo_cli.session import loop_setup, prepare
+    from pneumo_cli.session import loop_setup
 
-    try:
-        prepared = _shared_prepare(spec, shared)
-        if prepared is None:
-            prepared = prepare(_request(spec, None))
-    except Exception:
-        return None  # run_spec reports it, in its own words
     n_ticks, budget, limits = loop_setup(prepared)
     prepared.controller.reset()
     prepared.chain.reset()
@@ -47,45 +61,76 @@ def _prepare(spec, shared: dict):
     return prepared, twin, n_ticks, limits, budget
 
 
-def _shared_prepare(spec, shared: dict):
-    """The spec prepared from the shared base of its gain-less twin spec; None when there is none
-    yet (the base is then prepared and kept) or the profile is a run folder (whose own gains mix
-    with the spec's)."""
+def _prepare(spec, cache: PreparedCache):
+    """(prepared, twin, n_ticks, limits, budget) for a spec, or None when the kernel cannot run it."""
+    from pneumo_cli.batch import _request
+    from pneumo_cli.session import prepare
+
+    try:
+        ready = _from_base(spec, cache)
+        if ready is not None:
+            return ready
+        return _planned(prepare(_request(spec, None)))
+    except Exception:
+        return None  # run_spec reports it, in its own words
+
+
+_NOT_SHARED = object()
+
+
+def _from_base(spec, cache: PreparedCache):
+    """The spec, from the cached base of its gain-less spec with its own controller; None when it has
+    no shareable base (its profile is a run folder, whose own gains mix with the spec's)."""
     import dataclasses
 
-    from pneumo_cli import build
     from pneumo_cli.batch import _request
+    from pneumo_cli.fast import twin as twins
     from pneumo_cli.profiles import loader
-    from pneumo_cli.session import OPEN_LOOP, prepare
-    from pneumo_cli.signals import SensorChain
+    from pneumo_cli.session import prepare
 
     try:
         key = dataclasses.replace(spec, key="", gain=(), gains=None)
         hash(key)
     except TypeError:
         return None
-    if key not in shared:
-        if loader.run_settings(spec.profile):
-            shared[key] = None
-            return None
-        base = prepare(_request(dataclasses.replace(key, key=spec.key), None))
-        shared[key] = base
-    base = shared[key]
+    base = cache.bases.get(key)
     if base is None:
+        base = _NOT_SHARED
+        if not loader.run_settings(spec.profile):
+            planned = _planned(prepare(_request(dataclasses.replace(key, key=spec.key), None)))
+            base = _Base(*planned) if planned is not None else _NOT_SHARED
+        cache.bases[key] = base
+    if base is _NOT_SHARED:
         return None
-    request = _request(spec, None)
-    system, source = base.system, base.source
-    ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
-    choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
-    run = {**base.resolved["run"], "controller": choice.name, "gain_set": choice.gain_set,
-           "gains": choice.gains_dump, "settings": choice.settings_dump}
-    return dataclasses.replace(
-        base, choice=choice,
-        controller=build.build_controller(system, choice, None, source),
-        backend=build.build_backend(system, base.trajectory.at(0.0).y, None, source),
-        chain=SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz),
-        resolved={**base.resolved, "run": run},
-    )
+    choice, controller = _controller(spec, base.prepared, cache)
+    twin = base.twin
+    config, kinds, valves, state = twin.config.copy(), twin.kinds.copy(), twin.valves.copy(), twin.state.copy()
+    twins.controller_twin(controller, config, kinds, valves)
+    twins.controller_state(controller, state)
+    prepared = dataclasses.replace(base.prepared, choice=choice, controller=controller)
+    return (prepared, dataclasses.replace(twin, config=config, kinds=kinds, valves=valves, state=state),
+            base.n_ticks, base.limits, base.budget)
+
+
+def _controller(spec, base, cache: PreparedCache):
+    """The spec's controller choice and a reset controller, built once per gain set (and profile)."""
+    import dataclasses
+
+    from pneumo_cli import build
+    from pneumo_cli.batch import _request
+    from pneumo_cli.session import OPEN_LOOP
+
+    key = dataclasses.replace(spec, key="", traj=None, plant=(), duration=None, seed=None)
+    built = cache.controllers.get(key)
+    if built is None:
+        request = _request(spec, None)
+        system, source = base.system, base.source
+        ctrl = request.ctrl or (OPEN_LOOP if request.open_loop_default else system.controller)
+        choice = build.choose_controller(system, ctrl, request.gains, dict(request.gain), None, source)
+        controller = build.build_controller(system, choice, None, source)
+        controller.reset()
+        built = cache.controllers[key] = (choice, controller)
+    return built
 
 
 def _stack(twins):
@@ -106,7 +151,7 @@ def _stack(twins):
             np.stack([t.held for t in twins]), np.empty((n, 24, longest)), np.array([t.n_ticks for t in twins]))
 
 
-def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
+def run_specs(specs, threads: int | None = None, on_outcome=None, cache: PreparedCache | None = None) -> dict:
     """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran.
 
     A pipeline of two: while the kernel runs one group in a helper thread (numba releases the GIL),
@@ -119,21 +164,25 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
 
     module = fast.load_kernel()
     threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
-    group_size = GROUP_PER_THREAD * threads
-    candidates = [i for i, spec in enumerate(specs) if eligible(spec)]
-    groups = [candidates[i:i + group_size] for i in range(0, len(candidates), group_size)]
+    pending = iter([i for i, spec in enumerate(specs) if eligible(spec)])
     done: dict = {}
     previous_threads = numba.get_num_threads()
     numba.set_num_threads(threads)
+    cache = cache if cache is not None else PreparedCache()
 
-    shared: dict = {}
-
-    def prepared_group(indices):
-        group = []
-        for index in indices:
-            ready = _prepare(specs[index], shared)
+    def next_group():
+        """The next specs the kernel can take, up to TICKS_PER_THREAD per thread, longest first (the
+        threads take runs one at a time, so the longest start first and finish about together)."""
+        group: list = []
+        ticks = 0
+        for index in pending:
+            ready = _prepare(specs[index], cache)
             if ready is not None:
                 group.append((index, *ready))
+                ticks += ready[2]
+                if ticks >= TICKS_PER_THREAD * threads:
+                    break
+        group.sort(key=lambda g: -g[3])
         return group
 
     def launch(pool, group):
@@ -145,7 +194,8 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
         began = time.perf_counter()
 
         def work():
-            module.run_batch(*arrays, ticks, stops)
+            with numba.parallel_chunksize(1):
+                module.run_batch(*arrays, ticks, stops)
             return time.perf_counter() - began
 
         return pool.submit(work), group, arrays, ticks, stops
@@ -153,24 +203,21 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
     try:
         with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-batch") as pool:
             began = time.perf_counter()
-            running = launch(pool, prepared_group(groups[0])) if groups else None
-            for g in range(len(groups)):
-                following = prepared_group(groups[g + 1]) if g + 1 < len(groups) else None
-                if running is not None:
-                    future, group, arrays, ticks, stops = running
-                    kernel_s = future.result()
-                    share = (time.perf_counter() - began) / len(group)
-                    began = time.perf_counter()
-                    running = launch(pool, following) if following else None
-                    _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
-                elif following:
-                    running = launch(pool, following)
+            running = launch(pool, next_group())
+            while running is not None:
+                following = next_group()
+                future, group, arrays, ticks, stops = running
+                kernel_s = future.result()
+                share = (time.perf_counter() - began) / len(group)
+                began = time.perf_counter()
+                running = launch(pool, following)
+                _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
         # Runs that keep their folder (no plots): here, one after another on the loaded kernel, rather
         # than in worker processes that would each first load it (or run plain).
         from pneumo_cli.batch import run_spec
 
         for index, spec in enumerate(specs):
-            if spec.out and not spec.plots and index not in done and _prepare(spec, {}) is not None:
+            if spec.out and not spec.plots and index not in done and _prepare(spec, cache) is not None:
                 outcome = run_spec(spec)
                 done[index] = outcome
                 if on_outcome is not None:

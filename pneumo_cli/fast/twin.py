@@ -238,6 +238,14 @@ def controller_twin(controller, c, kinds, valves) -> None:
         raise NoTwin(f"controller {kind.__name__} has no compiled twin")
 
 
+def controller_state(controller, state) -> None:
+    """The controller's own state (its friction feedforward's branch and rate estimate) into ``state``."""
+    ff = getattr(controller, "friction", None)
+    if ff is not None:
+        state[L.S_FF_BRANCH], state[L.S_FF_DERIV] = ff.branch, ff.derivative
+        state[L.S_RATE_PREV], state[L.S_RATE_RATE], state[L.S_RATE_PRIMED] = ff.rate.previous, ff.rate.rate, ff.rate.primed
+
+
 # --- the whole run -----------------------------------------------------------------------------
 
 
@@ -330,10 +338,7 @@ def build(prepared, n_ticks: int, limits) -> Twin:
     state[L.S_U1], state[L.S_U2], state[L.S_U3], state[L.S_U4] = held.u1, held.u2, held.u3, held.u4
     if backend._noise is not None:
         state[L.S_PHASE0], state[L.S_PHASE1], state[L.S_PHASE2] = backend._noise.phase
-    ff = getattr(prepared.controller, "friction", None)
-    if ff is not None:
-        state[L.S_FF_BRANCH], state[L.S_FF_DERIV] = ff.branch, ff.derivative
-        state[L.S_RATE_PREV], state[L.S_RATE_RATE], state[L.S_RATE_PRIMED] = ff.rate.previous, ff.rate.rate, ff.rate.primed
+    controller_state(prepared.controller, state)
     if not all(math.isfinite(x) or x in (math.inf, -math.inf) for x in c):
         raise NoTwin("a plugin parameter is not a number")
     return Twin(c, kinds, valves, sos, zi, np.zeros((3, sos.shape[0], 2)), noise, state,

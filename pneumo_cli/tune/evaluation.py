@@ -17,6 +17,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from pneumo_cli.batch import Outcome, RunSpec, run_batch
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.fast.batch import PreparedCache
 from pneumo_cli.tune.objective import OK, CaseScore, case_cost, probe_size, total_cost
 from pneumo_cli.tune.plan import TuneCase, TunePlan
 
@@ -114,6 +115,7 @@ class Evaluator:
         self.on_evaluation = on_evaluation
         self.cache: dict[tuple, Evaluation] = {}
         self.run_cache: dict[tuple, CaseScore] = {}
+        self.prepared = PreparedCache()  # the cases' profiles, plants and trajectories, prepared once
         self.history: list[Evaluation] = []
         self.best: Evaluation | None = None
         self.simulations = 0
@@ -253,7 +255,7 @@ class Evaluator:
             self._ran()
 
         if specs:
-            run_batch(specs, self.executor, on_outcome)
+            run_batch(specs, self.executor, on_outcome, cache=self.prepared)
         return scores  # type: ignore[return-value]
 
     def _ran(self, n: int = 1) -> None:
