@@ -40,12 +40,39 @@ def _matrix_header(name: str, n: int) -> bytes:
     return struct.pack("<II", MI_MATRIX, len(body) + 8 * n) + body
 
 
-def _write_units(handle, names, compress: bool) -> None:
-    import numpy as np
-    from scipy.io.matlab._mio5 import MatFile5Writer
+MI_UINT16, MX_CHAR_CLASS = 4, 4
 
-    writer = MatFile5Writer(handle, do_compression=compress, oned_as="column")
-    writer.put_variables({"units": np.array(_units_for(names))}, write_header=True)
+
+def _mat_header() -> bytes:
+    """The 128-byte level 5 header: text, no subsystem data, version 0x0100, little-endian ('IM')."""
+    text = b"MATLAB 5.0 MAT-file, written by pneumo"
+    return text.ljust(116, b" ") + b"\0" * 8 + struct.pack("<H", 0x0100) + b"IM"
+
+
+def _char_matrix(name: str, rows: list[str]) -> bytes:
+    """An n-by-L char array (each row padded with spaces, as MATLAB stores a char matrix), UTF-16
+    code units in column-major order."""
+    width = max((len(r) for r in rows), default=0)
+    padded = [r.ljust(width) for r in rows]
+    codes = [ord(padded[i][j]) for j in range(width) for i in range(len(rows))]
+    if any(c > 0xFFFF for c in codes):
+        raise ValueError(f"{name}: a character outside the basic plane")
+    data = struct.pack(f"<{len(codes)}H", *codes)
+    raw = name.encode("ascii")
+    body = (
+        struct.pack("<II", MI_UINT32, 8) + struct.pack("<II", MX_CHAR_CLASS, 0)
+        + struct.pack("<II", MI_INT32, 8) + struct.pack("<ii", len(rows), width)
+        + struct.pack("<II", MI_INT8, len(raw)) + raw + b"\0" * (-len(raw) % 8)
+        + struct.pack("<II", MI_UINT16, len(data)) + data + b"\0" * (-len(data) % 8)
+    )
+    return struct.pack("<II", MI_MATRIX, len(body)) + body
+
+
+def _write_units(handle, names, compress: bool) -> None:
+    """The file header and the ``units`` char matrix ("t [s]", ...), uncompressed: it is small."""
+    del compress  # a few hundred bytes: compressing them would save nothing
+    handle.write(_mat_header())
+    handle.write(_char_matrix("units", _units_for(names)))
 
 
 def _column_files(csv_path: Path, scratch: Path) -> tuple[list[str], list, int]:

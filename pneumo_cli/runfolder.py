@@ -1,7 +1,7 @@
 """The run folder: its name, its exclusive claim, its layout, safe writes into it, and reading it back.
 
 A run folder holds one run: ``profile.yaml`` (everything needed to repeat it), ``log.csv`` (the tick
-log, streamed as the run goes), ``log.mat``, ``metrics.json`` and PNG plots. While a run writes it,
+log, streamed as the run goes), ``log.mat``, ``metrics.json`` and the overview figure ``overview.svg``. While a run writes it,
 the folder holds ``.pneumo.lock``: an advisory lock (``flock``) held for the whole run, so a second
 writer is refused with one line, and a lock left by a crashed process is recognised as stale (the
 kernel drops a dead process's lock).
@@ -34,7 +34,8 @@ LOG = "log.csv"
 MAT = "log.mat"
 METRICS = "metrics.json"
 LOCK = ".pneumo.lock"
-PLOTS = ("overview.png", "position.png", "error.png", "pressures.png", "valves.png")
+OVERVIEW = "overview.svg"  # drawn by every run (pneumo_cli/svgplot.py); the PNGs come from pneumo log plot
+PLOTS = (OVERVIEW, "overview.png", "position.png", "error.png", "pressures.png", "valves.png")
 RUNS_ROOT = Path("runs")
 
 

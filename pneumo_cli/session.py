@@ -327,7 +327,7 @@ def execute(
             if recorder.error is not None:
                 raise runfolder.RunFolderError(
                     f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
-            from pneumo_cli import export
+            from pneumo_cli import export, svgplot
 
             if tick_log:
                 export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
@@ -336,7 +336,7 @@ def execute(
                     log = read_decimated(folder / runfolder.LOG)
                 open_loop = prepared.choice.name == OPEN_LOOP
                 title = f"{system.name} · {prepared.choice.name}" + ("" if open_loop else f" · {prepared.trajectory_profile.name}")
-                export.plot_log(log, folder, title=title, reference=not open_loop)
+                svgplot.write_overview(log, folder / runfolder.OVERVIEW, title=title, reference=not open_loop)
     finally:
         claimed.release()
     return RunOutcome(folder, metrics, result, prepared)

@@ -83,7 +83,7 @@ def test_sim_json_metrics_contract_and_run_folder(tmp_path):
         assert key in metrics
     assert set(metrics["timing_us"]) == {"median", "p99", "max"}
     assert metrics["ticks"] == 3000 and metrics["sse_mm"] is not None
-    for name in ("profile.yaml", "log.csv", "log.mat", "metrics.json", "overview.png"):
+    for name in ("profile.yaml", "log.csv", "log.mat", "metrics.json", "overview.svg"):
         assert (out / name).is_file(), name
     assert not (out / "position.png").exists()  # one figure per sim; `pneumo log plot` draws the panels
     assert metrics.pop("run_folder") == str(out)  # --json names the run folder, absolute

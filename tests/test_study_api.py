@@ -65,7 +65,7 @@ print(matplotlib.get_backend())
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "svg"
-    assert (tmp_path / "run" / "overview.png").is_file()
+    assert (tmp_path / "run" / "overview.svg").is_file()
     assert len(list((tmp_path / "study" / "plots").glob("*.png"))) == 1
 
 

@@ -21,7 +21,7 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Run folder 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout (nothing else).")]
 SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="Measurement: ideal (true states), observer (exact y, P; observer v, a), full (noise, low-pass, observer).")]
 ValveModelOpt = Annotated[Optional[str], typer.Option("--valve-model", help="Valve model of both the plant and the controller's inverse (e.g. ideal).")]
-PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG plots into the run folder.")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the overview figure (overview.svg) into the run folder; pneumo log plot RUN draws PNGs.")]
 
 
 EXAMPLES = {"--gain": "--gain k1=30", "--set": "--set load.orientation=vertical", "--bound": "--bound k1=10:100"}

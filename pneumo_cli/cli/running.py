@@ -212,7 +212,7 @@ def sim(
 
     Without --ctrl: the open-loop validation of section 3.6 (clipped sine voltages on the four
     valves). With --ctrl NAME: closed loop on the trajectory (--traj, default the profile's).
-    Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and PNG plots.
+    Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and overview.svg.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
                                    backend=backend, allow_hardware=False, overwrite=overwrite)

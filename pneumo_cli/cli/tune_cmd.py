@@ -64,7 +64,7 @@ WriteOpt = Annotated[
     typer.Option("--write", help="Where that overlay profile goes (.yaml; default OUT/<profile>-<NAME>.yaml); "
                                  "it extends the tuned profile: load it with --profile PATH --gains NAME."),
 ]
-PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="PNG plots in the start/ and tuned/ run folders.")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="The overview figure (overview.svg) in the start/ and tuned/ run folders.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder (default: a new runs/tune-TIMESTAMP-... folder).")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped run in --out from its checkpoint.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
