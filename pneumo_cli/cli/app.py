@@ -5,33 +5,87 @@ from __future__ import annotations
 import typer
 
 from pneumo_cli import __version__
-from pneumo_cli.cli import (
-    identify_cmd, log_cmd, log_compare_cmd, plugins_cmd, profiles_cmd, report_cmd, running, study_cmd, tune_cmd, validate_cmd,
-)
 
-app = typer.Typer(
-    name="pneumo",
-    help="Model, simulate, identify, tune and run miniature servo-pneumatic actuators.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    add_completion=True,  # --install-completion / --show-completion; names complete dynamically (cli/completion.py)
-    rich_markup_mode="markdown",  # docstring paragraphs re-flow to the terminal's width
-)
-app.command("sim")(running.sim)
-app.command("run")(running.run)
-app.add_typer(profiles_cmd.app, name="profiles")
-app.add_typer(plugins_cmd.app, name="plugins")
-app.add_typer(log_cmd.app, name="log")
-log_cmd.app.command("compare")(log_compare_cmd.compare)
-log_cmd.app.command("list")(log_compare_cmd.list_runs)
-app.add_typer(report_cmd.app, name="report")
-app.add_typer(tune_cmd.app, name="tune")
-app.command("study")(study_cmd.study)
-app.add_typer(identify_cmd.app, name="identify")
-calibrate = typer.Typer(help="Sensor calibration (3.2.2).", no_args_is_help=True)
-calibrate.command("sensors")(identify_cmd.sensors)
-app.add_typer(calibrate, name="calibrate")
-app.command("validate")(validate_cmd.validate)
+HELP = "Model, simulate, identify, tune and run miniature servo-pneumatic actuators."
+
+
+def _sim_and_run(app: typer.Typer, name: str) -> None:
+    from pneumo_cli.cli import running
+
+    app.command(name)(running.sim if name == "sim" else running.run)
+
+
+def _group(module: str):
+    def register(app: typer.Typer, name: str) -> None:
+        import importlib
+
+        commands = importlib.import_module(f"pneumo_cli.cli.{module}")
+        if name == "log":
+            from pneumo_cli.cli import log_compare_cmd
+
+            commands.app.command("compare")(log_compare_cmd.compare)
+            commands.app.command("list")(log_compare_cmd.list_runs)
+        app.add_typer(commands.app, name=name)
+    return register
+
+
+def _single(module: str, function: str):
+    def register(app: typer.Typer, name: str) -> None:
+        import importlib
+
+        app.command(name)(getattr(importlib.import_module(f"pneumo_cli.cli.{module}"), function))
+    return register
+
+
+def _calibrate(app: typer.Typer, name: str) -> None:
+    from pneumo_cli.cli import identify_cmd
+
+    calibrate = typer.Typer(help="Sensor calibration (3.2.2).", no_args_is_help=True)
+    calibrate.command("sensors")(identify_cmd.sensors)
+    app.add_typer(calibrate, name=name)
+
+
+#: Each top-level command and how to add it to the app, in the order ``--help`` lists them.
+COMMANDS = {
+    "sim": _sim_and_run, "run": _sim_and_run, "profiles": _group("profiles_cmd"), "plugins": _group("plugins_cmd"),
+    "log": _group("log_cmd"), "report": _group("report_cmd"), "tune": _group("tune_cmd"),
+    "study": _single("study_cmd", "study"), "identify": _group("identify_cmd"), "calibrate": _calibrate,
+    "validate": _single("validate_cmd", "validate"),
+}
+
+
+def build_app(only: str | None = None) -> typer.Typer:
+    """The ``pneumo`` app with every command, or with ``only`` that one (a command's modules are
+    imported only when it is added: ``pneumo sim`` does not import the tuner or identification)."""
+    app = typer.Typer(
+        name="pneumo",
+        help=HELP,
+        no_args_is_help=True,
+        pretty_exceptions_enable=False,
+        add_completion=True,  # --install-completion / --show-completion; names complete dynamically (cli/completion.py)
+        rich_markup_mode="markdown",  # docstring paragraphs re-flow to the terminal's width
+    )
+    app.callback()(root)
+    for name, register in COMMANDS.items():
+        if only is None or name == only:
+            register(app, name)
+    return app
+
+
+def __getattr__(name: str):
+    if name == "app":  # the whole app, for typer's test runner and the docs tools
+        return build_app()
+    raise AttributeError(name)
+
+
+def _command_named(args: list[str]) -> str | None:
+    """The command a command line runs, when it names one and shell completion is not asking."""
+    import os
+
+    if any(key.startswith("_PNEUMO_COMPLETE") or key == "_TYPER_COMPLETE_ARGS" for key in os.environ):
+        return None
+    first = next((a for a in args if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
 
 
 def _version(value: bool) -> None:
@@ -40,7 +94,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def root(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
     verbose: int = typer.Option(0, "--verbose", "-v", count=True, help="More detail on stderr (-v: where plugins load from and the cause of an error)."),
@@ -85,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
         from typer.exceptions import Abort
     except ImportError:  # an older typer, on click itself
         from click.exceptions import Abort, ClickException, NoArgsIsHelpError  # type: ignore[assignment]
-    command = get_command(app)
+    command = get_command(build_app(_command_named(args)))
     try:
         code = command.main(args=args, prog_name="pneumo", standalone_mode=False)
     except NoArgsIsHelpError as exc:
