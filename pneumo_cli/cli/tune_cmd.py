@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Literal, Optional
 
 import typer
 from rich import box
@@ -106,8 +106,9 @@ def _print(result: tuning.TuneResult) -> None:
     cases = Table(title=f"per case · cost ({_cost_unit(result.objective)}): {result.objective} RMSE of the stable cases + penalties",
                   title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
     cases.add_column("case", overflow="fold")
-    for name, justify in (("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
-                          ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left")):
+    justified: tuple[tuple[str, Literal["left", "right"]], ...] = (("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
+        ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left"))
+    for name, justify in justified:
         cases.add_column(name, justify=justify)
     for row in tuning.case_rows(result):
         change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
@@ -146,8 +147,8 @@ class _Progress:
         self.show = show
         self.unit = unit
         self.total = total_runs
-        self.bar = None
-        self.task = None
+        self.bar: Any = None  # a rich Progress, made on the first run (rich is imported then)
+        self.task: Any = None
         self.best = math.inf
         self.best_text = "—"
 
@@ -156,10 +157,10 @@ class _Progress:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                        TimeRemainingColumn)
 
-            self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} " + self.unit),
-                                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
-            self.bar.start()
-            self.task = self.bar.add_task("tuning", total=self.total, best="—")
+            bar = self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} " + self.unit),
+                                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+            bar.start()
+            self.task = bar.add_task("tuning", total=self.total, best="—")
         return self.bar
 
     def run(self, done: int) -> None:

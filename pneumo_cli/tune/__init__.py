@@ -126,14 +126,15 @@ def tune_gains(
     ev = Evaluator(plan, executor, folder, on_run, on_evaluation)
     try:
         ev.open(resume=request.resume)
-        start = ev.evaluate_many([plan.start_gains])[0]
+        start = ev.evaluate_many([plan.start_gains], force=True)[0]
+        assert start is not None  # forced: evaluated whatever the budget
         if all(c.status == "error" for c in start.cases):
             raise PneumoError(f"the start gains could not be simulated: {start.cases[0].reason}")
         stopped = search(plan, ev)
         # A run folder per case for the start and the tuned gains (the same runs: the same numbers).
         cases = list(plan.cases)
         specs = [spec_for(plan, c, start.gains, f"start/{c.key}", str(folder / "start" / c.key), request.plots) for c in cases]
-        specs += [spec_for(plan, c, ev.best.gains, f"tuned/{c.key}", str(folder / "tuned" / c.key), request.plots) for c in cases]
+        specs += [spec_for(plan, c, ev.incumbent.gains, f"tuned/{c.key}", str(folder / "tuned" / c.key), request.plots) for c in cases]
         final = ev.run(specs, cases + cases, [None] * len(specs))
         start_runs, tuned_runs = final[:len(cases)], final[len(cases):]
     except KeyboardInterrupt:

@@ -13,12 +13,12 @@ import csv
 import json
 import math
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from pneumo_cli.batch import Outcome, RunSpec, run_batch
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.fast.batch import PreparedCache
-from pneumo_cli.tune.objective import OK, CaseScore, case_cost, probe_size, total_cost
+from pneumo_cli.tune.objective import ERROR, OK, CaseScore, case_cost, probe_size, total_cost
 from pneumo_cli.tune.plan import TuneCase, TunePlan
 
 CHECKPOINT = "checkpoint.jsonl"
@@ -79,10 +79,10 @@ def score_outcome(case: TuneCase, outcome: Outcome) -> CaseScore:
     completed = 1.0
     if m.get("stop_reason") and ticks is not None and case.planned_ticks > 0:
         completed = min(1.0, ticks / case.planned_ticks)
-    elif outcome.status.value == "error":
+    elif outcome.status == ERROR:
         completed = 0.0
     return CaseScore(
-        key=case.key, status=outcome.status.value, reason=outcome.reason, rmse_mm=outcome.rmse_mm,
+        key=case.key, status=outcome.status, reason=outcome.reason, rmse_mm=outcome.rmse_mm,
         max_error_mm=_finite(m.get("max_error_mm")), completed=completed, stop_reason=m.get("stop_reason"),
         seconds=outcome.seconds, folder=outcome.folder,
     )
@@ -127,9 +127,9 @@ class Evaluator:
         self._names = [r.name for r in plan.ranges]
         self._bounds = [c.bound_mm for c in plan.cases]
         self._scales: list[float] | None = None
-        self._checkpoint = None
-        self._history_file = None
-        self._history_writer = None
+        self._checkpoint: TextIO | None = None
+        self._history_file: TextIO | None = None
+        self._history_writer: Any = None  # a csv writer (its type is private to the csv module)
 
     # -- files ------------------------------------------------------------------------------
 
@@ -142,9 +142,9 @@ class Evaluator:
             self._load_checkpoint(path, stamp)
             self._checkpoint = open(path, "a", encoding="utf-8")
         else:
-            self._checkpoint = open(path, "w", encoding="utf-8")
-            self._checkpoint.write(json.dumps({"plan": stamp}) + "\n")
-            self._checkpoint.flush()
+            checkpoint = self._checkpoint = open(path, "w", encoding="utf-8")
+            checkpoint.write(json.dumps({"plan": stamp}) + "\n")
+            checkpoint.flush()
         self._rewrite_history()
 
     def _load_checkpoint(self, path: Path, stamp: dict) -> None:
@@ -192,7 +192,7 @@ class Evaluator:
     def _row(self, ev: Evaluation) -> list[Any]:
         row: list[Any] = [ev.index, repr(ev.cost), int(ev.penalised), *(repr(ev.gains[n]) for n in self._names)]
         for c in ev.cases:
-            row += ["" if c.rmse_mm is None else repr(c.rmse_mm), c.status]
+            row += ["" if c.rmse_mm is None else repr(c.rmse_mm), c.status.value]
         return row
 
     def _rewrite_history(self) -> None:
@@ -200,15 +200,15 @@ class Evaluator:
             return
         if self._history_file is not None:
             self._history_file.close()
-        self._history_file = open(self.folder / HISTORY, "w", encoding="utf-8", newline="")
-        self._history_writer = csv.writer(self._history_file)
-        self._history_writer.writerow(self._header())
+        history = self._history_file = open(self.folder / HISTORY, "w", encoding="utf-8", newline="")
+        writer = self._history_writer = csv.writer(history)
+        writer.writerow(self._header())
         for ev in self.history:
-            self._history_writer.writerow(self._row(ev))
-        self._history_file.flush()
+            writer.writerow(self._row(ev))
+        history.flush()
 
     def _log(self, ev: Evaluation) -> None:
-        if self._history_writer is not None:
+        if self._history_writer is not None and self._history_file is not None:
             self._history_writer.writerow(self._row(ev))
             self._history_file.flush()
 
@@ -247,10 +247,11 @@ class Evaluator:
             score = score_outcome(cases[i], outcome)
             scores[i] = score
             self.simulations += 1
-            if gains_keys[i] is not None:
-                self.run_cache[(gains_keys[i], score.key)] = score
+            gains_key = gains_keys[i]
+            if gains_key is not None:
+                self.run_cache[(gains_key, score.key)] = score
                 if self._checkpoint is not None:
-                    self._checkpoint.write(json.dumps({"gains": list(gains_keys[i]), "score": score.as_dict()}) + "\n")
+                    self._checkpoint.write(json.dumps({"gains": list(gains_key), "score": score.as_dict()}) + "\n")
                     self._checkpoint.flush()
             self._ran()
 
@@ -296,6 +297,13 @@ class Evaluator:
                 scores = [self.run_cache[(key, case.key)] for case in self.plan.cases]
                 self._add(Evaluation(len(self.history), gains, *self.cost_of(scores), scores))
         return [self.cache.get(k) for k in order]
+
+    @property
+    def incumbent(self) -> Evaluation:
+        """The best evaluation so far (the search always evaluates the start set first)."""
+        if self.best is None:
+            raise RuntimeError("no candidate has been evaluated yet")
+        return self.best
 
     def _add(self, ev: Evaluation) -> None:
         self.cache[self.key(ev.gains)] = ev

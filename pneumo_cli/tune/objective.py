@@ -27,11 +27,13 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Iterable, Sequence
 
+from pneumo_cli.metrics import RunStatus
+
 #: Cost of one unstable case (mm; above any stable RMSE, whose ceiling is the stroke).
 PENALTY_MM = 1000.0
 #: Weight of the unfinished share of a run that ended in a safe stop, in the distance ``d``.
 STOP_WEIGHT = 4.0
-OK, UNSTABLE, ERROR = "ok", "oscillating/diverged", "error"
+OK, UNSTABLE, ERROR = RunStatus.OK, RunStatus.UNSTABLE, RunStatus.ERROR
 
 
 @dataclass
@@ -39,7 +41,7 @@ class CaseScore:
     """What the objective needs of one run (a plain record: it goes into the checkpoint)."""
 
     key: str
-    status: str                  # "ok", "oscillating/diverged" or "error"
+    status: RunStatus
     reason: str
     rmse_mm: float | None = None
     max_error_mm: float | None = None
@@ -47,6 +49,9 @@ class CaseScore:
     stop_reason: str | None = None
     seconds: float = 0.0
     folder: str | None = None
+
+    def __post_init__(self) -> None:
+        self.status = RunStatus(self.status)  # a checkpoint gives it back as its text
 
     @property
     def ok(self) -> bool:

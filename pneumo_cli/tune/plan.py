@@ -255,7 +255,7 @@ def variants(request: TuneRequest) -> list[tuple[Variant, str]]:
         if len(set(values)) != len(values):
             raise PneumoError(f"{what}: a mass is given twice")
     # One axis of masses: each either carried by the plant alone or known to the controller too.
-    masses = [(f"{m:g}kg", (("load.moving_mass", m),), (), f"--payload {m:g}") for m in payloads]
+    masses: list[tuple[str, tuple, tuple, str]] = [(f"{m:g}kg", (("load.moving_mass", m),), (), f"--payload {m:g}") for m in payloads]
     masses += [(f"known-{m:g}kg", (), (("load.moving_mass", m),), f"--known-payload {m:g}") for m in known]
     if masses:
         axes.append(masses)

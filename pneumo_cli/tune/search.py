@@ -61,7 +61,7 @@ def nelder_mead(plan: TunePlan, evaluator: Evaluator) -> str:
 
     rng = np.random.default_rng(plan.seed)
     n = len(plan.free)
-    center = plan.unit_of(evaluator.best.gains)
+    center = plan.unit_of(evaluator.incumbent.gains)
     step = INITIAL_STEP
     directions = np.eye(n)
     last_best = math.inf
@@ -86,7 +86,7 @@ def nelder_mead(plan: TunePlan, evaluator: Evaluator) -> str:
                 break
             except ObjectiveChanged:
                 changed = True
-        best = evaluator.best
+        best = evaluator.incumbent
         if changed:
             step, last_best = INITIAL_STEP, math.inf   # a new objective: a fresh simplex from its best point
         else:
@@ -108,7 +108,7 @@ def cma_es(plan: TunePlan, evaluator: Evaluator) -> str:
 
     n = len(plan.free)
     restart = 0
-    x0 = plan.unit_of(evaluator.best.gains)
+    x0 = plan.unit_of(evaluator.incumbent.gains)
     sigma = CMA_SIGMA
     while evaluator.remaining > 0:
         options = {"bounds": [0.0, 1.0], "seed": plan.seed * 1000 + restart + 1, "verbose": -9,
@@ -119,14 +119,14 @@ def cma_es(plan: TunePlan, evaluator: Evaluator) -> str:
         while not es.stop():
             xs = es.ask()
             candidates = [plan.gains_at(np.clip(x, 0.0, 1.0)[:n]) for x in xs]
-            evaluated = evaluator.evaluate_many(candidates)
-            if any(e is None for e in evaluated):
+            evaluated = [e for e in evaluator.evaluate_many(candidates) if e is not None]
+            if len(evaluated) < len(candidates):
                 return "budget"
             es.tell(xs, [e.cost for e in evaluated])
             if evaluator.remaining <= 0:
                 return "budget"
         restart += 1
-        x0 = plan.unit_of(evaluator.best.gains)
+        x0 = plan.unit_of(evaluator.incumbent.gains)
         sigma = max(CMA_SIGMA / 2 ** restart, 0.02)
     return "budget"
 
