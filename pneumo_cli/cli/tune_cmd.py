@@ -17,6 +17,7 @@ from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, handled
 from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.exitcodes import ExitCode
+from pneumo_cli.units import format_number
 
 app = typer.Typer(help="Tune controller gains in simulation.", no_args_is_help=True)
 
@@ -70,14 +71,8 @@ ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
 
 
-def _num(x, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "—"
-    return f"{x:.{digits}g}"
-
-
 def _cost(x: float, penalised: bool) -> str:
-    return f"[red]{_num(x)} (penalised)[/]" if penalised else _num(x)
+    return f"[red]{format_number(x)} (penalised)[/]" if penalised else format_number(x)
 
 
 def _short(status: str) -> str:
@@ -113,8 +108,8 @@ def _print(result: tuning.TuneResult) -> None:
     for row in tuning.case_rows(result):
         change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
         status = f"{_short(row['start_status'])} → {_short(row['tuned_status'])}" + (" (infeasible)" if row["infeasible"] else "")
-        cases.add_row(row["case"], _num(row["start_rmse_mm"]), _num(row["tuned_rmse_mm"]), change,
-                      _num(row["start_max_error_mm"]), _num(row["tuned_max_error_mm"]), status)
+        cases.add_row(row["case"], format_number(row["start_rmse_mm"]), format_number(row["tuned_rmse_mm"]), change,
+                      format_number(row["start_max_error_mm"]), format_number(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
     cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
     console.print(cases)
@@ -172,10 +167,10 @@ class _Progress:
             return
         if best.cost < self.best:
             self.best = best.cost
-            self.best_text = _num(best.cost)
+            self.best_text = format_number(best.cost)
             if not err_console.is_terminal:
                 gains = ", ".join(f"{k}={v:.4g}" for k, v in best.gains.items())
-                err_console.print(f"  #{ev.index}: cost {_num(best.cost)} {self.unit} ({gains})", markup=False)
+                err_console.print(f"  #{ev.index}: cost {format_number(best.cost)} {self.unit} ({gains})", markup=False)
 
     def stop(self) -> None:
         if self.bar is not None:
