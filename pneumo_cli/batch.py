@@ -125,9 +125,11 @@ def _request(spec: RunSpec, out: Path):
 
 def judge(prepared, metrics: dict, log: dict) -> tuple[RunStatus, str]:
     """A finished run's status by the one criterion (shared by run_spec and the compiled batch)."""
+    from pneumo_cli.session import OPEN_LOOP
+
     status, reason = classify(log, prepared.trajectory.rise_end_s, prepared.system.cylinder.stroke_m,
                               metrics.get("stop_reason"))
-    if status == RunStatus.OK and metrics.get("rmse_mm") is None and prepared.choice.name != "open-loop":
+    if status == RunStatus.OK and metrics.get("rmse_mm") is None and prepared.choice.name != OPEN_LOOP:
         status, reason = RunStatus.UNSTABLE, "no finite RMSE"
     return status, reason
 
