@@ -16,7 +16,7 @@ SCHEMES = ("dask://", "tcp://", "tls://")
 
 
 def is_dask_address(text: str | None) -> bool:
-    return bool(text) and text.strip().startswith(SCHEMES)
+    return text is not None and text.strip().startswith(SCHEMES)
 
 
 def scheduler_address(text: str) -> str:

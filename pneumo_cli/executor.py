@@ -16,15 +16,26 @@ import signal
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Protocol
 
-from pneumo_cli.interfaces import Backend, Controller, Trajectory, ValveCommand
+from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory, ValveCommand
 from pneumo_cli.recorder import NAN, Recorder
 
 if TYPE_CHECKING:  # annotations only: the loop does not depend on how estimates are made
     from pneumo_cli.signals import SensorChain
 
 Timer = Callable[[], float]
+
+
+class Clock(Protocol):
+    """What paces the loop: ``wait(k, period)`` returns once tick ``k`` is due, with its lateness
+    in seconds. ``realtime`` True: ticks follow the wall clock (the real-time policies apply)."""
+
+    realtime: bool
+
+    def start(self) -> None: ...
+
+    def wait(self, k: int, period: float) -> float: ...
 
 
 class VirtualClock:
@@ -47,8 +58,9 @@ class BackendClock:
 
     realtime = True
 
-    def __init__(self, backend=None):
-        self.wait_edge = getattr(backend, "wait_for_sample_clock", None)
+    def __init__(self, backend: Backend | None = None):
+        self.wait_edge: Callable[[], int] | None = (
+            None if backend is None else BackendBase.member(backend, "wait_for_sample_clock"))
         self.ready_tick = -1
 
     def start(self) -> None:
@@ -199,7 +211,7 @@ def run_loop(
     n_ticks: int,
     budget: Budget,
     limits: Limits | None = None,
-    clock: VirtualClock | BackendClock | RealTimeClock | None = None,
+    clock: Clock | None = None,
     timer: Timer = time.perf_counter,
     on_progress: Callable[[int], None] | None = None,
     progress_every: int = 250,
@@ -222,7 +234,7 @@ def run_loop(
     limits = limits or Limits()
     missed_policy = missed_policy or MissedTicks()
     stats = stats if stats is not None else LoopStats()
-    paced = bool(getattr(clock, "realtime", False))
+    paced = bool(clock.realtime)
     out = ValveCommand()
     u1max, u2max, u3max, u4max = limits.umax_each or (limits.umax,) * 4
     y_min, y_max, p_max = limits.y_min, limits.y_max, limits.pressure_max
@@ -238,7 +250,7 @@ def run_loop(
     step = controller.step
     read = backend.read
     write = backend.write
-    skip_ticks = getattr(backend, "skip", None)
+    skip_ticks = BackendBase.member(backend, "skip")
     check = budget.check
     abort_on_miss = paced and missed_policy.policy == "abort"
     stop_reason: str | None = None
@@ -272,8 +284,7 @@ def run_loop(
                     stats.longest_miss_run = miss_run
                 stats.missed = missed
                 k += skipped
-                if skip_ticks is not None:
-                    skip_ticks(skipped)  # a simulator lets the world move on under the held command
+                skip_ticks(skipped)  # a simulator lets the world move on under the held command
                 broken = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
                 if broken is not None and abort_on_miss:
                     realtime_limit = stop_reason = broken

@@ -16,9 +16,15 @@ from __future__ import annotations
 import math
 from array import array
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import IO, TYPE_CHECKING, Callable, Iterator
 
 from pneumo_cli.errors import PneumoError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    Table = np.ndarray  # (rows, columns) floats, one column per header name
+    Columns = dict[str, np.ndarray]  # a log as named 1-D float columns
 
 COLUMNS = (
     "t", "y_ref", "v_ref", "a_ref",
@@ -161,12 +167,12 @@ class Recorder:
         """Whether :meth:`as_arrays` can answer from memory (exactly) rather than from the file."""
         return self._keeping
 
-    def as_arrays(self) -> dict:
+    def as_arrays(self) -> Columns:
         """Every recorded tick as numpy columns: from memory while it holds the whole run, else
         read back from the CSV (12 significant digits)."""
         import numpy as np
 
-        if not self._keeping:
+        if not self._keeping and self.path is not None:  # only a log on disk stops keeping
             self.flush()
             if self._file is not None:
                 self._file.flush()
@@ -224,7 +230,7 @@ def _bad_row(path: Path, lineno: int, line: str, width: int) -> LogError:
     return LogError(f"{path}: line {lineno}: malformed row")
 
 
-def _parse(lines: list[str], first_lineno: int, path: Path, width: int):
+def _parse(lines: list[str], first_lineno: int, path: Path, width: int) -> Table:
     """Rows of numbers as an (n, width) array; the first malformed line is an error."""
     import numpy as np
 
@@ -244,7 +250,7 @@ def _parse(lines: list[str], first_lineno: int, path: Path, width: int):
     return table.reshape(-1, width)
 
 
-def iter_csv(path: Path, rows: int = 5000) -> Iterator[tuple[list[str], "object"]]:
+def iter_csv(path: Path, rows: int = 5000) -> Iterator[tuple[list[str], Table]]:
     """The tick log in chunks of at most ``rows`` rows: ``(header, table)`` pairs, ``table`` an
     (n, columns) array. Memory stays at one chunk whatever the log's length."""
     import numpy as np
@@ -279,24 +285,24 @@ def iter_csv(path: Path, rows: int = 5000) -> Iterator[tuple[list[str], "object"
             yield header, _parse(lines, first, path, width) if lines else np.zeros((0, width))
 
 
-def read_csv(path: Path) -> dict:
+def read_csv(path: Path) -> Columns:
     """A tick log back as numpy columns. A malformed row is a :class:`LogError` naming the file and
     line; only a last line cut short by a crash is dropped."""
     import numpy as np
 
     header: list[str] = []
-    tables = []
+    tables: list[Table] = []
     for header, table in iter_csv(path):  # noqa: B007 - the last header names the columns, used below
         tables.append(table)
     data = np.concatenate(tables) if len(tables) > 1 else tables[0]
     return {name: data[:, i].copy() for i, name in enumerate(header)}
 
 
-def read_columns(path: Path, names: tuple[str, ...], rows: int = 5000) -> dict:
+def read_columns(path: Path, names: tuple[str, ...], rows: int = 5000) -> Columns:
     """Only some columns of a log (missing ones are NaN), read in chunks."""
     import numpy as np
 
-    parts: dict[str, list] = {name: [] for name in names}
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in names}
     for header, table in iter_csv(path, rows):
         index = {name: i for i, name in enumerate(header)}
         for name in names:
@@ -308,16 +314,16 @@ def count_rows(path: Path) -> int:
     return sum(len(table) for _, table in iter_csv(path))
 
 
-def read_decimated(path: Path, max_points: int = 3000, rows: int = 5000) -> dict:
+def read_decimated(path: Path, max_points: int = 3000, rows: int = 5000) -> Columns:
     """The log thinned for plotting in bounded memory: of every bucket of consecutive rows, the
     rows where ``y`` (or ``t``) is lowest and highest, so that extremes survive."""
     import numpy as np
 
     total = count_rows(path)
     bucket = max(1, math.ceil(total / max(1, max_points // 2)))
-    kept: list = []
+    kept: list[Table] = []
     header: list[str] = []
-    carry = None
+    carry: Table | None = None
     for header, table in iter_csv(path, rows):
         if carry is not None and len(carry):
             table = np.concatenate([carry, table])
@@ -330,7 +336,7 @@ def read_decimated(path: Path, max_points: int = 3000, rows: int = 5000) -> dict
     return {name: data[:, i].copy() for i, name in enumerate(header)}
 
 
-def _thin(table, bucket: int, header: list[str]):
+def _thin(table: Table, bucket: int, header: list[str]) -> Table:
     import numpy as np
 
     if bucket <= 1 or len(table) == 0:

@@ -259,14 +259,13 @@ def thesis_report(
         if on_result:
             on_result(res)
 
-    own = not hasattr(executor, "imap_unordered")
-    if own:
-        executor = make_executor(executor, workers)
+    own = executor is None or isinstance(executor, str)
+    ex = make_executor(executor, workers) if executor is None or isinstance(executor, str) else executor
     try:
-        run_batch([spec_of(case, folder, profile) for case in todo], executor, on_outcome=finished)
+        run_batch([spec_of(case, folder, profile) for case in todo], ex, on_outcome=finished)
     finally:
         if own:
-            executor.close()
+            ex.close()
     sensors = ", ".join(sorted({c.sensors for c in todo}))
     report = Report(str(folder), profile, sensors, [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
     (folder / "report.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n", encoding="utf-8")

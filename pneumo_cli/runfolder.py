@@ -145,7 +145,7 @@ def looks_like_run_folder(folder: Path) -> bool:
     return (folder / PROFILE).is_file() or (folder / LOG).is_file() or (folder / METRICS).is_file()
 
 
-def _check_reusable(folder: Path, option: str, overwrite: bool) -> None:
+def _check_reusable(folder: Path, option: str, overwrite: bool | None) -> None:
     entries = _entries(folder)
     if not entries:
         return
@@ -332,15 +332,15 @@ def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8
     never replaced. A folder: refused.
     """
     target = Path(path)
-    binary = "b" in mode
-    kwargs = {} if binary else {"encoding": encoding, "newline": newline}
+    if "b" in mode:  # bytes: open() refuses an encoding or a newline
+        encoding = newline = None
     if target.is_dir():
         raise RunFolderError(f"{target}: is a folder; expected a file path")
     if target.is_symlink() and not target.exists():
         raise RunFolderError(f"{target}: a symbolic link to {os.readlink(target)}, which does not exist; refusing to write through it")
     if target.exists() and is_stream(target):
         try:
-            handle = open(target, mode, **kwargs)
+            handle = open(target, mode, encoding=encoding, newline=newline)
         except OSError as exc:
             raise RunFolderError(f"{target}: cannot write: {exc.strerror or exc}") from None
         with handle:
@@ -353,7 +353,7 @@ def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8
         raise RunFolderError(f"{target}: cannot write: {exc.strerror or exc}") from None
     tmp = Path(tmp_name)
     try:
-        with os.fdopen(fd, mode, **kwargs) as handle:
+        with os.fdopen(fd, mode, encoding=encoding, newline=newline) as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
@@ -415,7 +415,7 @@ PATH_KEYS = (("system", "backend", "replay", "run"),)
 def absolute_paths(resolved: dict, base: Path | None = None) -> dict:
     base = Path.cwd() if base is None else base
     for keys in PATH_KEYS:
-        node = resolved
+        node: object = resolved
         for key in keys[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
             if node is None:
@@ -483,10 +483,11 @@ def load_metrics(path: Path) -> dict | None:
         raise RunFolderError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
     try:
         data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RunFolderError(f"{path}: not valid JSON: line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
     except (ValueError, RecursionError) as exc:
-        where = f"line {exc.lineno}, column {exc.colno}: " if hasattr(exc, "lineno") else ""
         message = getattr(exc, "msg", None) or "nested too deeply"
-        raise RunFolderError(f"{path}: not valid JSON: {where}{message}") from None
+        raise RunFolderError(f"{path}: not valid JSON: {message}") from None
     if not isinstance(data, dict):
         raise RunFolderError(f"{path}: expected a JSON object of metrics, got {type(data).__name__}")
     return data

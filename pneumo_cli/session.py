@@ -19,8 +19,9 @@ from typing import Any, Callable
 
 from pneumo_cli import build, runfolder
 from pneumo_cli.errors import ProfileError
-from pneumo_cli.executor import (BackendClock, Budget, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock, Terminated,
-                                 VirtualClock, run_loop, sigterm_raises)
+from pneumo_cli.executor import (BackendClock, Budget, Clock, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock,
+                                 Terminated, VirtualClock, run_loop, sigterm_raises)
+from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory
 from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
@@ -60,10 +61,10 @@ class Prepared:
     source: str
     trajectory_profile: TrajectoryProfile
     trajectory_source: str
-    trajectory: Any
+    trajectory: Trajectory
     choice: build.ControllerChoice
-    controller: Any
-    backend: Any
+    controller: Controller
+    backend: Backend
     chain: SensorChain
     duration_s: float
     resolved: dict
@@ -112,7 +113,7 @@ def prepare(request: RunRequest) -> Prepared:
         raise build.blame_option(err, origins, err.source) if origins else err from None
     if not request.allow_hardware:
         backend_cls, _ = build.backend_settings(system, None, source)
-        if getattr(backend_cls, "drives_hardware", False):
+        if BackendBase.member(backend_cls, "drives_hardware"):
             raise ProfileError(source, "backend.name", f"{system.backend.name!r} drives hardware; pneumo sim runs "
                                f"simulators only: use pneumo run --backend {system.backend.name}")
     # A run folder's profile.yaml repeats that run: its controller, gains, trajectory and duration
@@ -142,7 +143,7 @@ def prepare(request: RunRequest) -> Prepared:
     _check_reference_in_stroke(trajectory, duration, system, trajectory_source)
     controller = build.build_controller(system, choice, None, source)
     backend = build.build_backend(system, trajectory.at(0.0).y, None, source)
-    if system.sensors.mode == "ideal" and not getattr(backend, "provides_truth", False):
+    if system.sensors.mode == "ideal" and not BackendBase.member(backend, "provides_truth"):
         raise ProfileError(source, "sensors.mode", f"'ideal' needs a backend that knows the true state (a simulator), not {system.backend.name!r}")
     chain = SensorChain(system.sensors, system.gas.atmospheric_pressure_Pa, system.loop.rate_Hz)
     resolved = {
@@ -161,11 +162,11 @@ def prepare(request: RunRequest) -> Prepared:
     return Prepared(system, source, trajectory_profile, trajectory_source, trajectory, choice, controller, backend, chain, duration, resolved)
 
 
-def _check_reference_in_stroke(trajectory, duration: float, system: SystemProfile, source: str) -> None:
+def _check_reference_in_stroke(trajectory: Trajectory, duration: float, system: SystemProfile, source: str) -> None:
     """The reference must stay within the stroke: a step or sine beyond an end stop is a profile error."""
     stroke = system.cylinder.stroke_m
     # 200 samples a second over the trajectory itself, sparser over a long hold after it.
-    span = min(duration, max(getattr(trajectory, "duration_s", duration), 1.0))
+    span = min(duration, max(trajectory.duration_s, 1.0))
     n = min(max(2, int(span * 200)), 200_000)
     positions = [trajectory.at(span * i / n).y for i in range(n + 1)]
     if duration > span:
@@ -255,12 +256,13 @@ def execute(
     stats = LoopStats()
     prepared.controller.reset()
     prepared.chain.reset()
+    clock: Clock
     if realtime:
-        clock = BackendClock(backend) if getattr(backend, "realtime_clock", False) else RealTimeClock()
+        clock = BackendClock(backend) if backend.realtime_clock else RealTimeClock()
     else:
         clock = VirtualClock()
     granted = None
-    fallback = getattr(backend, "fallback_reason", None)
+    fallback = BackendBase.member(backend, "fallback_reason")
     if fallback and on_warning is not None:
         on_warning(f"backend {system.backend.name}: software timing, since {fallback}")
     created = not folder.exists()
@@ -319,7 +321,7 @@ def execute(
             log = recorder.as_arrays() if recorder.in_memory else None
             metrics = summarize(prepared, result, log, None if log is not None else running)
             metrics["clock"] = "virtual" if not realtime else ("hardware" if isinstance(clock, BackendClock) else "software")
-            metrics["backend"] = getattr(backend, "run_info", None) or {"name": system.backend.name}
+            metrics["backend"] = BackendBase.member(backend, "run_info") or {"name": system.backend.name}
             metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
             if recorder.error is not None:
                 metrics["log_error"] = f"{folder / runfolder.LOG}: {recorder.error.strerror or recorder.error} after {recorder.written} ticks"
@@ -342,20 +344,21 @@ def execute(
     return RunOutcome(folder, metrics, result, prepared)
 
 
-def _limits(system: SystemProfile, backend) -> Limits:
+def _limits(system: SystemProfile, backend: Backend) -> Limits:
     """The loop's safety limits from the profile: the optional stroke margin and pressure limit,
     each valve's voltage range, and the always-on sensor plausibility bounds."""
     loop = system.loop
     stroke = system.cylinder.stroke_m
     plausible = loop.plausibility
     vacuum = 0.0
-    rail = getattr(backend, "input_range_V", None)
+    rail = BackendBase.member(backend, "input_range_V")
+    u1max, u2max, u3max, u4max = (valve.max_voltage_V for valve in system.valves.as_list)
     return Limits(
         y_min=loop.stroke_margin_m if loop.stroke_margin_m > 0 else -math.inf,
         y_max=stroke - loop.stroke_margin_m if loop.stroke_margin_m > 0 else math.inf,
         pressure_max=loop.pressure_limit_Pa or math.inf,
         umax=min(v.max_voltage_V for v in system.valves.as_list),
-        umax_each=tuple(v.max_voltage_V for v in system.valves.as_list),
+        umax_each=(u1max, u2max, u3max, u4max),
         plausible_y=(-plausible.position_tolerance_m, stroke + plausible.position_tolerance_m),
         plausible_p=(vacuum - plausible.vacuum_tolerance_Pa, system.gas.supply_pressure_Pa + plausible.pressure_tolerance_Pa),
         rail_V=rail * (1.0 - 1e-6) if rail else math.inf,
@@ -370,13 +373,21 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
         tracking = {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
     elif running is not None:
         tracking = running.tracking(trajectory.ends_at_rest)
-    else:
+    elif log is not None:
         tracking = tracking_metrics(log, trajectory.rise_end_s, trajectory.ends_at_rest)
+    else:
+        raise ValueError("summarize: needs the log in memory or the metrics streamed with it")
+    if running is not None:
+        timing = running.timing()
+    elif log is not None:
+        timing = timing_metrics(log)
+    else:
+        raise ValueError("summarize: needs the log in memory or the metrics streamed with it")
     metrics = {
         **tracking,
         "ticks": result.ticks,
         "overruns": result.overruns,
-        **(running.timing() if running is not None else timing_metrics(log)),
+        **timing,
         "missed_ticks": result.missed_ticks,
         "worst_lateness_us": result.worst_late_s * 1e6,
         "longest_missed_run": result.longest_miss_run,

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import warnings
-from typing import Literal
+from typing import TYPE_CHECKING, Callable, Literal, Protocol
 
 from pydantic import Field
 
@@ -28,6 +28,7 @@ from pneumo_cli.profiles.quantities import Time, Voltage
 from pneumo_cli.profiles.schema import Strict, SystemProfile
 
 _MISSING = "backend nidaqmx: the nidaqmx package is not installed; pip install 'pneumo[nidaqmx]'"
+_NOT_OPEN = "backend nidaqmx: the input task is not running (the backend is not open, or closed)"
 _NO_DRIVER = ("backend nidaqmx: the NI-DAQmx driver is not installed (the nidaqmx Python package is); "
               "install it with: python -m nidaqmx installdriver")
 
@@ -52,6 +53,37 @@ PROPERTY_NOT_SUPPORTED = (-200452, -200197)
 LATE_WARNING = 209802  # Wait For Next Sample Clock was late (a warning once late errors are warnings)
 
 _SIGNALS = ("pressure_a", "pressure_b", "position", "v1", "v2", "v3", "v4")
+
+if TYPE_CHECKING:
+    import numpy as np
+
+
+# The few members of the nidaqmx API this backend uses (the package ships no type information).
+class _InStream(Protocol):
+    total_samp_per_chan_acquired: int
+
+
+class _Task(Protocol):
+    _handle: object  # the DAQmx task handle the C functions take
+    in_stream: _InStream
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _SampleReader(Protocol):
+    def read_one_sample(self, data: np.ndarray, timeout: float) -> None: ...
+
+
+class _SampleWriter(Protocol):
+    def write_one_sample(self, data: np.ndarray, timeout: float) -> None: ...
+
+
+#: DAQmxWaitForNextSampleClock(task handle, timeout, byref(isLate)) -> DAQmx status
+_WaitForNextSampleClock = Callable[[object, ctypes.c_double, object], int]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -84,6 +116,9 @@ class NidaqmxBackend:
     realtime_clock = False  # per instance: True once hardware timing is set up (see __init__)
     drives_hardware = True
     provides_truth = False
+    # Set by open(); read and write run only between open() and close().
+    _reader: _SampleReader
+    _writer: _SampleWriter
 
     class Settings(Strict):
         device: str = Field("Dev1", alias="device", min_length=1, max_length=64, pattern=r"^[^/\s]+$")
@@ -130,15 +165,15 @@ class NidaqmxBackend:
         self.max_voltages = [valve.max_voltage_V for valve in system.valves.as_list]
         self.safe_voltages = list(system.safe_voltages)
         self._timeout = settings.timeout_s
-        self._ai = self._ao = None
-        self._reader = self._writer = None
+        self._ai: _Task | None = None
+        self._ao: _Task | None = None
         self._in = np.zeros(3)
         self._out = np.zeros(4)
         self._safe_out = np.array(self.safe_voltages, dtype=float)
         self._raw = RawSample(truth=None)
         self._edges = 0  # sample clocks waited for (hardware timing)
         self._write_edge = -1  # the sample clock period of the last write
-        self._wait = None  # DAQmxWaitForNextSampleClock
+        self._wait: _WaitForNextSampleClock | None = None
         self._is_late = ctypes.c_uint(0)  # its arguments, made once: the call runs every tick
         self._is_late_ref = ctypes.byref(self._is_late)
         self._timeout_c = ctypes.c_double(settings.timeout_s)
@@ -300,12 +335,12 @@ class NidaqmxBackend:
             _close_quietly(ao, ai)
         return False
 
-    def _realtime_calls(self):
+    def _realtime_calls(self, ai: _Task) -> _WaitForNextSampleClock:
         """DAQmxWaitForNextSampleClock, after turning late errors of the input task into warnings."""
         from nidaqmx._lib import lib_importer
 
         library = lib_importer.windll
-        status = int(library.DAQmxSetRealTimeConvLateErrorsToWarnings(self._ai._handle, ctypes.c_uint(1)))
+        status = int(library.DAQmxSetRealTimeConvLateErrorsToWarnings(ai._handle, ctypes.c_uint(1)))
         if status < 0:
             raise self._DaqError("DAQmx Set Real Time Convert Late Errors To Warnings failed.", status)
         wait = library.DAQmxWaitForNextSampleClock
@@ -342,7 +377,7 @@ class NidaqmxBackend:
                 self._set_idle_behavior(ao)
                 self._ai = ai
                 try:
-                    self._wait = self._realtime_calls()
+                    self._wait = self._realtime_calls(ai)
                     self.missed_clock_detection = "DAQmxWaitForNextSampleClock isLate + acquired count"
                 except self._Unavailable:
                     # No DAQmx real-time C functions: the blocking HWTSP read paces the loop, and
@@ -379,16 +414,19 @@ class NidaqmxBackend:
         that passed unseen since the previous wait (0 on time)."""
         if self._wait is None:
             return self._missed_by_count()
+        ai = self._ai
+        if ai is None:
+            raise PneumoError(_NOT_OPEN)
         is_late = self._is_late
         is_late.value = 0
-        status = int(self._wait(self._ai._handle, self._timeout_c, self._is_late_ref))
+        status = int(self._wait(ai._handle, self._timeout_c, self._is_late_ref))
         if status < 0:
             raise PneumoError(f"nidaqmx wait for the sample clock: DAQmx status {status}")
         self._edges += 1
         if not is_late.value and status != LATE_WARNING:
             return 0
         try:
-            acquired = int(self._ai.in_stream.total_samp_per_chan_acquired)
+            acquired = int(ai.in_stream.total_samp_per_chan_acquired)
             missed = max(1, acquired - self._edges)
         except self._Error:
             missed = 1  # isLate says at least one clock was missed
@@ -406,8 +444,11 @@ class NidaqmxBackend:
     def _missed_by_count(self) -> int:
         """**real-time** Without Wait For Next Sample Clock: samples acquired beyond the one this tick
         is about to read were clocks missed; the read then returns the newest sample at once."""
+        ai = self._ai
+        if ai is None:
+            raise PneumoError(_NOT_OPEN)
         try:
-            acquired = self._ai.in_stream.total_samp_per_chan_acquired
+            acquired = ai.in_stream.total_samp_per_chan_acquired
         except self._Error:
             acquired = None
         if type(acquired) is not int or acquired <= self._edges + 1:

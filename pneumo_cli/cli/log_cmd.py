@@ -40,15 +40,15 @@ def show(run: RunArg) -> None:
             last = float(table[-1, 0])
             ticks += len(table)
     metrics = _metrics_beside(path)
-    table = Table(title=str(run), show_header=False, title_justify="left")
-    table.add_column("key", style="bold")
-    table.add_column("value", overflow="fold")
-    table.add_row("ticks in log", str(ticks))
+    shown = Table(title=str(run), show_header=False, title_justify="left")
+    shown.add_column("key", style="bold")
+    shown.add_column("value", overflow="fold")
+    shown.add_row("ticks in log", str(ticks))
     if ticks:
-        table.add_row("time span", f"{first:.3f} - {last:.3f} s")
+        shown.add_row("time span", f"{first:.3f} - {last:.3f} s")
     for key, value in metrics.items():
-        table.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
-    console.print(table)
+        shown.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
+    console.print(shown)
 
 
 @app.command("export")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import TYPE_CHECKING, Annotated, Optional
 
 import typer
 from rich import box
@@ -13,6 +13,10 @@ from rich.table import Table
 
 from pneumo_cli.cli.context import console, handled
 from pneumo_cli.errors import PneumoError
+
+if TYPE_CHECKING:
+    from pneumo_cli.recorder import Columns
+    from pneumo_cli.results import Run
 
 RunsArg = Annotated[list[Path], typer.Argument(help="Run folders (each holding log.csv), two or more to compare.")]
 SignalOpt = Annotated[Optional[list[str]], typer.Option(
@@ -44,7 +48,7 @@ def metrics_table(runs) -> tuple[list[str], list[list[str]]]:
     return header, body
 
 
-def _load(folders: list[Path], labels) -> list[tuple[str, object, dict]]:
+def _load(folders: list[Path], labels) -> list[tuple[str, Run, Columns]]:
     from pneumo_cli.recorder import read_csv
     from pneumo_cli.results import load_run
 
@@ -53,8 +57,9 @@ def _load(folders: list[Path], labels) -> list[tuple[str, object, dict]]:
     loaded = []
     for n, folder in enumerate(folders):
         run = load_run(folder)
-        label = labels[n] if labels else (run.folder.name or str(folder))
-        loaded.append((label, run, read_csv(run.folder / "log.csv")))
+        where = run.folder if run.folder is not None else folder
+        label = labels[n] if labels else (where.name or str(folder))
+        loaded.append((label, run, read_csv(where / "log.csv")))
     names = [label for label, _, _ in loaded]
     if len(set(names)) != len(names):  # same folder names in different places: tell them apart
         loaded = [(str(run.folder), run, log) for _, run, log in loaded]

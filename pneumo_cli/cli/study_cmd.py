@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, Optional
 
 import typer
 from rich import box
@@ -16,6 +16,9 @@ from pneumo_cli.errors import PneumoError
 from pneumo_cli.executor import Terminated
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.profiles.loader import parse_assignment
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 StudyArg = Annotated[Optional[str], typer.Argument(
     help="A shipped study (see `pneumo study list`), a study YAML file, or `list`; omit it to build a study from the options alone.",
@@ -233,8 +236,8 @@ class _Progress:
         self.quiet = quiet or not err_console.is_terminal
         self.total = 0
         self.finished = 0
-        self._bar = None
-        self._task = None
+        self._bar: Progress | None = None
+        self._task: TaskID | None = None
 
     def __enter__(self):
         return self
@@ -250,10 +253,11 @@ class _Progress:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        self._bar = Progress(TextColumn("[bold]runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                             TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
-        self._bar.__enter__()
-        self._task = self._bar.add_task("runs", total=total, completed=done)
+        bar = Progress(TextColumn("[bold]runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+        bar.__enter__()
+        self._bar = bar
+        self._task = bar.add_task("runs", total=total, completed=done)
 
     def row(self, row: dict) -> None:
         self.finished += 1

@@ -125,14 +125,26 @@ class ThesisNumbers(_Strict):
     rmse_mm: dict[str, dict[str, list[float | Literal["unstable"] | None]]]
 
 
+SensorMode = Literal["ideal", "observer", "full"]
+
+
+def _profile_gain_set() -> list[str | None]:
+    """The default ``gain_sets``: the profile's own gain set only."""
+    return [None]
+
+
+def _observer_sensors() -> list[SensorMode]:
+    return ["observer"]
+
+
 class StudyDefinition(_Strict):
     name: str
     description: str = ""
     profile: str = "3sd-t"
     controllers: list[str] = Field(default_factory=lambda: ["inverse-dynamics", "backstepping"], min_length=1)
-    gain_sets: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    gain_sets: list[str | None] = Field(default_factory=_profile_gain_set, min_length=1)
     trajectories: list[TrajectoryEntry] | None = None
-    sensors: list[Literal["ideal", "observer", "full"]] = Field(default_factory=lambda: ["observer"], min_length=1)
+    sensors: list[SensorMode] = Field(default_factory=_observer_sensors, min_length=1)
     valve_model: str | None = None
     set: dict[str, Any] = Field(default_factory=dict)
     plant: dict[str, Any] = Field(default_factory=dict)

@@ -80,8 +80,10 @@ def draw(parameter: RandomParameter, rng) -> Any:
         return parameter.choice[int(rng.integers(len(parameter.choice)))]
     if parameter.uniform is not None:
         x = float(rng.uniform(*parameter.uniform))
-    else:
+    elif parameter.normal is not None:
         x = float(rng.normal(*parameter.normal))
+    else:  # RandomParameter's validator requires one of choice, uniform, normal
+        raise ValueError("a random parameter needs uniform, normal or choice")
     x = float(f"{x:.6g}")  # the value printed in the rows is the value run
     return f"{x:.6g} {parameter.unit}" if parameter.unit else x
 

@@ -85,7 +85,8 @@ def latest_folder(definition: StudyDefinition, root: Path = Path("runs")) -> Pat
 
 
 def _request(spec: batch.RunSpec):
-    return batch._request(spec, None)
+    # batch._request passes ``out`` on to RunRequest.out (Path | None); its annotation says Path.
+    return batch._request(spec, None)  # type: ignore[arg-type]
 
 
 def validate_plan(p: Plan, source: str) -> dict[str, dict]:
@@ -325,11 +326,11 @@ def run_study(
     checked = validate_plan(p, source)
     facts = checked["facts"]
     done = _read_progress(folder) if (resume and folder is not None) else {}
-    if done:
+    if done and folder is not None:
         _check_same_plan(folder, p, done)
     # The executor before any file: a bad --executor or an unreachable cluster leaves nothing behind.
-    owns_executor = not hasattr(executor, "imap_unordered")
-    ex = make_executor(executor, workers) if owns_executor else executor
+    owns_executor = executor is None or isinstance(executor, str)
+    ex = make_executor(executor, workers) if executor is None or isinstance(executor, str) else executor
     try:
         if folder is not None:
             _start_folder(folder, definition, checked["scenarios"])

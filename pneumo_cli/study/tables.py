@@ -192,8 +192,8 @@ def spread(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
         values = [r["rmse_mm"] for r in stable]
         correlation = {}
         for name in parameters:
-            pairs = [(_number(r.get(f"param:{name}")), r["rmse_mm"]) for r in stable]
-            pairs = [(x, y) for x, y in pairs if x is not None]
+            drawn = [(_number(r.get(f"param:{name}")), r["rmse_mm"]) for r in stable]
+            pairs = [(x, y) for x, y in drawn if x is not None]
             xs = [x for x, _ in pairs]
             if len(pairs) > 2 and len(set(xs)) > 1 and len({y for _, y in pairs}) > 1:
                 correlation[name] = statistics.correlation(xs, [y for _, y in pairs])
