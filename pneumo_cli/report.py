@@ -27,6 +27,7 @@ from typing import Callable, Iterable
 
 from pneumo_cli.batch import Executor, Outcome, RunSpec, RunStatus, make_executor, run_batch, run_spec
 from pneumo_cli.metrics import CRITERION, DIVERGED_FRACTION, END_STOP_MARGIN_M, classify  # noqa: F401 (re-exported)
+from pneumo_cli.units import format_number
 
 #: A case is flagged when ours/thesis (or thesis/ours) exceeds this.
 FLAG_FACTOR = 1.5
@@ -276,10 +277,6 @@ def thesis_text(case: Case) -> str:
     return "unstable" if case.thesis_rmse_mm is None else f"{case.thesis_rmse_mm:.4f}"
 
 
-def _num(x: float | None, digits: int = 4) -> str:
-    return "—" if x is None else f"{x:.{digits}f}"
-
-
 def format_text(report: Report) -> str:
     """The tables side by side as plain text (ours, thesis, ratio, flag, status)."""
     lines = [
@@ -299,7 +296,7 @@ def format_text(report: Report) -> str:
             ratio_text = "—" if r.ratio is None else f"{r.ratio:.3g}"
             status = r.status if r.status == "ok" else f"{r.status} ({r.reason})"
             lines.append(
-                f"{r.case.controller:18s} {r.case.label:24s} {_num(r.rmse_mm):>9s} {thesis_text(r.case):>9s} "
+                f"{r.case.controller:18s} {r.case.label:24s} {format_number(r.rmse_mm, 4, fixed=True):>9s} {thesis_text(r.case):>9s} "
                 f"{ratio_text:>7s}  {flag} {status}"
             )
     flagged = sum(1 for r in report.cases if r.flagged)

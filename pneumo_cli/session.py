@@ -28,6 +28,7 @@ from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 from pneumo_cli.realtime import realtime_policy
 from pneumo_cli.recorder import COLUMNS, ROW_BYTES_ESTIMATE, Recorder, read_decimated
 from pneumo_cli.signals import SensorChain
+from pneumo_cli.units import format_number
 
 OPEN_LOOP = "open-loop"
 
@@ -82,8 +83,13 @@ class RunOutcome:
         return self.result.stop_reason is None
 
 
-def _shown(value) -> str:
-    return value if isinstance(value, str) else loader.to_yaml({"v": value})[3:].strip() if isinstance(value, (dict, list)) else str(value)
+def _as_typed(value: object) -> str:
+    """A ``--set`` / ``--gain`` value as the user gave it, for an error message."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (dict, list)):
+        return loader.to_yaml({"v": value})[3:].strip()
+    return "null" if value is None else format_number(value, digits=None)
 
 
 def _split_overrides(assignments):
@@ -99,8 +105,8 @@ def _split_overrides(assignments):
 def prepare(request: RunRequest) -> Prepared:
     """Load, override, validate and build everything a run needs; creates no file."""
     system_sets, trajectory_sets = _split_overrides(request.set)
-    origins = {key: f"--set {key}={_shown(value)}" for key, value in system_sets}
-    trajectory_origins = {key: f"--set trajectory.{key}={_shown(value)}" for key, value in trajectory_sets}
+    origins = {key: f"--set {key}={_as_typed(value)}" for key, value in system_sets}
+    trajectory_origins = {key: f"--set trajectory.{key}={_as_typed(value)}" for key, value in trajectory_sets}
     for option, key, value in (("--sensors", "sensors.mode", request.sensors), ("--valve-model", "valves.model", request.valve_model),
                                ("--backend", "backend.name", request.backend)):
         if value:
@@ -121,7 +127,7 @@ def prepare(request: RunRequest) -> Prepared:
     previous = runfolder.run_settings(request.profile) or {}
     ctrl = request.ctrl or previous.get("controller") or (OPEN_LOOP if request.open_loop_default else system.controller)
     gain_overrides = dict(request.gain)
-    gain_text = {key: f"--gain {key}={_shown(value)}" for key, value in request.gain}
+    gain_text = {key: f"--gain {key}={_as_typed(value)}" for key, value in request.gain}
     if previous and ctrl == previous.get("controller") and not request.gains:
         gain_overrides = {**previous.get("gains", {}), **gain_overrides}
     gain_set = request.gains or (previous.get("gain_set") if ctrl == previous.get("controller") else None)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import re
 
 # Dimension vectors: exponents of (m, kg, s, K, V).
@@ -129,17 +130,24 @@ def dimension_name(dim: Dim) -> str:
     return _DIM_NAMES.get(dim, "units of dimension m^%d kg^%d s^%d K^%d V^%d" % dim)
 
 
-def format_number(value: object, digits: int = 4, unit: str = "", fixed: bool = False) -> str:
+def format_number(value: object, digits: int | None = 4, unit: str = "", fixed: bool = False) -> str:
     """The project's one way to print a number for people: ``digits`` significant digits (or, with
-    ``fixed``, digits after the point), then `` unit`` if given; ``—`` for None, NaN and ±inf, so
-    a missing metric never prints as a number. Non-numbers print as they are."""
+    ``fixed``, digits after the point, trailing zeros kept), then `` unit`` if given; ``—`` for
+    None, NaN and ±inf, so a missing metric never prints as a number. Non-numbers print as they are.
+
+    ``digits=None`` prints a number in full, to echo a value someone typed: an int with every
+    digit, a float as the shortest text that reads back as the same float (``repr``), NaN and
+    ±inf as Python spells them (``nan``, ``inf``, ``-inf``); None is still ``—``."""
     if value is None or isinstance(value, bool):
         return "—" if value is None else str(value)
-    if isinstance(value, (int, float)):
-        number = float(value)
-        if not math.isfinite(number):
-            return "—"
-        text = f"{number:.{digits}f}" if fixed else f"{number:.{digits}g}"
+    if isinstance(value, numbers.Real):  # int, float, and numpy's scalars
+        if digits is None:
+            text = str(int(value)) if isinstance(value, numbers.Integral) else repr(float(value))
+        else:
+            number = float(value)
+            if not math.isfinite(number):
+                return "—"
+            text = f"{number:.{digits}f}" if fixed else f"{number:.{digits}g}"
     else:
         text = str(value)
     return f"{text} {unit}" if unit else text

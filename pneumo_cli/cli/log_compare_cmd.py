@@ -13,6 +13,7 @@ from rich.table import Table
 
 from pneumo_cli.cli.context import console, handled
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.units import format_number
 
 if TYPE_CHECKING:
     from pneumo_cli.recorder import Columns
@@ -29,21 +30,13 @@ HtmlOpt = Annotated[Optional[Path], typer.Option(
 LabelOpt = Annotated[Optional[list[str]], typer.Option("--label", "-l", help="Legend label per run, in order (default: the folder name).")]
 
 
-def _fmt(value, digits: int = 4) -> str:
-    if value is None:
-        return "—"
-    if isinstance(value, float):
-        return f"{value:.{digits}g}"
-    return str(value)
-
-
 def metrics_table(runs) -> tuple[list[str], list[list[str]]]:
     header = ["run", "profile", "controller", "trajectory", "RMSE mm", "max |e| mm", "SSE mm", "stop"]
     body = []
     for label, run in runs:
         m = run.metrics
-        body.append([label, _fmt(m.get("profile")), _fmt(m.get("controller")), _fmt(m.get("trajectory")),
-                     _fmt(m.get("rmse_mm")), _fmt(m.get("max_error_mm")), _fmt(m.get("sse_mm")),
+        body.append([label, format_number(m.get("profile")), format_number(m.get("controller")), format_number(m.get("trajectory")),
+                     format_number(m.get("rmse_mm")), format_number(m.get("max_error_mm")), format_number(m.get("sse_mm")),
                      m.get("stop_reason") or "—"])
     return header, body
 
@@ -194,6 +187,6 @@ def list_runs(
             name = str(Path(r["folder"]).relative_to(root))
         except ValueError:
             name = r["folder"]
-        rmse = _fmt(r["rmse_mm"]) + (" (stopped)" if r["stop_reason"] else "")
-        table.add_row(name, _fmt(r["profile"]), _fmt(r["controller"]), _fmt(r["trajectory"]), rmse, r["date"])
+        rmse = format_number(r["rmse_mm"]) + (" (stopped)" if r["stop_reason"] else "")
+        table.add_row(name, format_number(r["profile"]), format_number(r["controller"]), format_number(r["trajectory"]), rmse, r["date"])
     console.print(table)

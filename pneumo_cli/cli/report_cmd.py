@@ -13,6 +13,7 @@ from pneumo_cli import report as reporting
 from pneumo_cli import runfolder
 from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, fail, handled
+from pneumo_cli.units import format_number
 
 app = typer.Typer(help="Reproduce the thesis's result tables.", no_args_is_help=True)
 
@@ -25,10 +26,6 @@ ExecutorOpt = Annotated[Optional[str], typer.Option("--executor", "-e", help="Wh
 
 
 SHORT = {reporting.ID: "ID", reporting.BS: "BS", reporting.PVA: "PVA"}
-
-
-def _num(x, digits: int = 4) -> str:
-    return "—" if x is None else f"{x:.{digits}f}"
 
 
 def _print(report: reporting.Report) -> None:
@@ -53,7 +50,7 @@ def _print(report: reporting.Report) -> None:
             else:
                 notes.append(f"({len(notes) + 1}) {SHORT.get(r.case.controller)} {r.case.label}: {r.reason}")
                 status = f"[red]{r.status}[/] ({len(notes)})"
-            table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, _num(r.rmse_mm),
+            table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, format_number(r.rmse_mm, 4, fixed=True),
                           reporting.thesis_text(r.case), ratio, status)
         console.print(table)
     console.print("PVA = pva (4.2), ID = inverse-dynamics (4.3), BS = backstepping (4.4)")
@@ -96,7 +93,7 @@ def thesis(
 
     def progress(res: reporting.CaseResult) -> None:
         if not as_json:
-            err_console.print(f"  {res.case.key}: RMSE {_num(res.rmse_mm)} mm ({res.status}, {res.seconds:.1f} s)")
+            err_console.print(f"  {res.case.key}: RMSE {format_number(res.rmse_mm, 4, fixed=True)} mm ({res.status}, {res.seconds:.1f} s)")
 
     report = reporting.thesis_report(folder, tables, profile, workers, on_result=progress, executor=executor)
     if as_json:

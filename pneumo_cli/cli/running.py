@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -11,6 +9,7 @@ from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import handled, console, err_console, fail
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
+from pneumo_cli.units import format_number
 
 
 def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots, **extra) -> RunRequest:
@@ -52,27 +51,17 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
                        on_progress=lambda k: progress.update(task, completed=k), overwrite=request.overwrite)
 
 
-def _fmt(value, unit: str = "", digits: int = 4) -> str:
-    if value is None:
-        return "—"
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "—"
-        return f"{value:.{digits}g}{unit}"
-    return f"{value}{unit}"
-
-
 def print_summary(outcome: RunOutcome) -> None:
     m = outcome.metrics
     table = Table(title=f"{m['profile']} · {m['controller']} · {m['trajectory']}", show_header=False, title_justify="left")
     table.add_column("metric", style="bold")
     table.add_column("value", justify="right")
-    table.add_row("RMSE", _fmt(m["rmse_mm"], " mm"))
-    table.add_row("max error after rise", _fmt(m["max_error_mm"], " mm"))
-    table.add_row("steady-state error", _fmt(m["sse_mm"], " mm"))
+    table.add_row("RMSE", format_number(m["rmse_mm"], 4, "mm"))
+    table.add_row("max error after rise", format_number(m["max_error_mm"], 4, "mm"))
+    table.add_row("steady-state error", format_number(m["sse_mm"], 4, "mm"))
     table.add_row("ticks", str(m["ticks"]))
     t = m["timing_us"]
-    table.add_row("compute median / p99 / max", f"{_fmt(t['median'], '', 3)} / {_fmt(t['p99'], '', 3)} / {_fmt(t['max'], '', 3)} µs")
+    table.add_row("compute median / p99 / max", f"{format_number(t['median'], 3)} / {format_number(t['p99'], 3)} / {format_number(t['max'], 3)} µs")
     table.add_row("budget", f"{m['budget_us']:.0f} µs")
     table.add_row("overruns", str(m["overruns"]))
     if m.get("realtime"):

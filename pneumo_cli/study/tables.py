@@ -21,6 +21,7 @@ import statistics
 from typing import Any
 
 from pneumo_cli.study.model import StudyDefinition
+from pneumo_cli.units import format_number
 
 OK = "ok"
 #: Short controller names in the printed tables (the rows keep the full plugin names).
@@ -235,10 +236,6 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
 # Text: (title, header, rows) blocks shared by tables.txt and the CLI's rich tables.
 
 
-def _num(x, digits: int = 4) -> str:
-    return "—" if x is None else f"{x:.{digits}f}"
-
-
 def _pct(x) -> str:
     return "unstable" if x is None else f"{x:+.0f} %"
 
@@ -248,7 +245,7 @@ def _rmse_text(c: dict) -> str:
         if not c["unstable"]:
             return "error"
         return "unstable" + (f" ({c['unstable_mean_mm']:.3g})" if c["unstable_mean_mm"] is not None else "")
-    text = _num(c["mean_mm"]) + (f" ± {c['sd_mm']:.4f}" if c["sd_mm"] is not None else "")
+    text = format_number(c["mean_mm"], 4, fixed=True) + (f" ± {c['sd_mm']:.4f}" if c["sd_mm"] is not None else "")
     if c["unstable"]:
         text += f"  ({c['unstable']} of {c['runs']} unstable)"
     return text
@@ -277,14 +274,14 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
             line += [c["trajectory"], str(c["runs"]), _rmse_text(c)]
             line += [_thesis_text(c["thesis_mm"])] if has_thesis else []
             if "mean force N" in header:
-                line.append(_num(c["mean_force_N"], 2))
+                line.append(format_number(c["mean_force_N"], 2, fixed=True))
             body.append(line)
         source = f" · thesis: {tables['thesis_source']}" if tables.get("thesis_source") else ""
         out.append((f"RMSE per scenario and trajectory, mean ± sd over the stable repetitions{source}", header, body))
     if tables["change"]:
         nominal = tables["change"][0]["nominal"]
         header = ["scenario", "ctrl", "trajectory", f"{nominal} mm", "mm", "change"]
-        body = [[c["scenario"], short(c["controller"]), c["trajectory"], _num(c["nominal_mm"]), _num(c["mean_mm"]),
+        body = [[c["scenario"], short(c["controller"]), c["trajectory"], format_number(c["nominal_mm"], 4, fixed=True), format_number(c["mean_mm"], 4, fixed=True),
                  _pct(c["change_pct"])] for c in tables["change"]]
         positions = tables.get("average_positions")
         average = "average" + (f" {','.join(map(str, positions))}" if positions else "")
@@ -293,8 +290,8 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
     norm = tables["normalised"]
     if norm and len({n["stroke_mm"] for n in norm}) > 1:
         header = ["scenario", "ctrl", "stroke mm", "mean RMSE/stroke %", "thesis-style mm"]
-        body = [[n["scenario"], short(n["controller"]), f"{n['stroke_mm']:g}", _num(n["mean_rmse_per_stroke_pct"], 3),
-                 _num(n["thesis_style_mm"])] for n in norm]
+        body = [[n["scenario"], short(n["controller"]), f"{n['stroke_mm']:g}", format_number(n["mean_rmse_per_stroke_pct"], 3, fixed=True),
+                 format_number(n["thesis_style_mm"], 4, fixed=True)] for n in norm]
         ref = norm[0]["reference_stroke_mm"]
         positions = tables.get("average_positions")
         which = "trajectories " + ", ".join(map(str, positions)) if positions else "every trajectory"
@@ -304,8 +301,8 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
         names = sorted({k for sp in tables["spread"] for k in sp["correlation"]})
         header = ["ctrl", "trajectory", "runs", "unstable", "RMSE mm", "min mm", "max mm"] + [f"r({n})" for n in names]
         body = [[short(sp["controller"]), sp["trajectory"], str(sp["runs"]), str(sp["unstable"]),
-                 _num(sp["mean_mm"]) + (f" ± {sp['sd_mm']:.4f}" if sp["sd_mm"] is not None else ""),
-                 _num(sp["min_mm"]), _num(sp["max_mm"])]
+                 format_number(sp["mean_mm"], 4, fixed=True) + (f" ± {sp['sd_mm']:.4f}" if sp["sd_mm"] is not None else ""),
+                 format_number(sp["min_mm"], 4, fixed=True), format_number(sp["max_mm"], 4, fixed=True)]
                 + [("—" if n not in sp["correlation"] else f"{sp['correlation'][n]:+.2f}") for n in names]
                 for sp in tables["spread"]]
         out.append(("Spread over the varied values (r: correlation of the RMSE with each value)", header, body))
