@@ -211,7 +211,8 @@ def parse_unit(text: str) -> tuple[float, Dim]:
         scale *= factor_scale ** (sign * power)
         for i in range(5):
             dim[i] += factor_dim[i] * sign * power
-    return scale, tuple(dim)  # type: ignore[return-value]
+    m, kg, s, K, V = dim
+    return scale, (m, kg, s, K, V)
 
 
 def parse_quantity(value: object, expected: Dim, atmosphere_Pa: float = STANDARD_ATMOSPHERE_PA) -> float:
