@@ -112,7 +112,7 @@ class Outcome:
         return data
 
 
-def _request(spec: RunSpec, out: Path):
+def _request(spec: RunSpec, out: Path | None):
     from pneumo_cli.session import RunRequest
 
     return RunRequest(

@@ -86,7 +86,7 @@ def latest_folder(definition: StudyDefinition, root: Path = Path("runs")) -> Pat
 
 def _request(spec: batch.RunSpec):
     # batch._request passes ``out`` on to RunRequest.out (Path | None); its annotation says Path.
-    return batch._request(spec, None)  # type: ignore[arg-type]
+    return batch._request(spec, None)
 
 
 def validate_plan(p: Plan, source: str) -> dict[str, dict]:
