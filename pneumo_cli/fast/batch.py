@@ -233,6 +233,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
     from pneumo_cli.fast import layout as L
     from pneumo_cli.executor import LoopResult
     from pneumo_cli.fast.logfile import ArrayLog
+    from pneumo_cli.interfaces import BackendBase
     from pneumo_cli.session import summarize
 
     log = arrays[9]
@@ -251,7 +252,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
         metrics = summarize(prepared, result, columns)
         metrics["path"] = "compiled-batch"
         metrics["clock"] = "virtual"  # as session.execute adds them
-        metrics["backend"] = getattr(prepared.backend, "run_info", None) or {"name": prepared.system.backend.name}
+        metrics["backend"] = BackendBase.member(prepared.backend, "run_info") or {"name": prepared.system.backend.name}
         metrics["realtime_policy"] = None
         status, why = judge(prepared, metrics, columns)
         outcome = Outcome(specs[index].key, status, why, metrics, None, share)
