@@ -23,7 +23,7 @@ plugin built for another one.
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, Callable, ClassVar, Protocol, runtime_checkable
+from typing import Any, Callable, ClassVar, Protocol, Sequence, runtime_checkable
 
 from pydantic import BaseModel
 
@@ -317,8 +317,29 @@ class FrictionModelBase(_Defaults):
 
 
 class ControllerBase(_Defaults):
-    """Optional members of a controller (none yet: the base exists so that one can be added
-    with a default without breaking installed plugins)."""
+    """Optional members of a controller: its compiled twin for the fast path (docs/fast-path.md).
+
+    A controller that sets ``fast_step`` runs in the compiled kernel whenever the rest of the run
+    has twins too; without it the run takes the plain Python loop."""
+
+    #: A numba ``@njit`` function, the compiled twin of ``step``, as a class attribute:
+    #: ``fast_step(params, state, t, y_d, v_d, a_d, j_d, y, v, a, pa, pb, out) -> None``.
+    #: ``params`` and ``state`` are the float64 arrays of :meth:`fast_parameters` (``state`` is the
+    #: step's own, kept from tick to tick), ``t`` the time, then the reference and the estimate as
+    #: ``step`` sees them, and ``out`` a float64 array of four: the valve voltages u1..u4, or (with
+    #: ``fast_output = "flows"``) the desired chamber flows in ``out[0]``, ``out[1]``. It is counted
+    #: only on the class that defines ``step`` or a subclass of it: a subclass that overrides
+    #: ``step`` alone runs plain.
+    fast_step: ClassVar[Callable[..., None] | None] = None
+    #: ``"voltages"``: ``fast_step`` writes u1..u4. ``"flows"``: it writes the desired chamber flows
+    #: ṁ_a, ṁ_b (kg/s) and the kernel turns them into voltages as the controller's ``distributor``
+    #: (a ``pneumo_plugins.controllers.common.FlowDistributor``) does (4.3.32–4.3.35, 3.4.3).
+    fast_output: ClassVar[str] = "voltages"
+
+    def fast_parameters(self) -> tuple[Sequence[float], Sequence[float]]:
+        """``(params, state)``: the numbers ``fast_step`` reads and its state's initial values,
+        asked for after ``reset()``. Default: none of either."""
+        return (), ()
 
 
 class BackendBase(_Defaults):

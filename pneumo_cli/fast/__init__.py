@@ -168,7 +168,8 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     def chunk(start):
         began = time.perf_counter()
         ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
-                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS),
+                                  twin.controller)
         return ticks, code, time.perf_counter() - began
 
     def account(ticks: int, seconds: float) -> None:

@@ -106,6 +106,31 @@ def _stack(twins):
             np.stack([t.held for t in twins]), np.empty((n, 24, longest)), np.array([t.n_ticks for t in twins]))
 
 
+def _run_group(module, arrays, twins, ticks, stops) -> None:
+    """One kernel call per compiled controller step in the group (the kernel takes one step per
+    call; built-in controllers share the uncalled one), each with its runs' parameters and state."""
+    parts: dict = {}
+    for row, twin in enumerate(twins):
+        parts.setdefault(id(twin.controller[0].dispatcher), []).append(row)
+    for rows in parts.values():
+        members = [twins[r].controller for r in rows]
+        width = max(len(m[1]) for m in members), max(len(m[2]) for m in members)
+        params, state = np.zeros((len(rows), width[0])), np.zeros((len(rows), width[1]))
+        for i, (_, p, x) in enumerate(members):
+            params[i, : len(p)], state[i, : len(x)] = p, x
+        custom = (members[0][0], params, state)
+        if len(parts) == 1:
+            module.run_batch(*arrays, ticks, stops, custom)
+            continue
+        index = np.array(rows)
+        sub = [a[index] for a in arrays]
+        sub_ticks, sub_stops = ticks[index], stops[index]
+        module.run_batch(*sub, sub_ticks, sub_stops, custom)
+        for whole, part in zip(arrays, sub):
+            whole[index] = part
+        ticks[index], stops[index] = sub_ticks, sub_stops
+
+
 def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
     """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran.
 
@@ -145,7 +170,7 @@ def run_specs(specs, threads: int | None = None, on_outcome=None) -> dict:
         began = time.perf_counter()
 
         def work():
-            module.run_batch(*arrays, ticks, stops)
+            _run_group(module, arrays, [g[2] for g in group], ticks, stops)
             return time.perf_counter() - began
 
         return pool.submit(work), group, arrays, ticks, stops

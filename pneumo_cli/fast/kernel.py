@@ -19,6 +19,7 @@ from numba import njit, prange
 
 JIT = dict(cache=True, error_model="numpy", nogil=True)
 
+from pneumo_cli.fast import steps as _steps  # noqa: E402,F401  (silences numba's note on first-class functions)
 from pneumo_cli.fast.layout import *  # noqa: F401,F403  (module globals are compile-time constants)
 
 
@@ -614,9 +615,17 @@ def distribute(c, kinds, valves, flow_a, flow_b, pa, pb, out):
 
 
 @njit(**JIT)
-def control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out):
-    """``step`` of the five built-in controllers; the command goes to ``out``."""
+def control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out, custom):
+    """``step`` of the five built-in controllers, or the compiled step of a third-party one
+    (``custom``: the step, its parameters, its state; pneumo_cli/fast/steps.py); the command goes
+    to ``out``."""
     kind = int(c[C_CTRL])
+    if kind >= CTRL_COMPILED_VOLTAGES:
+        step, params, state = custom
+        step(params, state, t, ry, rv, ra, rj, y, v, a, pa, pb, out)
+        if kind == CTRL_COMPILED_FLOWS:  # FlowDistributor.distribute of the controller's own valve models
+            distribute(c, kinds, valves, out[0], out[1], pa, pb, out)
+        return
     k = C_K
     if kind == CTRL_PVA:
         u = (c[k] * (ry - y) - c[k + 1] * v - c[k + 2] * a + c[k + 3] * rv + c[k + 4] * ra)
@@ -722,10 +731,11 @@ def sos_update(sos, state, nsec, x):
 
 
 @njit(**JIT)
-def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k_end):
+def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k_end, custom):
     """Ticks ``k_start`` to ``k_end`` of executor.run_loop on a virtual clock: read (SimBackend.read),
     estimate (SensorChain.update), reference, control, guard and clamp, write (Plant.advance),
-    record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``."""
+    record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``.
+    ``custom`` is a third-party controller's compiled step with its parameters and state (see :func:`control`)."""
     out = np.empty(4)
     period = c[C_PERIOD]
     u1max, u2max, u3max, u4max = c[C_UMAX1], c[C_UMAX2], c[C_UMAX3], c[C_UMAX4]
@@ -792,7 +802,7 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
             s[S_ACC_PREV] = ev
             s[S_ACC_VALUE] = ea
         ry, rv, ra, rj = reference(c, t)
-        control(c, kinds, valves, s, t, ry, rv, ra, rj, ey, ev, ea, epa, epb, out)
+        control(c, kinds, valves, s, t, ry, rv, ra, rj, ey, ev, ea, epa, epb, out, custom)
         u1, u2, u3, u4 = out[0], out[1], out[2], out[3]
         stop = RUNNING
         if not (math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3) and math.isfinite(u4)):
@@ -835,12 +845,14 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def run_batch(c, kinds, valves, sos, zi, fstate, noise, s, held, log, n_ticks, ticks_out, stop_out):
+def run_batch(c, kinds, valves, sos, zi, fstate, noise, s, held, log, n_ticks, ticks_out, stop_out, custom):
     """Many runs of one configuration shape at once (scenario ``i`` in row ``i`` of every array),
-    spread over the cores; each runs :func:`run_ticks` from tick 0 to ``n_ticks[i]``."""
+    spread over the cores; each runs :func:`run_ticks` from tick 0 to ``n_ticks[i]``. ``custom``:
+    one compiled step for every run, its parameters and state in row ``i``."""
+    step, params, state = custom
     for i in prange(c.shape[0]):
         ticks, stop = run_ticks(c[i], kinds[i], valves[i], sos[i], zi[i], fstate[i], noise[i], s[i], held[i], log[i],
-                                0, n_ticks[i])
+                                0, n_ticks[i], (step, params[i], state[i]))
         ticks_out[i] = ticks
         stop_out[i] = stop
 
@@ -848,7 +860,8 @@ def run_batch(c, kinds, valves, sos, zi, fstate, noise, s, held, log, n_ticks, t
 def warm_up() -> None:
     """Compile (or load from the cache) :func:`run_ticks` for the argument types every run uses."""
     from pneumo_cli.fast.layout import CONFIG_WIDTH, HELD_WIDTH, STATE_WIDTH, VALVE_WIDTH
+    from pneumo_cli.fast.steps import no_controller
 
     run_ticks(np.zeros(CONFIG_WIDTH), np.zeros(8, dtype=np.int64), np.zeros((8, VALVE_WIDTH)), np.zeros((1, 6)),
               np.zeros((1, 2)), np.zeros((3, 1, 2)), np.zeros((0, 3)), np.zeros(STATE_WIDTH),
-              np.zeros((4, HELD_WIDTH)), np.zeros((24, 0)), 0, 0)
+              np.zeros((4, HELD_WIDTH)), np.zeros((24, 0)), 0, 0, no_controller())

@@ -36,6 +36,8 @@ INTEGRATOR_RK4, INTEGRATOR_RK2, INTEGRATOR_EULER, INTEGRATOR_RK2_GENERIC = 0, 1,
 SENSORS_IDEAL, SENSORS_OBSERVER, SENSORS_FULL = 0, 1, 2
 TRAJ_STEP, TRAJ_RAMP, TRAJ_SINE, TRAJ_HOLD = 0, 1, 2, 3
 CTRL_CLIPPED_SINE, CTRL_VALVE_STEP, CTRL_PVA, CTRL_INVERSE_DYNAMICS, CTRL_BACKSTEPPING = 0, 1, 2, 3, 4
+# a third-party controller's compiled step (pneumo_cli/fast/steps.py), writing voltages or chamber flows
+CTRL_COMPILED_VOLTAGES, CTRL_COMPILED_FLOWS = 5, 6
 # open loop: amplitude, omega, offset, umax | valve, voltage, step_at
 # pva: kp, kv, ka, kvff, kaff, dzc, umax
 # model-based (both): the MISO block, then the controller's gains

@@ -41,6 +41,9 @@ class Twin:
     state: np.ndarray
     held: np.ndarray
     n_ticks: int
+    #: The kernel's third-party controller argument: (compiled step, its parameters, its state);
+    #: an uncalled step and empty arrays for a built-in controller.
+    controller: tuple = ()
 
 
 # --- plugins -----------------------------------------------------------------------------------
@@ -191,9 +194,19 @@ def _miso(controller, c) -> None:
     if not isinstance(split, LinearSplit) or type(split).desired is not LinearSplit.desired:
         raise NoTwin(f"pressure split {type(split).__name__} has no compiled twin")
     c[k.K_PA0], c[k.K_PB0], c[k.K_GA], c[k.K_GB] = split.pa0, split.pb0, split.ga, split.gb
-    d = controller.distributor
+
+
+def _distributor(d, c, kinds, valves) -> None:
+    """A FlowDistributor: its closed and maximum voltages, and its four valve models (rows 4..7)."""
+    from pneumo_plugins.controllers.common import FlowDistributor
+
+    if type(d) is not FlowDistributor:
+        raise NoTwin(f"flow distributor {type(d).__name__} has no compiled twin")
+    k = L
     c[k.K_CLOSED1], c[k.K_CLOSED2], c[k.K_CLOSED3], c[k.K_CLOSED4] = d.closed1, d.closed2, d.closed3, d.closed4
     c[k.K_UMAX1], c[k.K_UMAX2], c[k.K_UMAX3], c[k.K_UMAX4] = d.umax1, d.umax2, d.umax3, d.umax4
+    for j, fn in enumerate((d._vf1, d._vf2, d._vf3, d._vf4)):
+        kinds[4 + j], valves[4 + j] = valve_twin(fn.__self__)
 
 
 def _builtin_slope(curve):
@@ -203,8 +216,10 @@ def _builtin_slope(curve):
         type(curve), getattr(type(curve), "steady_slope", None))
 
 
-def controller_twin(controller, c, kinds, valves) -> None:
-    """Fill the controller's part of the configuration (and its valve rows 4..7)."""
+def controller_twin(controller, c, kinds, valves) -> tuple:
+    """Fill the controller's part of the configuration (and its valve rows 4..7); returns the
+    kernel's third-party controller argument (see :class:`Twin`)."""
+    from pneumo_cli.fast.steps import no_controller
     from pneumo_plugins.controllers.backstepping import BacksteppingController
     from pneumo_plugins.controllers.inverse_dynamics import InverseDynamicsController
     from pneumo_plugins.controllers.open_loop import ClippedSineOpenLoop, ValveStepOpenLoop
@@ -224,9 +239,7 @@ def controller_twin(controller, c, kinds, valves) -> None:
         c[k:k + 3] = (controller.valve, controller.voltage, controller.step_at)
     elif kind is InverseDynamicsController or kind is BacksteppingController:
         _miso(controller, c)
-        for j, fn in enumerate((controller.distributor._vf1, controller.distributor._vf2,
-                                controller.distributor._vf3, controller.distributor._vf4)):
-            kinds[4 + j], valves[4 + j] = valve_twin(fn.__self__)
+        _distributor(controller.distributor, c, kinds, valves)
         if kind is InverseDynamicsController:
             c[L.C_CTRL] = L.CTRL_INVERSE_DYNAMICS
             c[L.K_G1], c[L.K_G2], c[L.K_G3], c[L.K_G4] = controller.lam, controller.ks, controller.lam_a, controller.lam_b
@@ -235,7 +248,71 @@ def controller_twin(controller, c, kinds, valves) -> None:
             c[L.K_G1], c[L.K_G2], c[L.K_G3], c[L.K_G4] = controller.k1, controller.k2, controller.k3, controller.k4
             c[L.K_G5], c[L.K_G6], c[L.K_G6 + 1] = controller.g12, controller.cross_a, controller.cross_b
     else:
-        raise NoTwin(f"controller {kind.__name__} has no compiled twin")
+        return third_party_controller(controller, c, kinds, valves)
+    return no_controller()
+
+
+def _owner(cls: type, name: str) -> type | None:
+    """The class of ``cls``'s MRO that defines ``name``."""
+    return next((klass for klass in cls.__mro__ if name in vars(klass)), None)
+
+
+def third_party_controller(controller, c, kinds, valves) -> tuple:
+    """(compiled step, parameters, state) of a controller offering ``fast_step`` (ControllerBase)."""
+    from pneumo_cli.fast.steps import CompiledStep, StepError
+    from pneumo_cli.interfaces import ControllerBase
+
+    kind = type(controller)
+    name = kind.__name__
+    step_owner = _owner(kind, "fast_step")
+    step = vars(step_owner).get("fast_step") if step_owner is not None else None
+    if step is None:
+        raise NoTwin(f"controller {name} has no compiled twin")
+    law_owner = _owner(kind, "step")
+    if law_owner is not None and not issubclass(step_owner, law_owner):
+        raise NoTwin(f"controller {name} overrides step() of {step_owner.__name__} but not its fast_step")
+    if isinstance(step, staticmethod):
+        step = step.__func__
+    output = ControllerBase.member(controller, "fast_output")
+    if output == "voltages":
+        c[L.C_CTRL] = L.CTRL_COMPILED_VOLTAGES
+    elif output == "flows":
+        c[L.C_CTRL] = L.CTRL_COMPILED_FLOWS
+        _distributor(getattr(controller, "distributor", None), c, kinds, valves)
+    else:
+        raise NoTwin(f"controller {name}: fast_output must be 'voltages' or 'flows', not {output!r}")
+    try:
+        compiled = CompiledStep(step)
+    except StepError as exc:
+        raise NoTwin(f"controller {name}: fast_step {exc}") from None
+    params, state = ControllerBase.member(controller, "fast_parameters")()
+    try:
+        params = np.array(params, dtype=float).reshape(-1)
+        state = np.array(state, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise NoTwin(f"controller {name}: fast_parameters() must give two sequences of numbers ({exc})") from None
+    return compiled, params, state
+
+
+def simulator_twin(backend) -> None:
+    """The kernel is the simulator backend's plant: a backend has a twin when it is the simulator,
+    or a subclass of it that reads and writes as the simulator does (``read``, ``write`` and the
+    plant's class untouched). Such a subclass may build or open itself differently: the kernel
+    starts from the state ``open()`` left."""
+    from pneumo_cli.plant import Plant
+    from pneumo_plugins.backends.sim import SimBackend, _SensorNoise
+
+    kind = type(backend)
+    name = kind.__name__
+    if not issubclass(kind, SimBackend):
+        raise NoTwin(f"backend {name} is not the simulator")
+    for method in ("read", "write"):
+        if getattr(kind, method) is not getattr(SimBackend, method):
+            raise NoTwin(f"backend {name} overrides the simulator's {method}()")
+    if type(backend.plant) is not Plant:
+        raise NoTwin(f"backend {name}: plant {type(backend.plant).__name__} is not the simulator's")
+    if backend._noise is not None and type(backend._noise) is not _SensorNoise:
+        raise NoTwin(f"backend {name}: sensor noise {type(backend._noise).__name__} is not the simulator's")
 
 
 # --- the whole run -----------------------------------------------------------------------------
@@ -245,11 +322,9 @@ def build(prepared, n_ticks: int, limits) -> Twin:
     """The twin of a prepared run whose backend has just been opened (the plant reset).
     Raises :class:`NoTwin` naming the first plugin without one."""
     from pneumo_cli.signals import SensorChain
-    from pneumo_plugins.backends.sim import SimBackend
 
     backend, chain = prepared.backend, prepared.chain
-    if type(backend) is not SimBackend:
-        raise NoTwin(f"backend {type(backend).__name__} is not the simulator")
+    simulator_twin(backend)
     if type(chain) is not SensorChain:
         raise NoTwin(f"sensor chain {type(chain).__name__} has no compiled twin")
     plant = backend.plant
@@ -322,7 +397,7 @@ def build(prepared, n_ticks: int, limits) -> Twin:
     traj_kind, traj = trajectory_twin(prepared.trajectory)
     c[L.C_TRAJ] = traj_kind
     c[L.C_T0:L.C_T0 + len(traj)] = traj
-    controller_twin(prepared.controller, c, kinds, valves)
+    custom = controller_twin(prepared.controller, c, kinds, valves)
     state = np.zeros(L.STATE_WIDTH)
     state[L.S_Y], state[L.S_V], state[L.S_PA], state[L.S_PB], state[L.S_Z] = plant.y, plant.v, plant.pa, plant.pb, plant.z
     state[L.S_MODE] = plant.mode
@@ -330,14 +405,19 @@ def build(prepared, n_ticks: int, limits) -> Twin:
     state[L.S_U1], state[L.S_U2], state[L.S_U3], state[L.S_U4] = held.u1, held.u2, held.u3, held.u4
     if backend._noise is not None:
         state[L.S_PHASE0], state[L.S_PHASE1], state[L.S_PHASE2] = backend._noise.phase
-    ff = getattr(prepared.controller, "friction", None)
+    ff = prepared.controller.friction if _model_based(c) else None
     if ff is not None:
         state[L.S_FF_BRANCH], state[L.S_FF_DERIV] = ff.branch, ff.derivative
         state[L.S_RATE_PREV], state[L.S_RATE_RATE], state[L.S_RATE_PRIMED] = ff.rate.previous, ff.rate.rate, ff.rate.primed
     if not all(math.isfinite(x) or x in (math.inf, -math.inf) for x in c):
         raise NoTwin("a plugin parameter is not a number")
     return Twin(c, kinds, valves, sos, zi, np.zeros((3, sos.shape[0], 2)), noise, state,
-                np.zeros((4, L.HELD_WIDTH)), n_ticks)
+                np.zeros((4, L.HELD_WIDTH)), n_ticks, custom)
+
+
+def _model_based(c) -> bool:
+    """A built-in model-based controller, whose friction feedforward the kernel carries."""
+    return c[L.C_CTRL] in (L.CTRL_INVERSE_DYNAMICS, L.CTRL_BACKSTEPPING)
 
 
 def write_back(prepared, twin: Twin) -> None:
@@ -364,7 +444,7 @@ def write_back(prepared, twin: Twin) -> None:
         if chain.filters is not None:
             for f, rows in zip(chain.filters, twin.filter_state):
                 f.state = [[float(a), float(b)] for a, b in rows]
-    ff = getattr(prepared.controller, "friction", None)
+    ff = prepared.controller.friction if _model_based(twin.config) else None
     if ff is not None and hasattr(ff, "rate"):
         ff.branch, ff.derivative = int(s[L.S_FF_BRANCH]), float(s[L.S_FF_DERIV])
         ff.rate.previous, ff.rate.value, ff.rate.primed = float(s[L.S_RATE_PREV]), float(s[L.S_RATE_RATE]), bool(s[L.S_RATE_PRIMED])
