@@ -78,7 +78,7 @@ def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
     log = np.empty((24, n))
     start, cpu = time.perf_counter(), time.process_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n)
+                     twin.state, twin.held, log, 0, n, twin.controller)
     return time.perf_counter() - start, time.process_time() - cpu
 
 

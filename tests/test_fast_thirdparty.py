@@ -199,6 +199,45 @@ class NotCompiled(Pid):
     fast_step = python_step
 
 
+@njit
+def giving_up_step(params, state, t, yd, vd, ad, jd, y, v, a, pa, pb, out):
+    if t >= params[0]:
+        raise ValueError("the step gave up")
+    out[0] = 2.0
+    out[1] = 0.0
+    out[2] = 0.0
+    out[3] = 2.0
+
+
+class GivesUp:
+    """Fills A and empties B at 2 V, and raises from t = at."""
+
+    api_version = 1
+
+    class Gains(BaseModel):
+        at: float = 0.2
+
+    class Settings(BaseModel):
+        pass
+
+    fast_step = giving_up_step
+
+    def __init__(self, system, gains, settings, valves, friction, dt):
+        self.at = gains.at
+        self.command = ValveCommand(2.0, 0.0, 0.0, 2.0)
+
+    def reset(self):
+        pass
+
+    def fast_parameters(self):
+        return (self.at,), ()
+
+    def step(self, t, reference, estimate):
+        if t >= self.at:
+            raise ValueError("the step gave up")
+        return self.command
+
+
 class Retuned(Pid):
     """Overrides step() and keeps the parent's fast_step: the twin no longer matches."""
 
@@ -214,6 +253,7 @@ tp-wrong-signature = tp_controllers:WrongSignature
 tp-typing-error = tp_controllers:TypingError
 tp-not-compiled = tp_controllers:NotCompiled
 tp-retuned = tp_controllers:Retuned
+tp-gives-up = tp_controllers:GivesUp
 """
 
 
@@ -291,6 +331,24 @@ def test_the_loops_clamp_and_its_stop_guard_apply_to_a_compiled_step(installed, 
     assert np.nanmax(u1) == 5.0 and (u1 == 5.0).sum() > 10  # clamped: the step asked for more at the step's start
     held = compiled.prepared.backend.command
     assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)
+
+
+def test_a_compiled_step_that_raises_stops_the_run_at_the_plain_paths_tick(installed, tmp_path, monkeypatch, capfd):
+    """numba keeps no exception message through the kernel's call, so the reason says where it
+    was; nothing is printed, and the stop is the plain path's: the same tick, vented."""
+    request = dict(ctrl="tp-gives-up", traj="step-20mm", duration=1.0)
+    plain = _run(tmp_path, monkeypatch, "raise", False, **request)
+    compiled = _run(tmp_path, monkeypatch, "raise", True, **request)
+    assert compiled.metrics["path"] == "compiled", compiled.metrics.get("plain_reason")
+    assert plain.result.stop_reason == "controller raised ValueError: the step gave up"
+    assert compiled.result.stop_reason == "controller raised an exception in its compiled fast_step"
+    assert compiled.result.ticks == plain.result.ticks == compiled.result.safe_at_tick == plain.result.safe_at_tick
+    assert 150 < compiled.result.ticks < 300
+    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    held = compiled.prepared.backend.command
+    assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)
+    printed = capfd.readouterr()
+    assert "Traceback" not in printed.err and "Exception ignored" not in printed.err, printed.err
 
 
 @pytest.mark.parametrize("ctrl, says", [

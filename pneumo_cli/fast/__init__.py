@@ -119,6 +119,8 @@ def stop_message(code: int, row, limits, pinned: int = 0) -> str | None:
         return None
     if code == L.STOP_COMMAND:
         return "controller gave a non-finite valve command"
+    if code == L.STOP_STEP_RAISED:  # numba keeps no message: PNEUMO_FAST=0 runs the Python step and shows it
+        return "controller raised an exception in its compiled fast_step"
     if code == L.STOP_ESTIMATE:
         return "non-finite sensor estimate"
     if code == L.STOP_IMPLAUSIBLE_Y:

@@ -622,7 +622,10 @@ def control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out, custom
     kind = int(c[C_CTRL])
     if kind >= CTRL_COMPILED_VOLTAGES:
         step, params, state = custom
-        step(params, state, t, ry, rv, ra, rj, y, v, a, pa, pb, out)
+        if not step(params, state, t, ry, rv, ra, rj, y, v, a, pa, pb, out):  # it raised: stop, as the executor does
+            s[S_STEP_RAISED] = 1.0
+            out[0] = out[1] = out[2] = out[3] = math.nan
+            return
         if kind == CTRL_COMPILED_FLOWS:  # FlowDistributor.distribute of the controller's own valve models
             distribute(c, kinds, valves, out[0], out[1], pa, pb, out)
         return
@@ -806,7 +809,7 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
         u1, u2, u3, u4 = out[0], out[1], out[2], out[3]
         stop = RUNNING
         if not (math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3) and math.isfinite(u4)):
-            stop = STOP_COMMAND
+            stop = STOP_STEP_RAISED if s[S_STEP_RAISED] != 0.0 else STOP_COMMAND
         elif not (math.isfinite(ey) and math.isfinite(ev) and math.isfinite(ea) and math.isfinite(epa)
                   and math.isfinite(epb)):
             stop = STOP_ESTIMATE
