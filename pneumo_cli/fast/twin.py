@@ -264,15 +264,13 @@ def third_party_controller(controller, c, kinds, valves) -> tuple:
 
     kind = type(controller)
     name = kind.__name__
-    step_owner = _owner(kind, "fast_step")
-    step = vars(step_owner).get("fast_step") if step_owner is not None else None
-    if step is None:
+    offered = ControllerBase.member(controller, "fast_step")
+    if offered is None:
         raise NoTwin(f"controller {name} has no compiled twin")
-    law_owner = _owner(kind, "step")
-    if law_owner is not None and not issubclass(step_owner, law_owner):
+    step = getattr(offered, "__func__", offered)  # a numba function read from an instance comes bound to it
+    step_owner, law_owner = _owner(kind, "fast_step"), _owner(kind, "step")
+    if step_owner is not None and law_owner is not None and not issubclass(step_owner, law_owner):
         raise NoTwin(f"controller {name} overrides step() of {step_owner.__name__} but not its fast_step")
-    if isinstance(step, staticmethod):
-        step = step.__func__
     output = ControllerBase.member(controller, "fast_output")
     if output == "voltages":
         c[L.C_CTRL] = L.CTRL_COMPILED_VOLTAGES
