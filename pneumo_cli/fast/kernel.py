@@ -615,20 +615,22 @@ def distribute(c, kinds, valves, flow_a, flow_b, pa, pb, out):
 
 
 @njit(**JIT)
-def control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out, custom):
-    """``step`` of the five built-in controllers, or the compiled step of a third-party one
-    (``custom``: the step, its parameters, its state; pneumo_cli/fast/steps.py); the command goes
-    to ``out``."""
-    kind = int(c[C_CTRL])
-    if kind >= CTRL_COMPILED_VOLTAGES:
-        step, params, state = custom
-        if not step(params, state, t, ry, rv, ra, rj, y, v, a, pa, pb, out):  # it raised: stop, as the executor does
-            s[S_STEP_RAISED] = 1.0
-            out[0] = out[1] = out[2] = out[3] = math.nan
-            return
-        if kind == CTRL_COMPILED_FLOWS:  # FlowDistributor.distribute of the controller's own valve models
-            distribute(c, kinds, valves, out[0], out[1], pa, pb, out)
+def compiled_control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out, custom):
+    """A third-party controller's compiled step (``custom``: the step, its parameters, its state;
+    pneumo_cli/fast/steps.py); the command goes to ``out``."""
+    step, params, state = custom
+    if not step(params, state, t, ry, rv, ra, rj, y, v, a, pa, pb, out):  # it raised: stop, as the executor does
+        s[S_STEP_RAISED] = 1.0
+        out[0] = out[1] = out[2] = out[3] = math.nan
         return
+    if c[C_CTRL] == CTRL_COMPILED_FLOWS:  # FlowDistributor.distribute of the controller's own valve models
+        distribute(c, kinds, valves, out[0], out[1], pa, pb, out)
+
+
+@njit(**JIT)
+def control(c, kinds, valves, s, t, ry, rv, ra, rj, y, v, a, pa, pb, out):
+    """``step`` of the five built-in controllers; the command goes to ``out``."""
+    kind = int(c[C_CTRL])
     k = C_K
     if kind == CTRL_PVA:
         u = (c[k] * (ry - y) - c[k + 1] * v - c[k + 2] * a + c[k + 3] * rv + c[k + 4] * ra)
@@ -738,8 +740,9 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
     """Ticks ``k_start`` to ``k_end`` of executor.run_loop on a virtual clock: read (SimBackend.read),
     estimate (SensorChain.update), reference, control, guard and clamp, write (Plant.advance),
     record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``.
-    ``custom`` is a third-party controller's compiled step with its parameters and state (see :func:`control`)."""
+    ``custom`` is a third-party controller's compiled step with its parameters and state (see :func:`compiled_control`)."""
     out = np.empty(4)
+    third_party = c[C_CTRL] >= CTRL_COMPILED_VOLTAGES  # a compiled step (``custom``) instead of the built-in laws
     period = c[C_PERIOD]
     u1max, u2max, u3max, u4max = c[C_UMAX1], c[C_UMAX2], c[C_UMAX3], c[C_UMAX4]
     y_min, y_max, p_max = c[C_YMIN], c[C_YMAX], c[C_PMAX]
@@ -805,7 +808,10 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
             s[S_ACC_PREV] = ev
             s[S_ACC_VALUE] = ea
         ry, rv, ra, rj = reference(c, t)
-        control(c, kinds, valves, s, t, ry, rv, ra, rj, ey, ev, ea, epa, epb, out, custom)
+        if third_party:
+            compiled_control(c, kinds, valves, s, t, ry, rv, ra, rj, ey, ev, ea, epa, epb, out, custom)
+        else:
+            control(c, kinds, valves, s, t, ry, rv, ra, rj, ey, ev, ea, epa, epb, out)
         u1, u2, u3, u4 = out[0], out[1], out[2], out[3]
         stop = RUNNING
         if not (math.isfinite(u1) and math.isfinite(u2) and math.isfinite(u3) and math.isfinite(u4)):
