@@ -119,6 +119,8 @@ def stop_message(code: int, row, limits, pinned: int = 0) -> str | None:
         return None
     if code == L.STOP_COMMAND:
         return "controller gave a non-finite valve command"
+    if code == L.STOP_STEP_RAISED:  # numba keeps no message: PNEUMO_FAST=0 runs the Python step and shows it
+        return "controller raised an exception in its compiled fast_step"
     if code == L.STOP_ESTIMATE:
         return "non-finite sensor estimate"
     if code == L.STOP_IMPLAUSIBLE_Y:
@@ -168,7 +170,8 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     def chunk(start):
         began = time.perf_counter()
         ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
-                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS),
+                                  twin.controller)
         return ticks, code, time.perf_counter() - began
 
     def account(ticks: int, seconds: float) -> None:

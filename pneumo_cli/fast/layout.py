@@ -36,6 +36,8 @@ INTEGRATOR_RK4, INTEGRATOR_RK2, INTEGRATOR_EULER, INTEGRATOR_RK2_GENERIC = 0, 1,
 SENSORS_IDEAL, SENSORS_OBSERVER, SENSORS_FULL = 0, 1, 2
 TRAJ_STEP, TRAJ_RAMP, TRAJ_SINE, TRAJ_HOLD = 0, 1, 2, 3
 CTRL_CLIPPED_SINE, CTRL_VALVE_STEP, CTRL_PVA, CTRL_INVERSE_DYNAMICS, CTRL_BACKSTEPPING = 0, 1, 2, 3, 4
+# a third-party controller's compiled step (pneumo_cli/fast/steps.py), writing voltages or chamber flows
+CTRL_COMPILED_VOLTAGES, CTRL_COMPILED_FLOWS = 5, 6
 # open loop: amplitude, omega, offset, umax | valve, voltage, step_at
 # pva: kp, kv, ka, kvff, kaff, dzc, umax
 # model-based (both): the MISO block, then the controller's gains
@@ -50,10 +52,12 @@ RATE_NUMERIC, RATE_SLIDING, RATE_OFF = 0, 1, 2
 (S_Y, S_V, S_PA, S_PB, S_Z, S_MODE, S_U1, S_U2, S_U3, S_U4,
  S_STARTED, S_VEL_PREV, S_VEL_VALUE, S_ACC_PREV, S_ACC_VALUE,
  S_PHASE0, S_PHASE1, S_PHASE2, S_READS,
- S_FF_BRANCH, S_FF_DERIV, S_RATE_PREV, S_RATE_RATE, S_RATE_PRIMED, S_PINNED) = range(25)
-STATE_WIDTH = 25
+ S_FF_BRANCH, S_FF_DERIV, S_RATE_PREV, S_RATE_RATE, S_RATE_PRIMED, S_PINNED,
+ S_STEP_RAISED) = range(26)  # the last: a third-party compiled step raised (pneumo_cli/fast/steps.py)
+STATE_WIDTH = 26
 HELD_WIDTH = 8  # per plant valve: u, active, m0, m1, m2, s0, s1, s2
 
 # --- stop codes --------------------------------------------------------------------------------
-RUNNING, STOP_COMMAND, STOP_ESTIMATE, STOP_POSITION, STOP_PRESSURE, STOP_IMPLAUSIBLE_Y, STOP_IMPLAUSIBLE_P, STOP_RAIL = range(8)
+(RUNNING, STOP_COMMAND, STOP_ESTIMATE, STOP_POSITION, STOP_PRESSURE, STOP_IMPLAUSIBLE_Y, STOP_IMPLAUSIBLE_P, STOP_RAIL,
+ STOP_STEP_RAISED) = range(9)
 NCOLS = 24
