@@ -74,7 +74,8 @@ def print_summary(outcome: RunOutcome) -> None:
                                     f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
-    table.add_row("loop", str(m.get("path", "python")))  # compiled (pneumo_cli/fast) or python
+    path = str(m.get("path", "python"))  # compiled (pneumo_cli/fast) or python
+    table.add_row("loop", path if not m.get("plain_reason") else f"{path} ({m['plain_reason']})")
     console.print(table)
     # On a line of its own, never cut to the terminal's width: a script or a user copies it.
     console.print(f"run folder: {outcome.folder}", markup=False, highlight=False, soft_wrap=True)
