@@ -8,8 +8,16 @@ once so the 1 kHz loop never touches pydantic objects.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Sequence, TypeVar
 
 from pneumo_cli.profiles.schema import SystemProfile
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import ArrayLike, NDArray
+
+# A float in the loop, a numpy array of samples in identification: the same arithmetic for both.
+FloatOrArray = TypeVar("FloatOrArray", float, "NDArray[np.float64]")
 
 
 def stribeck_friction(v: float, direction: float, coulomb: float, excess: float, inv_vs: float, viscous: float) -> float:
@@ -25,15 +33,34 @@ def stribeck_friction(v: float, direction: float, coulomb: float, excess: float,
     return direction * (coulomb + excess * math.exp(-x * x)) + viscous * v
 
 
-def stribeck_friction_array(v, coulomb: float, static: float, viscous: float, stribeck_velocity: float):
+def stribeck_friction_array(v: ArrayLike, coulomb: float, static: float, viscous: float, stribeck_velocity: float) -> NDArray[np.float64]:
     """:func:`stribeck_friction` on the sign of ``v``, for numpy arrays of velocities (fitting,
     plots): the same law in the form identification needs; ``tests/test_contracts.py`` checks the
     two agree."""
     import numpy as np
 
     v = np.asarray(v, dtype=float)
+    return np.sign(v) * (coulomb + (static - coulomb) * _stribeck_decay(v, stribeck_velocity)) + viscous * v
+
+
+def stribeck_regressors(v: ArrayLike, stribeck_velocity: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """For a given vs, :func:`stribeck_friction_array` is linear in (Fc, Fs − Fc, Fv): its three
+    regressors ``sgn(v)``, ``sgn(v)·exp(−(v/vs)²)`` and ``v`` (the law's Jacobian in those
+    parameters), so that ``F = Fc·r0 + (Fs − Fc)·r1 + Fv·r2``. Identification's linear start
+    solves for the three on a grid of vs (``tests/test_physics_shared.py`` pins the identity)."""
+    import numpy as np
+
+    v = np.asarray(v, dtype=float)
+    sign = np.sign(v)
+    return sign, sign * _stribeck_decay(v, stribeck_velocity), v
+
+
+def _stribeck_decay(v: NDArray[np.float64], stribeck_velocity: float) -> NDArray[np.float64]:
+    """exp(−(v/vs)²) of 3.5.1 on an array, written as :func:`stribeck_friction` writes it (x = v·(1/vs))."""
+    import numpy as np
+
     x = v * (1.0 / stribeck_velocity)
-    return np.sign(v) * (coulomb + (static - coulomb) * np.exp(-x * x)) + viscous * v
+    return np.exp(-x * x)
 
 
 def stribeck_slope(v: float, excess: float, inv_vs: float, viscous: float) -> float:
@@ -43,7 +70,7 @@ def stribeck_slope(v: float, excess: float, inv_vs: float, viscous: float) -> fl
     return viscous - e if v > 0.0 else viscous + e
 
 
-def bipolynomial(coefficients, u, p):
+def bipolynomial(coefficients: Sequence[float], u: FloatOrArray, p: FloatOrArray) -> FloatOrArray:
     """The valve flow surface of 3.4.9 as it stands (no dead zone, no clipping), the one home of
     the bipolynomial: ``m = C0(P) + C1(P)·u + C2(P)·u²`` with ``C0 = a + b·P + c·P²``,
     ``C1 = d + e·P + f·P²``, ``C2 = g + h·P + i·P²``. Floats or numpy arrays alike.
@@ -91,9 +118,16 @@ class PlantConstants:
         """3.3.9"""
         return self.area_b * (self.stroke - y) + self.dead_b
 
-    def external_force(self, pa: float, pb: float) -> float:
-        """F_ext of 3.5.1 / 4.3.17: every force on the piston but friction (3.3.18–3.3.19)."""
+    def external_force(self, pa: FloatOrArray, pb: FloatOrArray) -> FloatOrArray:
+        """F_ext of 3.5.1 / 4.3.17: every force on the piston but friction (3.3.18–3.3.19); floats
+        in the loop, arrays of samples in identification's force balance 3.5.3."""
         return pa * self.area_a - pb * self.area_b - self.atmosphere * self.area_rod - self.load_force
+
+    def held_chamber_flow(self, volume: float, pressure_rate: FloatOrArray) -> FloatOrArray:
+        """3.4.2: the net mass flow into a chamber held at ``volume`` (the piston fixed), from its
+        pressure rate: 3.3.10 at zero velocity solved for the flow, ṁ = V/(K·R·T)·dP/dt. (The
+        plant integrates 3.3.10 inline; ``tests/test_physics_shared.py`` pins the two together.)"""
+        return volume / self.krt * pressure_rate
 
     def mid_range_pressures(self, force: float) -> tuple[float, float]:
         """P_a, P_b on the mid-range line 4.3.19 that give the driving force F_p = ``force`` (4.3.20–4.3.21)."""

@@ -85,6 +85,25 @@ class SectionalValve(PhysicalValve):
         # Top of region 1: the breakpoint, or the maximum voltage if that comes first.
         self._u1_top = min(self.breakpoint, self.max_voltage)
 
+    @staticmethod
+    def low_opening_term(u, p, final_pressure: tuple[float, float]):
+        """``max(P_f(u) − P, 0)^1.5`` of 3.4.5's second line on numpy arrays, ``P_f(u) = c0·u + c1``
+        (3.4.6): what A11(u) multiplies, as :meth:`_low` computes it; identification fits A11 on it."""
+        import numpy as np
+
+        c0, c1 = final_pressure
+        dp = np.maximum(c0 * np.asarray(u, dtype=float) + c1 - np.asarray(p, dtype=float), 0.0)
+        return dp * np.sqrt(dp)
+
+    @staticmethod
+    def high_opening_term(p, charging: bool, supply: float, atmosphere: float):
+        """``√max(Ps − P, 0)`` (charging, 3.4.5's third line) or ``√max(P − P0, 0)`` (exhausting) on
+        numpy arrays: what A12(u) multiplies, as :meth:`flow` computes it; identification fits A12 on it."""
+        import numpy as np
+
+        p = np.asarray(p, dtype=float)
+        return np.sqrt(np.maximum(supply - p, 0.0) if charging else np.maximum(p - atmosphere, 0.0))
+
     def _low(self, u: float, p: float) -> float:
         """Region 1 of 3.4.5 (uncapped, ≥ 0)."""
         area = ((self._l3 * u + self._l2) * u + self._l1) * u + self._l0

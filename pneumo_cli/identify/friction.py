@@ -40,7 +40,7 @@ import numpy as np
 
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
-from pneumo_cli.physics import PlantConstants
+from pneumo_cli.physics import PlantConstants, stribeck_friction_array, stribeck_regressors
 
 
 @dataclass
@@ -95,7 +95,7 @@ def friction_samples(
     v = np.gradient(yf, dt)
     a = np.gradient(v, dt)
     c = constants
-    force = paf * c.area_a - pbf * c.area_b - c.atmosphere * c.area_rod - c.load_force - c.mass * a  # 3.5.3
+    force = c.external_force(paf, pbf) - c.mass * a  # 3.5.3: F_ext less the inertia
     period = rate / cutoff_Hz  # samples per cut-off period
     at_stop = (yf <= stop_margin_m) | (yf >= c.stroke - stop_margin_m)
     sliding = np.abs(v) >= min_speed
@@ -203,10 +203,10 @@ def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = No
 
 
 def stribeck(params: Sequence[float], v):
-    """The sliding branch of 3.5.1: [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v."""
+    """The sliding branch of 3.5.1, [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v, with the
+    parameters as one vector (Fc, Fs, Fv, vs): :func:`pneumo_cli.physics.stribeck_friction_array`."""
     fc, fs, fv, vs = params
-    v = np.asarray(v, dtype=float)
-    return (fc + (fs - fc) * np.exp(-((v / vs) ** 2))) * np.sign(v) + fv * v
+    return stribeck_friction_array(v, fc, fs, fv, vs)
 
 
 def _weights(fmap: FrictionMap) -> np.ndarray:
@@ -228,8 +228,7 @@ def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray):
     """For a fixed vs, 3.5.1 is linear in (Fc, Fs − Fc, Fv): a non-negative weighted solve."""
     from scipy.optimize import nnls
 
-    s = np.sign(fmap.v)
-    design = np.column_stack([s, s * np.exp(-((fmap.v / vs) ** 2)), fmap.v]) * w[:, None]
+    design = np.column_stack(stribeck_regressors(fmap.v, vs)) * w[:, None]
     x, norm = nnls(design, fmap.force * w)
     return x, norm
 

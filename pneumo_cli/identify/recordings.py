@@ -11,6 +11,7 @@ import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.signals import Calibration
 
 
 
@@ -275,8 +276,6 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     A recording with units (``t [s]``, ``u1 [V]``, ``y [mm]``, ``pa_abs [kPa]``, ``pb_gauge [bar]``,
     or raw ``pa [V]``) is converted by its units; raw volts go through the calibration of ``system``.
     """
-    from pneumo_cli.signals import Calibration
-
     if signals not in ("auto", "raw", "estimate", "true"):
         raise PneumoError(f"signals: expected auto, raw, estimate or true, got {signals!r}")
     path = Path(path)
@@ -297,12 +296,10 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
             if profile is None:
                 raise PneumoError(f"{source}: raw sensor volts ({', '.join(raw)}); expected --profile for their calibration")
             cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
-            conversions = {"y": (cal.y_gain, cal.y_offset), "pa": (cal.pa_gain, cal.pa_offset), "pb": (cal.pb_gain, cal.pb_offset)}
             for key, volts in raw.items():
                 if key in cols:
                     continue  # the physical column wins over the raw one
-                gain, offset = conversions[key]
-                cols[key] = gain * volts + offset
+                cols[key] = _calibrated(cal, key, volts)
         t, y, pa, pb = cols["t"], cols.get("y"), cols.get("pa"), cols.get("pb")
         u = {i: cols[f"u{i}"] for i in range(1, 5) if f"u{i}" in cols}
     else:
@@ -315,9 +312,7 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
             if profile is None:
                 raise PneumoError(f"{source}: no profile.yaml beside the log; expected a system profile to convert the sensor volts")
             cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
-            y = cal.y_gain * log["y_V"] + cal.y_offset
-            pa = cal.pa_gain * log["pa_V"] + cal.pa_offset
-            pb = cal.pb_gain * log["pb_V"] + cal.pb_offset
+            y, pa, pb = (_calibrated(cal, key, log[f"{key}_V"]) for key in ("y", "pa", "pb"))
         else:
             suffix = "_true" if signals == "true" else ""
             y, pa, pb = (log.get(name + suffix) for name in ("y", "pa", "pb"))
@@ -338,6 +333,15 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
             raise PneumoError(f"{source}: {where}: {name} is {column[row]}; expected a measured value in every row (or skip such rows with --skip-bad-rows)")
     _check_ranges(source, y, pa, pb, u, profile)
     return Recording(source, t, y, pa, pb, u, profile, notes, _experiment(path))
+
+
+def _calibrated(cal: Calibration, key: str, volts: np.ndarray) -> np.ndarray:
+    """Sensor volts of column ``key`` (y, pa, pb) in SI through the calibration 3.2.1 of the loop's
+    sensor chain (:class:`~pneumo_cli.signals.Calibration`: gain·volts + offset, P0 added to the
+    gauge offsets), on a whole column at once."""
+    convert = {"y": cal.position, "pa": cal.pressure_a, "pb": cal.pressure_b}[key]
+    # The loop calls these with floats (hence their annotation); the same linear law holds elementwise.
+    return convert(volts)  # type: ignore[arg-type,return-value]
 
 
 def _fill_skipped(t, y, pa, pb, u):

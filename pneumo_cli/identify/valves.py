@@ -10,7 +10,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.physics import PlantConstants
+from pneumo_cli.physics import PlantConstants, bipolynomial
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
 
 
@@ -150,7 +150,7 @@ def measure_valve_flow(
         volume = constants.volume_a(held) if chamber == "a" else constants.volume_b(held)
         smooth = zero_phase(seg_p, cutoff_Hz, rate, order)
         dp = np.gradient(smooth, dt)  # central differences inside, second order at the ends
-        flow = volume / constants.krt * dp  # 3.4.2
+        flow = constants.held_chamber_flow(volume, dp)  # 3.4.2
         if not CHARGING[valve_index]:
             flow = -flow
         n = stop - start
@@ -235,14 +235,6 @@ def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[floa
     coefficients = [float(x) for x in raw.ravel()]
     residual = m - bipolynomial(coefficients, u, p)
     return coefficients, float(np.sqrt(np.mean(residual**2)))
-
-
-def bipolynomial(coefficients: Sequence[float], u, p):
-    """Eq. 3.4.9 as it stands (no dead zone, no clipping): numpy-vectorised."""
-    a, b, c, d, e, f, g, h, i = coefficients
-    u = np.asarray(u, dtype=float)
-    p = np.asarray(p, dtype=float)
-    return (a + (b + c * p) * p) + (d + (e + f * p) * p) * u + (g + (h + i * p) * p) * u * u
 
 
 @dataclass
@@ -340,15 +332,15 @@ def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, suppl
     if len(high) < 2:
         raise PneumoError(f"sectional fit: {len(high)} voltages where the chamber reaches the end pressure; expected at least 2")
 
-    def area(u, x_of_p):
+    def area(u: float, x: np.ndarray) -> float:
+        """The least-squares area of ``flow ≈ area·x`` over the mesh points at voltage ``u``."""
         sel = np.isclose(mesh.u, u)
-        x = x_of_p(mesh.p[sel])
-        return float(np.sum(mesh.flow[sel] * x) / max(float(np.sum(x * x)), 1e-300))
+        return float(np.sum(mesh.flow[sel] * x[sel]) / max(float(np.sum(x[sel] * x[sel])), 1e-300))
 
-    if charging:
-        high_x = lambda p: np.sqrt(np.maximum(supply - p, 0.0))  # noqa: E731
-    else:
-        high_x = lambda p: np.sqrt(np.maximum(p - atmosphere, 0.0))  # noqa: E731
+    from pneumo_cli import registry
+
+    law = registry.load("valve_models", "sectional")  # the pressure terms of 3.4.5, as the plugin evaluates them
+    high_x = law.high_opening_term(mesh.p, charging, supply, atmosphere)
     a12 = [area(u, high_x) for u in high]
     slope, intercept = np.polyfit(high, a12, 1)
     if not slope > 0:
@@ -358,7 +350,7 @@ def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, suppl
         pf_slope, pf_intercept = np.polyfit(low, settled, 1)
         if not pf_slope > 0:
             pf_slope, pf_intercept = (supply - atmosphere) / (max(high[0], low[-1] + 0.1) - low[0]), atmosphere
-        a11 = [area(u, lambda p, u=u: np.maximum(pf_slope * u + pf_intercept - p, 0.0) ** 1.5) for u in low]
+        a11 = [area(u, law.low_opening_term(u, mesh.p, (pf_slope, pf_intercept))) for u in low]
         degree = min(3, len(low) - 1)
         cubic = [0.0] * (3 - degree) + [float(x) for x in np.polyfit(low, a11, degree)]
         block.update({
