@@ -111,12 +111,12 @@ def test_fit_bipolynomial_recovers_a_surface_exactly():
 
 @pytest.fixture(scope="module")
 def valve_experiment(tmp_path_factory):
-    return identify.simulate_valve_experiment(tmp_path_factory.mktemp("valve1"), valve=1, duration=1.5)
+    return identify.simulate_valve_experiment(identify.ValveExperiment(tmp_path_factory.mktemp("valve1"), valve=1, duration=1.5))
 
 
 def test_valve_identification_recovers_the_profile_flow(valve_experiment):
     system = load_system("3sd-t")[0]
-    result = identify.identify_valve(valve_experiment, system, valve=1)
+    result = identify.identify_valve(identify.ValveRequest(valve_experiment, system, valve=1))
     valve = build_valves(system)[0]  # the plant's valve 1: the profile's bipolynomial, made physical
     mesh = result.mesh
     true = np.array([valve.flow(u, p) for u, p in zip(mesh.u, mesh.p)])
@@ -155,12 +155,12 @@ def test_valve_cli_block_loads_into_a_profile(valve_experiment, tmp_path):
 
 @pytest.fixture(scope="module")
 def friction_experiment(tmp_path_factory):
-    return identify.simulate_friction_experiment(tmp_path_factory.mktemp("friction"))
+    return identify.simulate_friction_experiment(identify.FrictionExperiment(tmp_path_factory.mktemp("friction")))
 
 
 def test_friction_identification_recovers_stribeck(friction_experiment):
     system = load_system("3sd-t")[0]
-    result = identify.identify_friction(friction_experiment, PlantConstants(system))
+    result = identify.identify_friction(identify.FrictionRequest(friction_experiment, constants=PlantConstants(system)))
     fc, fs, fv, vs = result.as_tuple()
     f = system.friction
     # Tolerances. Fs is pinned by the low-speed bins directly (within 2 %). Fc and Fv trade off

@@ -66,7 +66,7 @@ def test_valve_round_trip_on_the_independent_rig(valve_recordings, valve, tmp_pa
     result = runner.invoke(app, ["identify", "valve", *map(str, files[valve]), "--valve", str(valve), "--json", "--write", str(overlay)])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    ident = identify.identify_valve(files[valve], "3sd-t", valve)
+    ident = identify.identify_valve(identify.ValveRequest(files[valve], "3sd-t", valve))
     true = rig.true_flow(valve, ident.mesh.u, ident.mesh.p)
     top = float(true.max())
     # The check of the issue: the identified maximum flow within 5 % of the true maximum over the
@@ -115,13 +115,13 @@ def test_write_never_overwrites_the_input(valve_recordings, tmp_path):
 
 def test_valve_coverage_warning(valve_recordings):
     _, files = valve_recordings
-    result = identify.identify_valve(files[1][:5], "3sd-t", 1)  # 1.8–3.0 V only
+    result = identify.identify_valve(identify.ValveRequest(files[1][:5], "3sd-t", 1))  # 1.8–3.0 V only
     assert any("highest voltage measured is 3 V" in w for w in result.warnings)
 
 
 def test_valve_plot(valve_recordings, tmp_path):
     _, files = valve_recordings
-    result = identify.identify_valve(files[2], "3sd-t", 2)
+    result = identify.identify_valve(identify.ValveRequest(files[2], "3sd-t", 2))
     path = identify.plot_valve(result, tmp_path / "v2.png")
     assert path.stat().st_size > 10_000
 
@@ -171,7 +171,7 @@ def test_friction_without_stribeck_hump_is_degenerate(tmp_path):
 
 def test_friction_plot(tmp_path):
     files = friction_recordings(tmp_path, FRICTION_SETS["thesis"])[:6]
-    result = identify.identify_friction(files, system="3sd-t")
+    result = identify.identify_friction(identify.FrictionRequest(files, system="3sd-t"))
     assert identify.plot_friction(result, tmp_path / "map.png").stat().st_size > 10_000
 
 
@@ -197,7 +197,7 @@ def test_units_gauge_and_raw_volts_read_alike(one_run, tmp_path):
 
 
 def test_run_folder_log_keeps_working(tmp_path):
-    folders = identify.simulate_valve_experiment(tmp_path / "sim", 1, (5.0,), duration=0.5)
+    folders = identify.simulate_valve_experiment(identify.ValveExperiment(tmp_path / "sim", valve=1, voltages=(5.0,), duration=0.5))
     rec = identify.load_recording(folders[0])
     assert rec.t.size == 2500 and rec.pa.max() > 5e5  # 0.5 s extend, 1.5 s at most to vent, 0.5 s step
 
@@ -315,7 +315,7 @@ def test_a_point_off_the_line_is_named(tmp_path):
 
 
 def test_validate_on_a_run_of_the_same_model_and_on_another_rig(tmp_path, one_run):
-    folders = identify.simulate_friction_experiment(tmp_path / "sim", runs=identify.FRICTION_RUNS[:1], speeds=(), sensors="ideal")
+    folders = identify.simulate_friction_experiment(identify.FrictionExperiment(tmp_path / "sim", runs=identify.FRICTION_RUNS[:1], speeds=(), sensors="ideal"))
     result = runner.invoke(app, ["validate", str(folders[0]), "--json", "--plot", str(tmp_path / "v.png")])
     assert result.exit_code == 0, result.output
     same = json.loads(result.stdout)["metrics"]
@@ -352,14 +352,14 @@ def test_valve_experiment_on_the_ni_stand_in(tmp_path, monkeypatch):
     # the piston to the extended stop and vents chamber A (3.4.1 (1)-(2)) before the step.
     nidaqmx.rig.reset()
     try:
-        folders = identify.simulate_valve_experiment(tmp_path / "ni", 1, (5.0,), duration=0.6, backend="nidaqmx", sensors="observer")
+        folders = identify.simulate_valve_experiment(identify.ValveExperiment(tmp_path / "ni", valve=1, voltages=(5.0,), duration=0.6, backend="nidaqmx", sensors="observer"))
         assert len(folders) == 1 and (folders[0] / "log.csv").is_file()
         writes = np.array(nidaqmx.rig.writes)
         assert tuple(writes[-1]) == (0.0, 5.0, 0.0, 5.0)  # the safe state at the end (vent)
         assert np.any((writes[:, 0] == 5.0) & (writes[:, 3] == 5.0))  # step (1): extend
         assert nidaqmx.rig.open_tasks() == []
         assert nidaqmx.rig.plant.plant.y == pytest.approx(0.0254, abs=1e-4)
-        samples = identify.measure_valve_flow(identify.load_recording(folders[0]), PlantConstants(load_system("3sd-t")[0]), valve_index=1)
+        samples = identify.measure_valve_flow(identify.load_recording(folders[0]), PlantConstants(load_system("3sd-t")[0]), identify.FlowMeasurement(valve=1))
         assert samples.flow.max() == pytest.approx(2.46e-4, rel=0.05)  # the stand-in's plant is 3sd-t
     finally:
         for name in [n for n in sys.modules if n == "nidaqmx" or n.startswith("nidaqmx.")]:
@@ -452,8 +452,8 @@ def test_calibration_on_the_simulator_refuses_a_tank_that_does_not_change(tmp_pa
 
 
 def test_friction_experiment_on_the_ni_stand_in(stand_in, tmp_path):
-    folders = identify.simulate_friction_experiment(tmp_path / "ni", runs=identify.FRICTION_RUNS[:1], speeds=(0.02,), duration=0.5,
-                                                    backend="nidaqmx", sensors="observer")
+    folders = identify.simulate_friction_experiment(identify.FrictionExperiment(
+        tmp_path / "ni", runs=identify.FRICTION_RUNS[:1], speeds=(0.02,), duration=0.5, backend="nidaqmx", sensors="observer"))
     assert [f.name for f in folders] == ["friction-1", "constant-velocity-1"]
     assert all((f / "log.csv").is_file() for f in folders)
     assert tuple(stand_in.rig.writes[-1]) == (0.0, 5.0, 0.0, 5.0)
@@ -462,8 +462,8 @@ def test_friction_experiment_on_the_ni_stand_in(stand_in, tmp_path):
 
 def test_sectional_block_written_only_when_both_laws_were_measured(valve_recordings, tmp_path):
     _, files = valve_recordings
-    charging = identify.valve_block(identify.identify_valve(files[1], "3sd-t", 1))["valves"]["v1"]
-    exhausting = identify.valve_block(identify.identify_valve(files[2], "3sd-t", 2))["valves"]["v2"]
+    charging = identify.valve_block(identify.identify_valve(identify.ValveRequest(files[1], "3sd-t", 1)))["valves"]["v1"]
+    exhausting = identify.valve_block(identify.identify_valve(identify.ValveRequest(files[2], "3sd-t", 2)))["valves"]["v2"]
     assert {"bipolynomial", "sectional"} <= set(charging) and float(charging["sectional"]["breakpoint"].split()[0]) > 1.6
     assert "sectional" not in exhausting and "bipolynomial" in exhausting
 
@@ -482,7 +482,7 @@ def test_one_file_with_several_steps_and_the_drive_to_the_stop(tmp_path):
         parts.append(d)
     path = write_recording(tmp_path / "steps.csv", {k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
     rec = identify.load_recording(path, "3sd-t")
-    samples = identify.measure_valve_flow(rec, PlantConstants(load_system("3sd-t")[0]), valve_index=1)
+    samples = identify.measure_valve_flow(rec, PlantConstants(load_system("3sd-t")[0]), identify.FlowMeasurement(valve=1))
     assert sorted(set(samples.u)) == [2.5, 3.5, 5.0]
     assert len(samples.notes) == 3 and all("left out: the piston moved" in n for n in samples.notes)
     top = samples.flow[samples.u == 5.0].max()
@@ -498,7 +498,7 @@ def test_recorded_valve_voltages_with_noise_still_make_segments(valve_recordings
         rec.u[3] = rec.u[3] + np.where(rec.u[3] > 0, 0.005 * rng.standard_normal(rec.t.size), 0.0)  # 5 mV on the read-back
         recs.append(rec)
     c = PlantConstants(load_system("3sd-t")[0])
-    flows = identify.FlowSamples.concat(identify.measure_valve_flow(r, c, valve_index=3) for r in recs)
+    flows = identify.FlowSamples.concat(identify.measure_valve_flow(r, c, identify.FlowMeasurement(valve=3)) for r in recs)
     assert sorted(set(np.round(flows.u, 1))) == list(VOLTAGES)  # one segment per step, each at its own voltage
     assert len(np.unique(flows.segment)) == len(VOLTAGES)
 

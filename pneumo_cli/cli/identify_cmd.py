@@ -279,12 +279,13 @@ def valve(
             except ValueError:
                 raise PneumoError(f"--voltages: {voltages!r}; expected comma-separated numbers of volts, e.g. 2,3,4,5") from None
         target = out or _stamp_folder(f"valve{valve_index}")
-        folders = identify.simulate_valve_experiment(target, valve_index, volts, profile or "3sd-t", sensors=sensors_mode, backend=backend)
+        experiment = identify.ValveExperiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend, valve=valve_index, voltages=volts)
+        folders = identify.simulate_valve_experiment(experiment)
         if not as_json:
             info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
-    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff or 25.0, pressure_step=step, signals=signals,
-                                     skip_bad_rows=skip_bad_rows)
+    result = identify.identify_valve(identify.ValveRequest(folders, system, valve_index, cutoff_Hz=cutoff or 25.0, pressure_step=step,
+                                                           signals=signals, skip_bad_rows=skip_bad_rows))
     valve_profile = system.valves.as_list[valve_index - 1]
     table = Table(title=f"valve {valve_index} · {len(folders)} recordings · Tables 3.4.1–3.4.2", title_justify="left")
     table.add_column("", style="bold")
@@ -364,7 +365,7 @@ def friction(
     folders = _runs_or_simulate(runs, simulate or backend is not None, "friction")
     if simulate or backend is not None:
         target = out or _stamp_folder("friction")
-        folders = identify.simulate_friction_experiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend)
+        folders = identify.simulate_friction_experiment(identify.FrictionExperiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend))
         if not as_json:
             info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
@@ -373,11 +374,12 @@ def friction(
     constants = PlantConstants(system)
     cut = cutoff or 40.0
     recordings = [identify.load_recording(f, system, signals, skip_bad_rows) for f in folders]
-    result = identify.identify_friction(recordings, constants, cutoff_Hz=cut, system=system)
+    request = identify.FrictionRequest(recordings, system, constants, identify.FrictionSampling(cutoff_Hz=cut))
+    result = identify.identify_friction(request)
     spread = {}
     for factor in (0.7, 1.4):
         try:
-            other = identify.identify_friction(recordings, constants, cutoff_Hz=cut * factor, system=system)
+            other = identify.identify_friction(request.at_cutoff(cut * factor))
             spread[cut * factor] = other.as_tuple()
         except PneumoError:
             spread[cut * factor] = None

@@ -9,7 +9,10 @@ layers on top. Modules: :mod:`.recordings` (input, the zero-phase filter), :mod:
 (3.2.2), :mod:`.valves` (3.4), :mod:`.friction` (3.5), :mod:`.validate` (3.6), :mod:`.procedures`
 (the experiments through the run loop), :mod:`.writing` (profile overlays).
 
-Decisions on what the thesis leaves open are keyword arguments, documented where they act:
+Each experiment and identification takes one request (:class:`~.valves.ValveRequest`,
+:class:`~.friction.FrictionRequest`, :class:`~.procedures.ValveExperiment`,
+:class:`~.procedures.FrictionExperiment`): the inputs and every choice of the method, with the
+defaults below. Decisions on what the thesis leaves open are fields of those requests, documented where they act:
 
 * Signals. The thesis differentiates the *raw* measurements, filtered offline with a zero-phase
   Butterworth filter (``filtfilt``). A run folder records both the raw sensor volts (``y_V``,
@@ -28,31 +31,34 @@ from pneumo_cli.identify.calibration import (
     read_calibration_table, read_sensor_points, write_calibration_table,
 )
 from pneumo_cli.identify.friction import (
-    FrictionIdentification, FrictionMap, FrictionSamples, bin_friction, fit_stribeck, friction_samples,
+    FrictionIdentification, FrictionMap, FrictionRequest, FrictionSamples, FrictionSampling, bin_friction, fit_stribeck, friction_samples,
     identify_friction, initial_guess, plot_friction, stribeck, velocity_bin_edges,
 )
 from pneumo_cli.identify.procedures import (
-    CONSTANT_SPEEDS, DEFAULT_VOLTAGES, FRICTION_RUNS, simulate_friction_experiment, simulate_valve_experiment,
+    CONSTANT_SPEEDS, DEFAULT_VOLTAGES, FRICTION_RUNS, Experiment, FrictionExperiment, ValveExperiment, simulate_friction_experiment,
+    simulate_valve_experiment,
 )
 from pneumo_cli.identify.recordings import (
     RECORDING_FORMAT, Recording, Table, load_recording, read_log, read_table, resolve_system, sample_rate, zero_phase,
 )
 from pneumo_cli.identify.validate import Validation, plot_validation, validate_model
 from pneumo_cli.identify.valves import (
-    CHAMBER_OF_VALVE, CHARGING, PARTNER, FlowSamples, ModelFit, ValveIdentification, bipolynomial, coverage_warnings,
-    fit_bipolynomial, fit_sectional, flow_mesh, identify_valve, measure_valve_flow, plot_valve,
+    CHAMBER_OF_VALVE, CHARGING, PARTNER, FlowMeasurement, FlowSamples, ModelFit, ValveIdentification, ValveRequest, bipolynomial,
+    coverage_warnings, fit_bipolynomial, fit_sectional, flow_mesh, identify_valve, measure_valve_flow, plot_valve,
 )
 from pneumo_cli.identify.writing import block_yaml, calibration_block, friction_block, valve_block, write_block, write_overlay
 
 __all__ = [
     "ADC_RAIL_V", "FitStats", "LinearFit", "SensorCalibration", "SensorFit", "calibrate_linear", "calibrate_sensors",
     "read_calibration_table", "read_sensor_points", "write_calibration_table",
-    "FrictionIdentification", "FrictionMap", "FrictionSamples", "bin_friction", "fit_stribeck", "friction_samples",
+    "FrictionIdentification", "FrictionMap", "FrictionRequest", "FrictionSamples", "FrictionSampling", "bin_friction", "fit_stribeck", "friction_samples",
     "identify_friction", "initial_guess", "plot_friction", "stribeck", "velocity_bin_edges",
-    "CONSTANT_SPEEDS", "DEFAULT_VOLTAGES", "FRICTION_RUNS", "simulate_friction_experiment", "simulate_valve_experiment",
+    "CONSTANT_SPEEDS", "DEFAULT_VOLTAGES", "FRICTION_RUNS", "Experiment", "FrictionExperiment", "ValveExperiment",
+    "simulate_friction_experiment", "simulate_valve_experiment",
     "RECORDING_FORMAT", "Recording", "Table", "load_recording", "read_log", "read_table", "resolve_system", "sample_rate", "zero_phase",
     "Validation", "plot_validation", "validate_model",
-    "CHAMBER_OF_VALVE", "CHARGING", "PARTNER", "FlowSamples", "ModelFit", "ValveIdentification", "bipolynomial", "coverage_warnings",
+    "CHAMBER_OF_VALVE", "CHARGING", "PARTNER", "FlowMeasurement", "FlowSamples", "ModelFit", "ValveIdentification", "ValveRequest",
+    "bipolynomial", "coverage_warnings",
     "fit_bipolynomial", "fit_sectional", "flow_mesh", "identify_valve", "measure_valve_flow", "plot_valve",
     "block_yaml", "calibration_block", "friction_block", "valve_block", "write_block", "write_overlay",
 ]

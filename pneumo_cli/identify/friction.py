@@ -32,7 +32,7 @@ What the thesis leaves open, decided here (each a keyword argument):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -41,6 +41,7 @@ import numpy as np
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
 from pneumo_cli.physics import PlantConstants, stribeck_friction_array, stribeck_regressors
+from pneumo_cli.profiles.schema import SystemProfile
 
 
 @dataclass
@@ -53,23 +54,33 @@ class FrictionSamples:
     breakaway_force: np.ndarray = field(default_factory=lambda: np.zeros(0))  # friction there, N
 
 
+@dataclass(frozen=True)
+class FrictionSampling:
+    """Which samples of a recording :func:`friction_samples` keeps, and how it filters them (the
+    module notes say why). ``stop_guard`` and ``event_guard`` are in periods of the cut-off."""
+
+    cutoff_Hz: float = 40.0
+    order: int = 4
+    stop_margin_m: float = 0.3e-3   # an end stop's neighbourhood
+    min_speed: float = 1e-3         # m/s: slower is sticking
+    stop_guard: float = 1.5
+    event_guard: float = 1.0
+
+
 def friction_samples(
     log: dict | Recording,
     constants: PlantConstants,
-    cutoff_Hz: float = 40.0,
-    order: int = 4,
-    stop_margin_m: float = 0.3e-3,
-    min_speed: float = 1e-3,
-    stop_guard: float = 1.5,
-    event_guard: float = 1.0,
+    sampling: FrictionSampling | None = None,
     source: str = "recording",
 ) -> FrictionSamples:
     """Friction from the force balance 3.5.3, ``F_f = P_a·A_a − P_b·A_b − P0·A_rod − F_l − M·â``,
     on zero-phase-filtered position and pressures (the same filter on each, so the balance holds
     for the filtered signals too), velocity and acceleration by central differences; only samples
     where the piston slides clear of stops, sticking and reversals (see the module notes).
-    ``stop_guard`` and ``event_guard`` are in periods of the cut-off.
     """
+    sampling = sampling or FrictionSampling()
+    cutoff_Hz, order, stop_margin_m, min_speed = sampling.cutoff_Hz, sampling.order, sampling.stop_margin_m, sampling.min_speed
+    stop_guard, event_guard = sampling.stop_guard, sampling.event_guard
     if isinstance(log, Recording):
         source = log.source
         cols = {"t": log.t, "y": log.y, "pa": log.pa, "pb": log.pb}
@@ -336,35 +347,45 @@ def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
     return out
 
 
-def identify_friction(
-    logs: Sequence[dict | Recording | str | Path],
-    constants: PlantConstants | None = None,
-    cutoff_Hz: float = 40.0,
-    order: int = 4,
-    stop_margin_m: float = 0.3e-3,
-    min_speed: float = 1e-3,
-    stop_guard: float = 1.5,
-    event_guard: float = 1.0,
-    edges: np.ndarray | None = None,
-    min_count: int = 20,
-    system=None,
-    signals: str = "auto",
-    skip_bad_rows: bool = False,
-) -> FrictionIdentification:
+@dataclass(frozen=True)
+class FrictionRequest:
+    """What :func:`identify_friction` identifies from what: recordings where the piston slides and
+    the choices of the method (the module notes)."""
+
+    recordings: Sequence[dict | Recording | str | Path]  # dicts of columns, Recordings, run folders or CSV paths
+    system: SystemProfile | str | Path | None = None      # for reading paths, and the constants' default
+    constants: PlantConstants | None = None               # geometry and mass; default: system's, or the first run's profile
+    sampling: FrictionSampling = field(default_factory=FrictionSampling)
+    edges: np.ndarray | None = None                       # velocity bin edges; default velocity_bin_edges()
+    min_count: int = 20
+    signals: str = "auto"
+    skip_bad_rows: bool = False
+
+    @property
+    def cutoff_Hz(self) -> float:
+        return self.sampling.cutoff_Hz
+
+    def at_cutoff(self, cutoff_Hz: float) -> "FrictionRequest":
+        """The same request with another cut-off (the CLI's sensitivity check)."""
+        return replace(self, sampling=replace(self.sampling, cutoff_Hz=cutoff_Hz))
+
+
+def identify_friction(request: FrictionRequest) -> FrictionIdentification:
     """Stribeck friction parameters Fc, Fs, Fv, vs (3.5.1) from recordings where the piston slides:
     open-loop runs (3.5) and closed-loop constant-velocity runs (6.3(1)) alike. Friction samples by
     3.5.3 (:func:`friction_samples`), binned (:func:`bin_friction`), fitted from a grid start
     (:func:`initial_guess`, :func:`fit_stribeck`); see the module notes for each choice.
 
-    ``logs``: recordings (dicts of columns or :class:`Recording`) or run folders / CSV paths.
-    ``constants``: the plant's geometry and mass (default: from ``system``, or the first run's profile).
+    ``request.recordings``: dicts of columns, :class:`Recording` objects, run folders or CSV paths.
+    ``request.constants``: the plant's geometry and mass (default: from ``system``, or the first run's profile).
     """
+    logs, system, constants = request.recordings, request.system, request.constants
     if not logs:
         raise PneumoError("friction identification: no recordings given; expected open-loop runs (3.5)")
     recordings, sources = [], []
     for item in logs:
         if isinstance(item, (str, Path)):
-            rec = load_recording(item, system, signals, skip_bad_rows)
+            rec = load_recording(item, system, request.signals, request.skip_bad_rows)
             recordings.append(rec)
             sources.append(rec.source)
         else:
@@ -375,24 +396,24 @@ def identify_friction(
         constants = PlantConstants(resolve_system(system if system is not None else first))
     vs_, fs_, bv_, bf_ = [], [], [], []
     for rec, src in zip(recordings, sources):
-        s = friction_samples(rec, constants, cutoff_Hz, order, stop_margin_m, min_speed, stop_guard, event_guard, source=src)
+        s = friction_samples(rec, constants, request.sampling, source=src)
         vs_.append(s.v)
         fs_.append(s.force)
         bv_.append(s.breakaway_v)
         bf_.append(s.breakaway_force)
     v = np.concatenate(vs_)
     force = np.concatenate(fs_)
-    fmap = bin_friction(v, force, edges, min_count, (np.concatenate(bv_), np.concatenate(bf_)))
+    fmap = bin_friction(v, force, request.edges, request.min_count, (np.concatenate(bv_), np.concatenate(bf_)))
     if fmap.v.size < 5:
         raise PneumoError(
             f"{_sources(sources)}: {v.size} sliding samples in {fmap.v.size} velocity bins; expected runs where the piston "
-            f"slides in mid-stroke at a range of speeds (at least 5 bins of {min_count} samples)"
+            f"slides in mid-stroke at a range of speeds (at least 5 bins of {request.min_count} samples)"
         )
     initial = initial_guess(fmap)
     params, rmse, result, errors = fit_stribeck(fmap, initial)
     problems = _problems(params, errors, result, fmap)
     return FrictionIdentification(*params, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
-                                  errors, problems, cutoff_Hz)
+                                  errors, problems, request.cutoff_Hz)
 
 
 def _sources(sources: Sequence[str]) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -34,19 +35,32 @@ def _run(profile: str, sets: list, duration: float, out: Path, ctrl: str = "open
     return outcome.folder
 
 
-def simulate_valve_experiment(
-    out: str | Path,
-    valve: int = 1,
-    voltages: Sequence[float] = DEFAULT_VOLTAGES,
-    profile: str = "3sd-t",
-    duration: float = 2.0,
-    extend: float = 0.5,
-    prepare: float = 0.3,
-    prepare_timeout: float = 1.5,
-    sets: Sequence[tuple[str, Any]] = (),
-    sensors: str | None = None,
-    backend: str | None = None,
-) -> list[Path]:
+@dataclass(frozen=True)
+class Experiment:
+    """Where and on what an identification experiment runs: one run folder per run under ``out``,
+    the ``profile`` with ``sets`` applied, on the simulator unless ``backend`` names another
+    (``nidaqmx``: a rig, paced in real time), with ``sensors`` as the runs' sensors.mode."""
+
+    out: str | Path
+    profile: str = "3sd-t"
+    sets: Sequence[tuple[str, Any]] = ()
+    sensors: str | None = None
+    backend: str | None = None
+
+
+@dataclass(frozen=True)
+class ValveExperiment(Experiment):
+    """The valve experiment of 3.4.1 (:func:`simulate_valve_experiment`); times in s."""
+
+    valve: int = 1
+    voltages: Sequence[float] = DEFAULT_VOLTAGES
+    duration: float = 2.0
+    extend: float = 0.5
+    prepare: float = 0.3
+    prepare_timeout: float = 1.5
+
+
+def simulate_valve_experiment(experiment: ValveExperiment) -> list[Path]:
     """The valve experiment of 3.4.1, one run folder per voltage under ``out``, on the simulator
     unless ``backend`` names another (``nidaqmx``: a rig, paced in real time).
 
@@ -58,18 +72,20 @@ def simulate_valve_experiment(
     left for that. The run's profile.yaml records the earliest step time; the identification uses
     the samples after it.
     """
+    e = experiment
+    valve, extend, prepare, prepare_timeout = e.valve, e.extend, e.prepare, e.prepare_timeout
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
-    out = Path(out)
+    out = Path(e.out)
     folders = []
     step_at = extend + prepare
-    for u in voltages:
+    for u in e.voltages:
         folder = out / f"v{valve}-{u:.2f}V"
         note = {"kind": "valve", "valve": valve, "voltage": float(u), "step_at": step_at,
                 "description": "3.4.1: piston held at an end stop, one valve stepped, the others closed"}
         settings = {"valve": valve, "voltage": float(u), "extend": extend, "prepare": prepare, "prepare_timeout": prepare_timeout}
         step = [("controllers.valve-experiment.settings", settings)]
-        folders.append(_run(profile, [*sets, *step], extend + prepare_timeout + duration, folder, "valve-experiment", note, sensors, backend))
+        folders.append(_run(e.profile, [*e.sets, *step], extend + prepare_timeout + e.duration, folder, "valve-experiment", note, e.sensors, e.backend))
     return folders
 
 
@@ -90,29 +106,32 @@ FRICTION_RUNS = (
 )
 
 
-def simulate_friction_experiment(
-    out: str | Path,
-    profile: str = "3sd-t",
-    runs: Sequence[tuple] = FRICTION_RUNS,
-    duration: float = 3.0,
-    sets: Sequence[tuple[str, Any]] = (),
-    sensors: str | None = None,
-    backend: str | None = None,
-    speeds: Sequence[float] = CONSTANT_SPEEDS,
-) -> list[Path]:
+@dataclass(frozen=True)
+class FrictionExperiment(Experiment):
+    """The friction experiment of 3.5 and 6.3(1) (:func:`simulate_friction_experiment`): the
+    open-loop ``runs`` (see FRICTION_RUNS), each ``duration`` s, then one constant-velocity
+    stroke per speed of ``speeds`` (m/s)."""
+
+    runs: Sequence[tuple] = FRICTION_RUNS
+    duration: float = 3.0
+    speeds: Sequence[float] = CONSTANT_SPEEDS
+
+
+def simulate_friction_experiment(experiment: FrictionExperiment) -> list[Path]:
     """The friction experiment of 3.5 (on the simulator unless ``backend`` names another): open-loop runs (the clipped-sine
     ``open-loop`` controller) with different valve signals and start pressures, one run folder
     each under ``out``. ``runs``: (amplitude V, frequency Hz, offset V, start position mm,
     None or (a, b) start pressures as fractions from P0 to Ps)."""
     from pneumo_cli.profiles import loader
 
-    system, _ = loader.load_system(profile, list(sets))
+    e = experiment
+    system, _ = loader.load_system(e.profile, list(e.sets))
     c = PlantConstants(system)
-    out = Path(out)
+    out = Path(e.out)
     folders = []
-    for n, (amplitude, frequency, offset, start_mm, pressures) in enumerate(runs, 1):
+    for n, (amplitude, frequency, offset, start_mm, pressures) in enumerate(e.runs, 1):
         run_sets = [
-            *sets,
+            *e.sets,
             ("controllers.open-loop.settings.amplitude", float(amplitude)),
             ("controllers.open-loop.settings.frequency", float(frequency)),
             ("controllers.open-loop.settings.offset", float(offset)),
@@ -123,13 +142,13 @@ def simulate_friction_experiment(
             run_sets += [("initial.pressure_a", c.atmosphere + pressures[0] * span), ("initial.pressure_b", c.atmosphere + pressures[1] * span)]
         note = {"kind": "friction", "amplitude": amplitude, "frequency": frequency, "offset": offset,
                 "description": "3.5: open-loop run for the velocity-friction map"}
-        folders.append(_run(profile, run_sets, duration, out / f"friction-{n}", None, note, sensors, backend))
+        folders.append(_run(e.profile, run_sets, e.duration, out / f"friction-{n}", None, note, e.sensors, e.backend))
     # 6.3(1): closed-loop constant-velocity strokes, data at chosen speeds over the short stroke.
-    for n, speed in enumerate(speeds, 1):
+    for n, speed in enumerate(e.speeds, 1):
         travel = 0.8 * c.stroke
         start = 0.1 * c.stroke
-        run_sets = [*sets, ("trajectory.start", start), ("trajectory.speed", float(speed)), ("trajectory.duration", travel / float(speed))]
+        run_sets = [*e.sets, ("trajectory.start", start), ("trajectory.speed", float(speed)), ("trajectory.duration", travel / float(speed))]
         note = {"kind": "friction-constant-velocity", "speed": float(speed),
                 "description": "6.3(1): closed-loop constant-velocity run for the velocity-friction map"}
-        folders.append(_run(profile, run_sets, travel / float(speed), out / f"constant-velocity-{n}", "pva", note, sensors, backend, "ramp-5mms"))
+        folders.append(_run(e.profile, run_sets, travel / float(speed), out / f"constant-velocity-{n}", "pva", note, e.sensors, e.backend, "ramp-5mms"))
     return folders

@@ -11,6 +11,7 @@ import numpy as np
 
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.physics import PlantConstants, bipolynomial
+from pneumo_cli.profiles.schema import SystemProfile
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
 
 
@@ -69,36 +70,39 @@ def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 0.05) -> list[
     return out
 
 
+@dataclass(frozen=True)
+class FlowMeasurement:
+    """How :func:`measure_valve_flow` measures one valve's flow (3.4.2) in one recording."""
+
+    valve: int = 1                  # 1 charges A, 2 exhausts A, 3 charges B, 4 exhausts B
+    cutoff_Hz: float = 25.0         # the zero-phase low-pass of the pressure (see identify_valve)
+    order: int = 6
+    dead_zone_V: float = 1.6        # a valve at or below this is closed
+    position: float | None = None   # the held piston position, m; default: the median y, else the end stop
+    min_samples: int = 20           # a shorter open stretch is no segment
+    max_motion_m: float = 0.5e-3    # a segment where the piston moved more is left out
+
+
 def measure_valve_flow(
     log: dict | Recording,
     constants: PlantConstants,
-    chamber: str | None = None,
-    valve_index: int = 1,
-    cutoff_Hz: float = 25.0,
-    order: int = 6,
-    dead_zone_V: float = 1.6,
-    position: float | None = None,
-    min_samples: int = 20,
-    max_motion_m: float = 0.5e-3,
+    measurement: FlowMeasurement | None = None,
     source: str = "recording",
 ) -> FlowSamples:
     """Mass flow of one valve from the chamber pressure at a fixed piston, eq. 3.4.2:
     ``ṁ = V / (K·R·T) · dP/dt`` with V the chamber volume at the held position (A_a·L + V_a0 at
     the extended stop), dP/dt the central difference of the zero-phase low-passed pressure.
 
-    ``log`` holds columns ``t``, ``pa`` or ``pb`` (Pa, absolute), ``u<valve_index>`` (V) and
+    ``log`` holds columns ``t``, ``pa`` or ``pb`` (Pa, absolute), ``u<valve>`` (V) and
     optionally ``y`` (m) and the partner valve's voltage. Each stretch where the valve is open
     (``u > dead_zone_V``) at a constant voltage and the chamber's other valve is closed is one
     segment, filtered on its own. An exhaust valve's flow is ``−V/(KRT)·dP/dt``.
     """
+    m = measurement or FlowMeasurement()
+    valve_index, cutoff_Hz, order, dead_zone_V, position = m.valve, m.cutoff_Hz, m.order, m.dead_zone_V, m.position
     if valve_index not in CHAMBER_OF_VALVE:
         raise PneumoError(f"valve: {valve_index!r}; expected 1, 2, 3 or 4")
-    own = CHAMBER_OF_VALVE[valve_index]
-    chamber = (chamber or own).lower()
-    if chamber not in ("a", "b"):
-        raise PneumoError(f"chamber: {chamber!r}; expected a or b")
-    if chamber != own:
-        raise PneumoError(f"chamber {chamber.upper()}: valve {valve_index} is on chamber {own.upper()}")
+    chamber = CHAMBER_OF_VALVE[valve_index]
     after = -math.inf
     if isinstance(log, Recording):
         source = log.source
@@ -126,7 +130,7 @@ def measure_valve_flow(
     mask &= t >= after  # a procedure's preparation (drive to the stop, vent) is no measurement
     parts, moved = [], []
     for start, stop in _segments(mask, u):
-        if stop - start < min_samples:
+        if stop - start < m.min_samples:
             continue
         seg_p = p[start:stop]
         if y is not None:
@@ -136,7 +140,7 @@ def measure_valve_flow(
             fifth = max(1, seg_y.size // 5)
             ends = np.array([np.median(seg_y[:fifth]), np.median(seg_y[-fifth:]), np.median(seg_y)])
             motion = float(np.ptp(ends))
-            if motion > max_motion_m:
+            if motion > m.max_motion_m:
                 # Not a measurement (e.g. step (1) of 3.4.1, driving the piston to the stop, in
                 # the same file): left out, and an error only if nothing else is left.
                 moved.append(
@@ -159,7 +163,7 @@ def measure_valve_flow(
         raise PneumoError(f"{source}: {moved[0]}; expected it held at an end stop (3.4.1)")
     if not parts:
         raise PneumoError(
-            f"{source}: valve {valve_index} is never open (above {dead_zone_V:g} V for {min_samples} samples) with valve "
+            f"{source}: valve {valve_index} is never open (above {dead_zone_V:g} V for {m.min_samples} samples) with valve "
             f"{PARTNER[valve_index]} closed; expected a valve {valve_index} step experiment (3.4.1)"
         )
     samples = FlowSamples.concat(parts)
@@ -394,25 +398,31 @@ def coverage_warnings(mesh: FlowSamples, charging: bool, supply: float, atmosphe
     return out
 
 
-def identify_valve(
-    run_folders: Sequence[str | Path],
-    system=None,
-    valve: int = 1,
-    cutoff_Hz: float = 25.0,
-    order: int = 6,
-    pressure_step: float = 10e3,
-    min_flow_fraction: float = 0.02,
-    limit_margin: float = 10e3,
-    signals: str = "auto",
-    skip_bad_rows: bool = False,
-    models: Sequence[str] = ("bipolynomial", "sectional"),
-) -> ValveIdentification:
+@dataclass(frozen=True)
+class ValveRequest:
+    """What :func:`identify_valve` identifies from what: the recordings of one valve's experiment and
+    the choices of the method (each documented on :func:`identify_valve`)."""
+
+    runs: Sequence[str | Path]      # one recording per voltage: run folders or CSV files
+    system: SystemProfile | str | Path | None = None  # geometry, gas, dead zone; default: the first run's profile, else 3sd-t
+    valve: int = 1
+    cutoff_Hz: float = 25.0
+    order: int = 6
+    pressure_step: float = 10e3     # Pa between the mesh's pressure points (3.4.2.2)
+    min_flow_fraction: float = 0.02
+    limit_margin: float = 10e3      # Pa
+    signals: str = "auto"
+    skip_bad_rows: bool = False
+    models: tuple[str, ...] = ("bipolynomial", "sectional")
+
+
+def identify_valve(request: ValveRequest) -> ValveIdentification:
     """Identify one valve's flow (3.4.1–3.4.2) from a valve experiment: a set of recordings, one
     per voltage (steps (1)–(5) of 3.4.1), each holding the piston at an end stop; any of the four
     valves (1 and 3 charge, 2 and 4 exhaust).
 
-    ``system`` (a SystemProfile, a profile name or path; default: the first run's own profile,
-    else 3sd-t) gives the chamber geometry, the gas constants and the valve's dead zone.
+    ``request.system`` (a SystemProfile, a profile name or path; default: the first run's own
+    profile, else 3sd-t) gives the chamber geometry, the gas constants and the valve's dead zone.
 
     The flow mesh (3.4.2.2) leaves out pressures within ``limit_margin`` of the pressure the valve
     drives the chamber towards (Ps charging, P0 exhausting: there the flow collapses to zero, which
@@ -428,19 +438,21 @@ def identify_valve(
     the measured maximum came back within 2.2 % of the truth at 25 Hz (up to 3.4 % at 22 Hz,
     2.7 % at 28 Hz, 4.4 % at 20 Hz).
     """
+    valve, limit_margin = request.valve, request.limit_margin
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
-    folders = [Path(f) for f in run_folders]
+    folders = [Path(f) for f in request.runs]
     if not folders:
         raise PneumoError("valve identification: no runs given; expected one recording per voltage (3.4.1)")
-    system = resolve_system(system, folders[0])
+    system = resolve_system(request.system, folders[0])
     constants = PlantConstants(system)
     valve_profile = system.valves.as_list[valve - 1]
     dead_zone = valve_profile.dead_zone_V
+    measurement = FlowMeasurement(valve, request.cutoff_Hz, request.order, dead_zone)
     parts, sources, notes = [], [], []
     for folder in folders:
-        rec = load_recording(folder, system, signals, skip_bad_rows)
-        flows = measure_valve_flow(rec, constants, None, valve, cutoff_Hz, order, dead_zone)
+        rec = load_recording(folder, system, request.signals, request.skip_bad_rows)
+        flows = measure_valve_flow(rec, constants, measurement)
         parts.append(flows)
         sources.append(rec.source)
         notes += [f"{rec.source}: {note}" for note in rec.notes] + flows.notes
@@ -453,7 +465,7 @@ def identify_valve(
         p_min, p_max = -math.inf, constants.supply - limit_margin
     else:
         p_min, p_max = constants.atmosphere + limit_margin, math.inf
-    mesh = flow_mesh(samples, pressure_step, min_flow_fraction * top, p_min, p_max)
+    mesh = flow_mesh(samples, request.pressure_step, request.min_flow_fraction * top, p_min, p_max)
     try:
         coefficients, rmse = fit_bipolynomial(mesh.u, mesh.p, mesh.flow)
     except PneumoError as exc:
@@ -471,10 +483,10 @@ def identify_valve(
     )
     cap = f"{measured_max:.4g} kg/s"
     gas = system.gas
-    if "bipolynomial" in models:
+    if "bipolynomial" in request.models:
         block = {"coefficients": [float(f"{c:.5g}") for c in coefficients], "max_flow": cap}
         result.models["bipolynomial"] = _evaluate("bipolynomial", block, mesh, measured_max, valve_profile, gas, charging)
-    if "sectional" in models:
+    if "sectional" in request.models:
         try:
             block = {**fit_sectional(mesh, samples, charging, constants.supply, constants.atmosphere, limit_margin), "max_flow": cap}
             complete = block.pop("complete", True)
