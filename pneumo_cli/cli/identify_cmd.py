@@ -19,6 +19,8 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.identify.text import signed_number
+from pneumo_cli.units import format_number
 
 app = typer.Typer(
     help="Identify the plant from recordings: sensor calibration (3.2.2), valve flow (3.4), friction (3.5).",
@@ -40,12 +42,6 @@ SignalsOpt = Annotated[str, typer.Option("--signals", help="auto, raw (sensor vo
 SimulateOpt = Annotated[bool, typer.Option("--simulate", help="First run the experiment on the simulator (a demo; the runs go to --out), then identify from it.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simulate or --backend: folder for the experiment's runs (default: a new folder under runs/).")]
 SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="With --simulate or --backend: sensors.mode of the runs (ideal, observer, full: with noise).")]
-
-
-def _g(x: float | None, digits: int = 4, unit: str = "") -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "—"
-    return f"{x:.{digits}g}{unit}"
 
 
 def _system(profile: str | None, first_run: Path | None = None):
@@ -198,10 +194,10 @@ def sensors(
     rows: dict[str, list[str]] = {f"gain {unit}/V": [], f"offset {unit}": [], "R²": [], f"max residual {unit}": [], "points": []}
     for s in cal.sensors:
         gain_p, offset_p = current.get(s.key, (None, None))
-        rows[f"gain {unit}/V"] += [f"{s.gain / scale:.5g}", _g(None if gain_p is None else gain_p / scale, 5)]
-        rows[f"offset {unit}"] += [f"{s.offset / scale:.5g}", _g(None if offset_p is None else offset_p / scale, 5)]
-        rows["R²"] += [f"{s.r2:.6f}", ""]
-        rows[f"max residual {unit}"] += [f"{s.max_residual / scale:.3g}", ""]
+        rows[f"gain {unit}/V"] += [format_number(s.gain / scale, 5), format_number(None if gain_p is None else gain_p / scale, 5)]
+        rows[f"offset {unit}"] += [format_number(s.offset / scale, 5), format_number(None if offset_p is None else offset_p / scale, 5)]
+        rows["R²"] += [format_number(s.r2, 6, fixed=True), ""]
+        rows[f"max residual {unit}"] += [format_number(s.max_residual / scale, 3), ""]
         rows["points"] += [str(s.n), ""]
         payload["sensors"].append({
             "column": s.column, "key": s.key, "gain_SI_per_V": s.gain, "offset_SI": s.offset, "r2": s.r2,
@@ -216,8 +212,8 @@ def sensors(
     for s in cal.sensors:
         points.add_column(f"{s.column} {unit}", justify="right")
     for k, (line, ref) in enumerate(zip(cal.lines, cal.reference_values)):
-        cells = ["pinned" if math.isnan(s.residuals[k]) else f"{s.residuals[k] / scale:+.3g}" for s in cal.sensors]
-        points.add_row(str(line), f"{ref / scale:.4g}", *cells)
+        cells = ["pinned" if math.isnan(s.residuals[k]) else signed_number(s.residuals[k] / scale, 3) for s in cal.sensors]
+        points.add_row(str(line), format_number(ref / scale, 4), *cells)
     for s, entry in zip(cal.sensors, payload["sensors"]):
         entry["residuals_SI"] = s.residuals
         entry["flags"] = s.flags
@@ -294,11 +290,12 @@ def valve(
         table.add_column(name, justify="right")
     table.add_column(f"profile {system.name}", justify="right")
     models = list(result.models.values())
-    table.add_row("RMSE (3.4.10) 1e-5 kg/s", "", *[f"{m.rmse * 1e5:.3g}" for m in models], "")
-    table.add_row("max flow 1e-4 kg/s", f"{result.max_flow * 1e4:.4g}", *[f"{m.max_flow * 1e4:.4g} ({100 * m.max_error:.2f} %)" for m in models],
-                  _g(valve_profile.max_flow_kg_per_s * 1e4, 4))
-    table.add_row("voltages", f"{len(result.voltages)}: {result.voltages[0]:g}–{result.voltages[-1]:g} V", *[""] * len(models), "")
-    table.add_row("pressures", f"{result.pressure_range[0] / 1e6:.3f}–{result.pressure_range[1] / 1e6:.3f} MPa", *[""] * len(models), "")
+    table.add_row("RMSE (3.4.10) 1e-5 kg/s", "", *[format_number(m.rmse * 1e5, 3) for m in models], "")
+    table.add_row("max flow 1e-4 kg/s", format_number(result.max_flow * 1e4, 4),
+                  *[f"{format_number(m.max_flow * 1e4, 4)} ({format_number(100 * m.max_error, 2, '%', fixed=True)})" for m in models],
+                  format_number(valve_profile.max_flow_kg_per_s * 1e4, 4))
+    table.add_row("voltages", f"{len(result.voltages)}: {format_number(result.voltages[0], 6)}–{format_number(result.voltages[-1], 6)} V", *[""] * len(models), "")
+    table.add_row("pressures", f"{format_number(result.pressure_range[0] / 1e6, 3, fixed=True)}–{format_number(result.pressure_range[1] / 1e6, 3, fixed=True)} MPa", *[""] * len(models), "")
     table.add_row("mesh points", str(result.mesh.u.size), *[""] * len(models), "")
     coefficients = Table(title="bipolynomial 3.4.9 (u in V, P in Pa, flow in kg/s)", title_justify="left")
     coefficients.add_column("", style="bold")
@@ -307,7 +304,7 @@ def valve(
     block = valve_profile.model_blocks.get("bipolynomial")
     current = list(block["coefficients"]) if block and "coefficients" in block else None
     for name, value, now in zip("abcdefghi", result.coefficients, current or [None] * 9):
-        coefficients.add_row(name, f"{value:.5g}", _g(now, 5))
+        coefficients.add_row(name, format_number(value, 5), format_number(now, 5))
     payload = {
         "valve": valve_index, "coefficients": result.coefficients, "rmse_kg_per_s": result.rmse,
         "max_flow_kg_per_s": result.max_flow, "fit_max_flow_kg_per_s": result.fit_max_flow,
@@ -386,23 +383,23 @@ def friction(
     for c, other in spread.items():
         # A result the cut-off moves this much is the filter's, not the data's.
         if other is not None and abs(other[3] / result.stribeck_velocity - 1.0) > 0.25:
-            result.problems.append(f"vs moves to {other[3]:.3g} m/s at a {c:.3g} Hz cut-off ({100 * (other[3] / result.stribeck_velocity - 1):+.0f} %)")
+            result.problems.append(f"vs moves to {format_number(other[3], 3)} m/s at a {format_number(c, 3)} Hz cut-off ({signed_number(100 * (other[3] / result.stribeck_velocity - 1), 0, '%', fixed=True)})")
     f = system.friction
     current = (f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
-    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {cut:g} Hz", title_justify="left")
+    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {format_number(cut, 6)} Hz", title_justify="left")
     table.add_column("", style="bold")
     table.add_column("identified ± std. error", justify="right")
     for c in spread:
-        table.add_column(f"at {c:.3g} Hz", justify="right")
+        table.add_column(f"at {format_number(c, 3)} Hz", justify="right")
     table.add_column(f"profile {system.name}", justify="right")
     names = (("Fc coulomb", "N"), ("Fs static", "N"), ("Fv viscous", "N·s/m"), ("vs stribeck_velocity", "m/s"))
     for k, ((name, unit), value, error, now) in enumerate(zip(names, result.as_tuple(), result.errors, current)):
-        others = [("—" if s is None else f"{s[k]:.4g}") for s in spread.values()]
-        table.add_row(name, f"{value:.4g} ± {error:.2g} {unit}", *others, f"{now:.4g} {unit}")
-    table.add_row("fit RMSE", f"{result.rmse:.3g} N", *[""] * len(spread), "")
+        others = [("—" if s is None else format_number(s[k], 4)) for s in spread.values()]
+        table.add_row(name, f"{format_number(value, 4)} ± {format_number(error, 2, unit)}", *others, format_number(now, 4, unit))
+    table.add_row("fit RMSE", format_number(result.rmse, 3, "N"), *[""] * len(spread), "")
     speeds = abs(result.map.v)
     table.add_row("velocity bins", f"{result.map.v.size} ({result.map.kind.count('breakaway')} breakaway)", *[""] * len(spread), "")
-    table.add_row("speeds", f"{speeds.min():.3g}–{speeds.max():.3g} m/s", *[""] * len(spread), "")
+    table.add_row("speeds", f"{format_number(speeds.min(), 3)}–{format_number(speeds.max(), 3)} m/s", *[""] * len(spread), "")
     table.add_row("samples", str(result.n_samples), *[""] * len(spread), "")
     notes = [f"{r.source}: {n}" for r in recordings for n in r.notes]
     payload = {

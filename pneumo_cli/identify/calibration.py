@@ -12,6 +12,8 @@ import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.identify.text import signed_number
+from pneumo_cli.units import format_number
 
 
 
@@ -181,7 +183,7 @@ def _read_calibration_table(path: str | Path):
             f"{source}: column {header[ref]!r} looks absolute; expected gauge pressure (the profile adds the atmospheric pressure, 3.2.1)"
         )
     if np.unique(ref_values).size < 2:
-        raise PneumoError(f"{source}: column {header[ref]!r} holds one value ({table[0, ref]:g}) on every row; expected at least two distinct reference points")
+        raise PneumoError(f"{source}: column {header[ref]!r} holds one value ({format_number(table[0, ref], 6)}) on every row; expected at least two distinct reference points")
     seen: dict[str, str] = {}
     for i in sensors:
         norm = parsed[i][0].strip().lower()
@@ -228,11 +230,11 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     span = float(np.ptp(reference))
     for header, name, volts in sensors:
         pinned = np.abs(np.abs(volts) - rail_V) <= RAIL_TOLERANCE_V
-        flags = [f"line {lines[k]}: {volts[k]:g} V is pinned at the ADC rail; left out of the fit" for k in np.nonzero(pinned)[0]]
+        flags = [f"line {lines[k]}: {format_number(volts[k], 6)} V is pinned at the ADC rail; left out of the fit" for k in np.nonzero(pinned)[0]]
         keep = ~pinned
         try:
             if np.unique(reference[keep]).size < 2:
-                raise PneumoError(f"{int(np.count_nonzero(keep))} readings off the ADC rail at fewer than two distinct reference points; expected readings inside the ±{rail_V:g} V range")
+                raise PneumoError(f"{int(np.count_nonzero(keep))} readings off the ADC rail at fewer than two distinct reference points; expected readings inside the ±{format_number(rail_V, 6)} V range")
             fit = calibrate_linear(reference[keep], volts[keep])
         except PneumoError as exc:
             raise PneumoError(f"{source}: column {header!r}: {str(exc).split(': ', 1)[-1]}") from None
@@ -249,8 +251,8 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
                 spread = float(np.sqrt(np.sum(rest**2) / (rest.size - 2)))
                 deleted = reference[k] - (g * volts[k] + o)
                 if abs(deleted) > max(outlier_sigmas * spread, 1e-3 * span):
-                    flags.append(f"line {lines[k]}: the point at {reference[k]:g} (SI) is {deleted:+.3g} off the line through the others "
-                                 f"({abs(deleted) / max(spread, 1e-300):.1f}× their scatter)")
+                    flags.append(f"line {lines[k]}: the point at {format_number(reference[k], 6)} (SI) is {signed_number(deleted, 3)} off the line through the others "
+                                 f"({format_number(abs(deleted) / max(spread, 1e-300), 1, fixed=True)}× their scatter)")
         result.sensors.append(SensorFit(header, _sensor_key(name, quantity), fit.gain, fit.offset, *fit.stats,
                                         [float(r) for r in residuals], flags))
     result.lines = list(lines)
@@ -292,7 +294,7 @@ def write_calibration_table(path: str | Path, quantity: str, references: Sequenc
     else:
         header, scale = "position [mm],y [V]", 1e3
     lines = [f"# {line}" for line in note.splitlines()] + [header]
-    lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]
+    lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]  # data: full precision
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -42,6 +42,7 @@ from pneumo_cli.errors import PneumoError
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
 from pneumo_cli.physics import PlantConstants, stribeck_friction_array, stribeck_regressors
 from pneumo_cli.profiles.schema import SystemProfile
+from pneumo_cli.units import format_number
 
 
 @dataclass
@@ -99,7 +100,7 @@ def friction_samples(
     pb = np.asarray(cols["pb"], dtype=float)
     finite = np.isfinite(y) & np.isfinite(pa) & np.isfinite(pb)
     if not finite.all():
-        raise PneumoError(f"{source}: {np.count_nonzero(~finite)} samples of y, pa or pb are not numbers (first at t = {t[~finite][0]:g} s); expected measured values throughout")
+        raise PneumoError(f"{source}: {np.count_nonzero(~finite)} samples of y, pa or pb are not numbers (first at t = {format_number(t[~finite][0], 6)} s); expected measured values throughout")
     yf = zero_phase(y, cutoff_Hz, rate, order)
     paf = zero_phase(pa, cutoff_Hz, rate, order)
     pbf = zero_phase(pb, cutoff_Hz, rate, order)
@@ -333,15 +334,15 @@ def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
     lo, hi = result.bounds_vs
     out = []
     if vs <= lo * 1.001:
-        out.append(f"vs = {vs:.3g} m/s is at its lower bound (half the slowest binned speed): the data do not resolve it")
+        out.append(f"vs = {format_number(vs, 3)} m/s is at its lower bound (half the slowest binned speed): the data do not resolve it")
     if vs >= hi * 0.999:
-        out.append(f"vs = {vs:.3g} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
+        out.append(f"vs = {format_number(vs, 3)} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
     if not fs - fc > 2.0 * result.dfs_error:
-        out.append(f"Fs − Fc = {fs - fc:.3g} ± {result.dfs_error:.2g} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
+        out.append(f"Fs − Fc = {format_number(fs - fc, 3)} ± {format_number(result.dfs_error, 2)} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
     if errors[3] > VS_UNCERTAINTY * vs and not (vs <= lo * 1.001 or vs >= hi * 0.999):
-        out.append(f"vs = {vs:.3g} ± {errors[3]:.2g} m/s: the data do not pin it down (more sliding below vs would: constant-velocity runs)")
+        out.append(f"vs = {format_number(vs, 3)} ± {format_number(errors[3], 2)} m/s: the data do not pin it down (more sliding below vs would: constant-velocity runs)")
     if not np.any(np.abs(fmap.v) < vs):
-        out.append(f"no velocity bin slower than vs = {vs:.3g} m/s: Fs is an extrapolation")
+        out.append(f"no velocity bin slower than vs = {format_number(vs, 3)} m/s: Fs is an extrapolation")
     if not result.success:
         out.append(f"the fit did not converge: {result.message}")
     return out
@@ -438,7 +439,7 @@ def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
     v = np.concatenate([np.linspace(-speed, -1e-5, 200), np.linspace(1e-5, speed, 200)])
     fc, fs, fv, vs = result.as_tuple()
     ax.plot(v, stribeck(result.as_tuple(), v), color="C3",
-            label=f"fit: Fc {fc:.3g} N, Fs {fs:.3g} N, Fv {fv:.3g} N·s/m, vs {vs:.3g} m/s")
+            label=f"fit: Fc {format_number(fc, 3)} N, Fs {format_number(fs, 3)} N, Fv {format_number(fv, 3)} N·s/m, vs {format_number(vs, 3)} m/s")
     ax.set_xlabel("velocity [m/s]")
     ax.set_ylabel("friction [N]")
     ax.grid(True, alpha=0.3)

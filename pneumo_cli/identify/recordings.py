@@ -12,6 +12,7 @@ import numpy as np
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.signals import Calibration
+from pneumo_cli.units import format_number
 
 
 
@@ -44,7 +45,7 @@ def sample_rate(t: np.ndarray, source: str = "recording") -> float:
     if not step > 0 or np.any(dt <= 0):
         raise PneumoError(f"{source}: the time column t is not increasing; expected samples in time order")
     if np.max(np.abs(dt - step)) > 0.05 * step:
-        raise PneumoError(f"{source}: the samples are not evenly spaced in t (step {step:g} s ± {np.max(np.abs(dt - step)):.2g} s); expected a fixed sample rate")
+        raise PneumoError(f"{source}: the samples are not evenly spaced in t (step {format_number(step, 6)} s ± {format_number(np.max(np.abs(dt - step)), 2)} s); expected a fixed sample rate")
     return 1.0 / step
 
 
@@ -246,23 +247,23 @@ def _check_ranges(source: str, y, pa, pb, u, system) -> None:
         finite = p[np.isfinite(p)]
         if finite.size and float(np.min(finite)) < 30e3:
             raise PneumoError(
-                f"{source}: {name} reaches {np.min(finite) / 1e3:.3g} kPa absolute, below any chamber pressure; "
+                f"{source}: {name} reaches {format_number(np.min(finite) / 1e3, 3)} kPa absolute, below any chamber pressure; "
                 f"expected absolute pressure in the stated unit (is the column gauge, or in another unit?)"
             )
         if finite.size and float(np.max(finite)) > 5e6:
-            raise PneumoError(f"{source}: {name} reaches {np.max(finite) / 1e6:.3g} MPa; expected chamber pressures below a few MPa (check the unit)")
+            raise PneumoError(f"{source}: {name} reaches {format_number(np.max(finite) / 1e6, 3)} MPa; expected chamber pressures below a few MPa (check the unit)")
     if y is not None and system is not None:
         stroke = system.cylinder.stroke_m
         finite = y[np.isfinite(y)]
         if finite.size and (float(np.min(finite)) < -0.2 * stroke or float(np.max(finite)) > 1.2 * stroke):
             raise PneumoError(
-                f"{source}: y spans {np.min(finite) * 1e3:.4g} to {np.max(finite) * 1e3:.4g} mm, outside the {stroke * 1e3:g} mm stroke; "
+                f"{source}: y spans {format_number(np.min(finite) * 1e3, 4)} to {format_number(np.max(finite) * 1e3, 4)} mm, outside the {format_number(stroke * 1e3, 6)} mm stroke; "
                 f"expected positions from the retracted end stop (check the unit)"
             )
     for i, values in u.items():
         finite = values[np.isfinite(values)]
         if finite.size and (float(np.min(finite)) < -0.5 or float(np.max(finite)) > 10.5):
-            raise PneumoError(f"{source}: u{i} spans {np.min(finite):.3g} to {np.max(finite):.3g} V; expected valve voltages in 0–5 V")
+            raise PneumoError(f"{source}: u{i} spans {format_number(np.min(finite), 3)} to {format_number(np.max(finite), 3)} V; expected valve voltages in 0–5 V")
 
 
 def load_recording(path: str | Path, system=None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
@@ -329,7 +330,7 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     for name, column in [("t", t), ("y", y), ("pa", pa), ("pb", pb), *((f"u{i}", c) for i, c in u.items())]:
         if column is not None and not np.all(np.isfinite(column)):
             row = int(np.nonzero(~np.isfinite(column))[0][0])
-            where = f"line {int(lines[row])}" if lines is not None and row < len(lines) else f"t = {t[row]:g} s"
+            where = f"line {int(lines[row])}" if lines is not None and row < len(lines) else f"t = {format_number(t[row], 6)} s"
             raise PneumoError(f"{source}: {where}: {name} is {column[row]}; expected a measured value in every row (or skip such rows with --skip-bad-rows)")
     _check_ranges(source, y, pa, pb, u, profile)
     return Recording(source, t, y, pa, pb, u, profile, notes, _experiment(path))
@@ -396,7 +397,7 @@ def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) 
     x = np.asarray(x, dtype=float)
     n = x.size
     if not 0.0 < cutoff_Hz < 0.5 * rate_Hz:
-        raise PneumoError(f"cutoff: {cutoff_Hz:g} Hz; expected a value between 0 and half the sample rate ({0.5 * rate_Hz:g} Hz)")
+        raise PneumoError(f"cutoff: {format_number(cutoff_Hz, 6)} Hz; expected a value between 0 and half the sample rate ({format_number(0.5 * rate_Hz, 6)} Hz)")
     if n < 4:
         raise PneumoError(f"{n} samples; expected more to filter")
     sos = signal.butter(order, cutoff_Hz, btype="low", fs=rate_Hz, output="sos")

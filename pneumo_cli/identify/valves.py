@@ -12,6 +12,7 @@ import numpy as np
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.physics import PlantConstants, bipolynomial
 from pneumo_cli.profiles.schema import SystemProfile
+from pneumo_cli.units import format_number
 from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
 
 
@@ -144,8 +145,8 @@ def measure_valve_flow(
                 # Not a measurement (e.g. step (1) of 3.4.1, driving the piston to the stop, in
                 # the same file): left out, and an error only if nothing else is left.
                 moved.append(
-                    f"the piston moved {motion * 1e3:.3f} mm while valve {valve_index} was at {u[start]:.3g} V "
-                    f"(t = {t[start]:.3f}–{t[stop - 1]:.3f} s)"
+                    f"the piston moved {format_number(motion * 1e3, 3, fixed=True)} mm while valve {valve_index} was at {format_number(u[start], 3)} V "
+                    f"(t = {format_number(t[start], 3, fixed=True)}–{format_number(t[stop - 1], 3, fixed=True)} s)"
                 )
                 continue
             held = float(np.median(seg_y)) if position is None else position
@@ -163,7 +164,7 @@ def measure_valve_flow(
         raise PneumoError(f"{source}: {moved[0]}; expected it held at an end stop (3.4.1)")
     if not parts:
         raise PneumoError(
-            f"{source}: valve {valve_index} is never open (above {dead_zone_V:g} V for {m.min_samples} samples) with valve "
+            f"{source}: valve {valve_index} is never open (above {format_number(dead_zone_V, 6)} V for {m.min_samples} samples) with valve "
             f"{PARTNER[valve_index]} closed; expected a valve {valve_index} step experiment (3.4.1)"
         )
     samples = FlowSamples.concat(parts)
@@ -348,7 +349,8 @@ def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, suppl
     a12 = [area(u, high_x) for u in high]
     slope, intercept = np.polyfit(high, a12, 1)
     if not slope > 0:
-        raise PneumoError(f"sectional fit: the high-opening area A12 falls with the voltage (slope {slope:.3g}); expected it to grow")
+        raise PneumoError(f"sectional fit: the high-opening area A12 falls with the voltage (slope {format_number(slope, 3)}); expected it to grow")
+    # The block is profile data, rounded to the 5 digits the shipped profiles give (not display).
     block: dict = {"high_area": [float(f"{slope:.5g}"), float(f"{intercept:.5g}")]}
     if charging and len(low) >= 2:
         pf_slope, pf_intercept = np.polyfit(low, settled, 1)
@@ -383,18 +385,18 @@ def coverage_warnings(mesh: FlowSamples, charging: bool, supply: float, atmosphe
     out = []
     voltages = np.array(sorted(set(np.round(mesh.u, 4))))
     if voltages.max() < max_voltage - 0.25:
-        out.append(f"the highest voltage measured is {voltages.max():.3g} V; the model extrapolates up to {max_voltage:g} V")
+        out.append(f"the highest voltage measured is {format_number(voltages.max(), 3)} V; the model extrapolates up to {format_number(max_voltage, 6)} V")
     if voltages.min() > dead_zone + 0.6:
-        out.append(f"the lowest open voltage measured is {voltages.min():.3g} V; the model extrapolates down to the {dead_zone:g} V dead zone")
+        out.append(f"the lowest open voltage measured is {format_number(voltages.min(), 3)} V; the model extrapolates down to the {format_number(dead_zone, 6)} V dead zone")
     gaps = np.diff(voltages)
     if gaps.size and gaps.max() > 1.0:
         k = int(np.argmax(gaps))
-        out.append(f"no voltage between {voltages[k]:.3g} and {voltages[k + 1]:.3g} V")
+        out.append(f"no voltage between {format_number(voltages[k], 3)} and {format_number(voltages[k + 1], 3)} V")
     pressures = mesh.p
     if charging and pressures.min() > atmosphere + 50e3:
-        out.append(f"the lowest chamber pressure measured is {pressures.min() / 1e3:.0f} kPa; the largest flows (near P0) are extrapolated")
+        out.append(f"the lowest chamber pressure measured is {format_number(pressures.min() / 1e3, 0, fixed=True)} kPa; the largest flows (near P0) are extrapolated")
     if not charging and pressures.max() < supply - 50e3:
-        out.append(f"the highest chamber pressure measured is {pressures.max() / 1e3:.0f} kPa; the largest flows (near Ps) are extrapolated")
+        out.append(f"the highest chamber pressure measured is {format_number(pressures.max() / 1e3, 0, fixed=True)} kPa; the largest flows (near Ps) are extrapolated")
     return out
 
 
@@ -481,7 +483,7 @@ def identify_valve(request: ValveRequest) -> ValveIdentification:
         warnings=coverage_warnings(mesh, charging, constants.supply, constants.atmosphere, dead_zone, valve_profile.max_voltage_V),
         notes=notes,
     )
-    cap = f"{measured_max:.4g} kg/s"
+    cap = f"{measured_max:.4g} kg/s"  # profile data (as writing.valve_block writes it), not display
     gas = system.gas
     if "bipolynomial" in request.models:
         block = {"coefficients": [float(f"{c:.5g}") for c in coefficients], "max_flow": cap}
@@ -515,7 +517,7 @@ def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
         if name in result.models:
             fit = result.models[name]
             ax.plot_wireframe(uu, pp / 1e6, fit.flow(uu, pp).reshape(uu.shape) * 1e4, color="C3", linewidth=0.5, label=name)
-            ax.set_title(f"valve {result.valve}: {name}, RMSE {fit.rmse * 1e5:.2f}e-5 kg/s")
+            ax.set_title(f"valve {result.valve}: {name}, RMSE {format_number(fit.rmse * 1e5, 2, fixed=True)}e-5 kg/s")
         ax.set_xlabel("u [V]")
         ax.set_ylabel("P [MPa]")
         ax.set_zlabel("flow [1e-4 kg/s]")
