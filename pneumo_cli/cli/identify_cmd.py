@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Iterable, Iterator, Optional, Sequence
 
 import typer
 from rich.table import Table
@@ -19,6 +19,7 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.profiles.schema import SystemProfile
 from pneumo_cli.identify.text import signed_number
 from pneumo_cli.units import format_number
 
@@ -44,7 +45,7 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simu
 SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="With --simulate or --backend: sensors.mode of the runs (ideal, observer, full: with noise).")]
 
 
-def _system(profile: str | None, first_run: Path | None = None):
+def _system(profile: str | None, first_run: Path | None = None) -> SystemProfile:
     from pneumo_cli import identify
 
     return identify.resolve_system(profile, first_run)
@@ -57,7 +58,7 @@ def _emit(as_json: bool, payload: dict, table: Table) -> None:
         console.print(table)
 
 
-def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs=()) -> None:
+def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = ()) -> None:
     if write is None:
         return
     from pneumo_cli import identify
@@ -67,7 +68,7 @@ def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bo
         info(f"wrote {path} (extends {base})")
 
 
-def _base(profile: str | None, runs) -> str:
+def _base(profile: str | None, runs: Sequence[Path]) -> str:
     """The profile the overlay extends: --profile, else the first run folder's own profile, else 3sd-t."""
     if profile:
         return profile
@@ -79,7 +80,7 @@ def _base(profile: str | None, runs) -> str:
     return "3sd-t"
 
 
-def _warn(lines, as_json: bool) -> None:
+def _warn(lines: Iterable[str], as_json: bool) -> None:
     if not as_json:
         for line in lines:
             info(f"warning: {line}")
@@ -125,7 +126,7 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
     device = build_backend(system, None, None, source)
     target = table_path or _stamp_folder("calibration") / f"{quantity}.csv"
 
-    def ask():
+    def ask() -> Iterator[float]:
         n = 0
         while True:
             text = typer.prompt(f"reference {n + 1} ({'gauge pressure' if quantity == 'pressure' else 'position'}, e.g. {example}; empty to finish)",
@@ -190,7 +191,7 @@ def sensors(
     for s in cal.sensors:
         table.add_column(f"{s.column} → {s.key}", justify="right")
         table.add_column("profile", justify="right")
-    payload = {"source": cal.source, "reference": cal.reference, "quantity": cal.quantity, "unit": unit, "profile": system.name, "sensors": []}
+    payload: dict[str, Any] = {"source": cal.source, "reference": cal.reference, "quantity": cal.quantity, "unit": unit, "profile": system.name, "sensors": []}
     rows: dict[str, list[str]] = {f"gain {unit}/V": [], f"offset {unit}": [], "R²": [], f"max residual {unit}": [], "points": []}
     for s in cal.sensors:
         gain_p, offset_p = current.get(s.key, (None, None))
@@ -268,7 +269,7 @@ def valve(
     _check_outputs(out, write)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "valve")
     if simulate or backend is not None:
-        volts = identify.DEFAULT_VOLTAGES
+        volts: tuple[float, ...] = identify.DEFAULT_VOLTAGES
         if voltages:
             try:
                 volts = tuple(float(v) for v in voltages.split(",") if v.strip())
@@ -305,7 +306,7 @@ def valve(
     current = list(block["coefficients"]) if block and "coefficients" in block else None
     for name, value, now in zip("abcdefghi", result.coefficients, current or [None] * 9):
         coefficients.add_row(name, format_number(value, 5), format_number(now, 5))
-    payload = {
+    payload: dict[str, Any] = {
         "valve": valve_index, "coefficients": result.coefficients, "rmse_kg_per_s": result.rmse,
         "max_flow_kg_per_s": result.max_flow, "fit_max_flow_kg_per_s": result.fit_max_flow,
         "models": {name: {"rmse_kg_per_s": m.rmse, "max_flow_kg_per_s": m.max_flow, "max_error_fraction": m.max_error, "block": m.block, "written": m.complete}
@@ -373,17 +374,17 @@ def friction(
     recordings = [identify.load_recording(f, system, signals, skip_bad_rows) for f in folders]
     request = identify.FrictionRequest(recordings, system, constants, identify.FrictionSampling(cutoff_Hz=cut))
     result = identify.identify_friction(request)
-    spread = {}
+    spread: dict[float, tuple[float, float, float, float] | None] = {}
     for factor in (0.7, 1.4):
         try:
-            other = identify.identify_friction(request.at_cutoff(cut * factor))
-            spread[cut * factor] = other.as_tuple()
+            spread[cut * factor] = identify.identify_friction(request.at_cutoff(cut * factor)).as_tuple()
         except PneumoError:
             spread[cut * factor] = None
-    for c, other in spread.items():
+    for c, shifted in spread.items():
         # A result the cut-off moves this much is the filter's, not the data's.
-        if other is not None and abs(other[3] / result.stribeck_velocity - 1.0) > 0.25:
-            result.problems.append(f"vs moves to {format_number(other[3], 3)} m/s at a {format_number(c, 3)} Hz cut-off ({signed_number(100 * (other[3] / result.stribeck_velocity - 1), 0, '%', fixed=True)})")
+        if shifted is not None and abs(shifted[3] / result.stribeck_velocity - 1.0) > 0.25:
+            change = signed_number(100 * (shifted[3] / result.stribeck_velocity - 1), 0, "%", fixed=True)
+            result.problems.append(f"vs moves to {format_number(shifted[3], 3)} m/s at a {format_number(c, 3)} Hz cut-off ({change})")
     f = system.friction
     current = (f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
     table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {format_number(cut, 6)} Hz", title_justify="left")
@@ -402,7 +403,7 @@ def friction(
     table.add_row("speeds", f"{format_number(speeds.min(), 3)}–{format_number(speeds.max(), 3)} m/s", *[""] * len(spread), "")
     table.add_row("samples", str(result.n_samples), *[""] * len(spread), "")
     notes = [f"{r.source}: {n}" for r in recordings for n in r.notes]
-    payload = {
+    payload: dict[str, Any] = {
         "coulomb_N": result.coulomb, "static_N": result.static, "viscous_N_s_per_m": result.viscous,
         "stribeck_velocity_m_per_s": result.stribeck_velocity, "rmse_N": result.rmse,
         "standard_errors": dict(zip(("coulomb_N", "static_N", "viscous_N_s_per_m", "stribeck_velocity_m_per_s"), result.errors)),

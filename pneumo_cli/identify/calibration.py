@@ -12,6 +12,7 @@ import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.interfaces import Backend
 from pneumo_cli.identify.text import signed_number
 from pneumo_cli.units import format_number
 
@@ -126,7 +127,7 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
     return _read_calibration_table(path)[:4]
 
 
-def _read_calibration_table(path: str | Path):
+def _read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, list[tuple[str, str, np.ndarray]], list[int]]:
     """:func:`read_calibration_table` and the line number of each data row."""
     path = Path(path)
     source = str(path)
@@ -161,7 +162,8 @@ def _read_calibration_table(path: str | Path):
             f"{source}: column {header[ref]!r}: unit {parsed[ref][3]!r} is {units.dimension_name(ref_dim)}; "
             f"expected a pressure (e.g. MPa) or a length (e.g. mm)"
         )
-    data, lines = [], []
+    data: list[list[float]] = []
+    row_lines: list[int] = []
     for n, row in rows[1:]:
         if len(row) != len(header):
             raise PneumoError(f"{source}: line {n}: {len(row)} values; expected {len(header)} (one per column of the header)")
@@ -172,7 +174,7 @@ def _read_calibration_table(path: str | Path):
             except ValueError:
                 raise PneumoError(f"{source}: line {n}: column {h!r}: {cell.strip()!r} is not a number; expected a number in every cell") from None
         data.append(values)
-        lines.append(n)
+        row_lines.append(n)
     if len(data) < 3:
         raise PneumoError(f"{source}: {len(data)} data rows; expected at least 3 calibration points")
     table = np.array(data, dtype=float)
@@ -195,7 +197,7 @@ def _read_calibration_table(path: str | Path):
             if i < j and np.array_equal(table[:, i], table[:, j]):
                 raise PneumoError(f"{source}: columns {header[i]!r} and {header[j]!r} are identical; expected each sensor's own readings (a duplicated column?)")
     out = [(header[i], parsed[i][0], table[:, i] * parsed[i][1]) for i in sensors]
-    return header[ref], ref_dim, ref_values, out, lines
+    return header[ref], ref_dim, ref_values, out, row_lines
 
 
 def _sensor_key(name: str, quantity: str) -> str:
@@ -260,7 +262,7 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     return result
 
 
-def read_sensor_points(backend, references: Iterable[float], quantity: str, readings: int = 1000) -> tuple[list[float], list[tuple[float, ...]]]:
+def read_sensor_points(backend: Backend, references: Iterable[float], quantity: str, readings: int = 1000) -> tuple[list[float], list[tuple[float, ...]]]:
     """The calibration experiment of 3.2.2 on a backend: for each reference value (SI: gauge Pa or
     m, as the user set it: a tank pressure, a gauge-block position) the mean of ``readings`` reads
     of the raw channels (1000, as the thesis). Pressure: (pa_V, pb_V) per point; position: (y_V,).
@@ -270,7 +272,8 @@ def read_sensor_points(backend, references: Iterable[float], quantity: str, read
         raise PneumoError(f"quantity: {quantity!r}; expected pressure or position")
     if readings < 1:
         raise PneumoError(f"--readings: {readings}; expected at least 1")
-    refs, means = [], []
+    refs: list[float] = []
+    means: list[tuple[float, ...]] = []
     backend.safe()
     for reference in references:
         sums = [0.0, 0.0, 0.0]

@@ -34,15 +34,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
+from pneumo_cli.identify.recordings import Recording, SystemSpec, load_recording, resolve_system, sample_rate, zero_phase
 from pneumo_cli.physics import PlantConstants, stribeck_friction_array, stribeck_regressors
-from pneumo_cli.profiles.schema import SystemProfile
 from pneumo_cli.units import format_number
+
+Stribeck = tuple[float, float, float, float]  # (Fc, Fs, Fv, vs) of 3.5.1, or their standard errors
 
 
 @dataclass
@@ -155,13 +157,13 @@ class FrictionMap:
     v: np.ndarray       # bin mean velocity (signed), m/s
     force: np.ndarray   # bin median friction, N
     count: np.ndarray
-    error: np.ndarray | None = None   # standard error of each bin's value, N
-    kind: list[str] | None = None     # "bin", or "breakaway" (the median friction at breakaways)
+    error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # standard error of each bin's value, N (NaN: unknown)
+    kind: list[str] = field(default_factory=list)                   # "bin", or "breakaway" (the median friction at breakaways)
 
-    def __post_init__(self):
-        if self.error is None:
+    def __post_init__(self) -> None:
+        if self.error.size == 0 and self.v.size:
             self.error = np.full(self.v.size, np.nan)
-        if self.kind is None:
+        if not self.kind:
             self.kind = ["bin"] * self.v.size
 
 
@@ -214,7 +216,7 @@ def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = No
                        [kinds[i] for i in order])
 
 
-def stribeck(params: Sequence[float], v):
+def stribeck(params: Sequence[float], v: ArrayLike) -> np.ndarray:
     """The sliding branch of 3.5.1, [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v, with the
     parameters as one vector (Fc, Fs, Fv, vs): :func:`pneumo_cli.physics.stribeck_friction_array`."""
     fc, fs, fv, vs = params
@@ -236,7 +238,7 @@ def _speed_bounds(fmap: FrictionMap) -> tuple[float, float]:
     return max(0.5 * float(speed.min()), 1e-4), 2.0 * float(speed.max())
 
 
-def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray):
+def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray) -> tuple[np.ndarray, float]:
     """For a fixed vs, 3.5.1 is linear in (Fc, Fs − Fc, Fv): a non-negative weighted solve."""
     from scipy.optimize import nnls
 
@@ -252,13 +254,13 @@ def initial_guess(fmap: FrictionMap, w: np.ndarray | None = None) -> tuple[float
     Fs = 5.6 N, Fv = 6 N·s/m, vs = 0.1 m/s from Fig. 3.5.3.)"""
     w = _weights(fmap) if w is None else w
     lo, hi = _speed_bounds(fmap)
-    best = None
+    best_norm, best_x, best_vs = math.inf, np.zeros(3), lo
     for vs in np.geomspace(lo, hi, 60):
         x, norm = _linear_fit(fmap, float(vs), w)
-        if best is None or norm < best[0]:
-            best = (norm, x, float(vs))
-    _, (fc, dfs, fv), vs = best
-    return float(fc), float(fc + dfs), float(fv), vs
+        if norm < best_norm:
+            best_norm, best_x, best_vs = norm, x, float(vs)
+    fc, dfs, fv = best_x
+    return float(fc), float(fc + dfs), float(fv), best_vs
 
 
 @dataclass
@@ -286,7 +288,7 @@ class FrictionIdentification:
         return bool(self.problems)
 
 
-def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
+def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None) -> tuple[Stribeck, float, Any, Stribeck]:
     """Bounded nonlinear least squares (``scipy.optimize.least_squares``, the ``lsqnonlin`` of 3.5)
     of the sliding branch of 3.5.1 on the binned map, both signs jointly, each bin weighted by its
     standard error. Parametrised with Fs = Fc + ΔF, ΔF ≥ 0. Returns (params, rmse, result, errors)
@@ -301,7 +303,7 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
     x0 = np.array([max(fc0, 0.0), max(fs0 - fc0, 0.0), max(fv0, 0.0), min(max(vs0, lo), hi)])
     scale = np.array([max(abs(fc0), 1.0), max(abs(fs0 - fc0), 0.1), max(abs(fv0), 1.0), max(vs0, 1e-3)])
 
-    def residual(x):
+    def residual(x: np.ndarray) -> np.ndarray:
         fc, dfs, fv, vs = x
         return (stribeck((fc, fc + dfs, fv, vs), fmap.v) - fmap.force) * w
 
@@ -312,12 +314,14 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
     rmse = float(np.sqrt(np.mean(unweighted**2)))
     dof = max(fmap.v.size - 4, 1)
     s2 = float(np.sum(result.fun**2)) / dof
+    errors: Stribeck
     try:
         jac = result.jac
         cov = np.linalg.pinv(jac.T @ jac) * s2
         var = np.diag(cov)
         var_fs = cov[0, 0] + cov[1, 1] + 2 * cov[0, 1]
-        errors = tuple(float(math.sqrt(max(x, 0.0))) for x in (var[0], var_fs, var[2], var[3]))
+        sd = [float(math.sqrt(max(x, 0.0))) for x in (var[0], var_fs, var[2], var[3])]
+        errors = (sd[0], sd[1], sd[2], sd[3])
         dfs_error = float(math.sqrt(max(cov[1, 1], 0.0)))
     except np.linalg.LinAlgError:
         errors, dfs_error = (math.inf,) * 4, math.inf
@@ -329,7 +333,7 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
 VS_UNCERTAINTY = 0.25  # a standard error of vs above this fraction of vs makes the result degenerate
 
 
-def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
+def _problems(params: Stribeck, errors: Stribeck, result: Any, fmap: FrictionMap) -> list[str]:
     fc, fs, fv, vs = params
     lo, hi = result.bounds_vs
     out = []
@@ -354,7 +358,7 @@ class FrictionRequest:
     the choices of the method (the module notes)."""
 
     recordings: Sequence[dict | Recording | str | Path]  # dicts of columns, Recordings, run folders or CSV paths
-    system: SystemProfile | str | Path | None = None      # for reading paths, and the constants' default
+    system: SystemSpec = None                             # for reading paths, and the constants' default
     constants: PlantConstants | None = None               # geometry and mass; default: system's, or the first run's profile
     sampling: FrictionSampling = field(default_factory=FrictionSampling)
     edges: np.ndarray | None = None                       # velocity bin edges; default velocity_bin_edges()
@@ -383,7 +387,8 @@ def identify_friction(request: FrictionRequest) -> FrictionIdentification:
     logs, system, constants = request.recordings, request.system, request.constants
     if not logs:
         raise PneumoError("friction identification: no recordings given; expected open-loop runs (3.5)")
-    recordings, sources = [], []
+    recordings: list[dict | Recording] = []
+    sources: list[str] = []
     for item in logs:
         if isinstance(item, (str, Path)):
             rec = load_recording(item, system, request.signals, request.skip_bad_rows)
@@ -396,8 +401,8 @@ def identify_friction(request: FrictionRequest) -> FrictionIdentification:
         first = next((r.system for r in recordings if isinstance(r, Recording) and r.system is not None), None)
         constants = PlantConstants(resolve_system(system if system is not None else first))
     vs_, fs_, bv_, bf_ = [], [], [], []
-    for rec, src in zip(recordings, sources):
-        s = friction_samples(rec, constants, request.sampling, source=src)
+    for recording, src in zip(recordings, sources):
+        s = friction_samples(recording, constants, request.sampling, source=src)
         vs_.append(s.v)
         fs_.append(s.force)
         bv_.append(s.breakaway_v)
@@ -413,7 +418,8 @@ def identify_friction(request: FrictionRequest) -> FrictionIdentification:
     initial = initial_guess(fmap)
     params, rmse, result, errors = fit_stribeck(fmap, initial)
     problems = _problems(params, errors, result, fmap)
-    return FrictionIdentification(*params, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
+    fc, fs, fv, vs = params
+    return FrictionIdentification(fc, fs, fv, vs, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
                                   errors, problems, request.cutoff_Hz)
 
 

@@ -5,14 +5,18 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Union
 
 import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.signals import Calibration
+from pneumo_cli.profiles.schema import SystemProfile
 from pneumo_cli.units import format_number
+
+SystemSpec = Union[SystemProfile, str, Path, None]  # a profile, a shipped profile's name or a YAML path; None: a default
+Column = Union[np.ndarray, None]                   # a signal a recording may lack
 
 
 
@@ -27,7 +31,7 @@ class Recording:
     pa: np.ndarray | None
     pb: np.ndarray | None
     u: dict[int, np.ndarray]
-    system: Any = None    # the SystemProfile the run was recorded with, when known
+    system: SystemProfile | None = None  # the profile the run was recorded with, when known
     notes: list[str] = field(default_factory=list)  # rows skipped, a cut last line
     experiment: dict | None = None  # a run folder's ``experiment`` note (kind, valve, step_at, ...)
 
@@ -98,13 +102,15 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     for k, name in enumerate(header):
         if name in header[:k]:
             raise PneumoError(f"{source}: line {header_line}: columns {header.index(name) + 1} and {k + 1} are both {name!r}; expected one column per signal")
-    rows, lines, skipped, first_bad = [], [], 0, None
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    skipped, first_bad = 0, None
     last_line = numbered[-1][0]
     ends_with_newline = text.endswith("\n")
     for n, line in numbered[1:]:
         cells = line.split(delimiter)
-        problem = None
-        values = None
+        problem: str | None = None
+        values: list[float] | None = None
         if len(cells) != width:
             problem = f"{len(cells)} values; expected {width} (one per column of the header)"
         else:
@@ -117,7 +123,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
                     except ValueError:
                         problem = f"column {h!r}: {c.strip()!r} is not a number; expected a number in every cell"
                         break
-        if problem is None:
+        if values is not None:  # no problem found
             rows.append(values)
             lines.append(n)
             continue
@@ -131,7 +137,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     return _table(source, header, rows, lines, notes)
 
 
-def _table(source, header, rows, lines, notes) -> Table:
+def _table(source: str, header: list[str], rows: list[list[float]], lines: list[int], notes: list[str]) -> Table:
     data = np.array(rows, dtype=float).reshape(-1, len(header))
     return Table(source, header, data, np.asarray(lines, dtype=int), notes)
 
@@ -162,21 +168,23 @@ def _pressure_reference(name: str, unit: str) -> tuple[str, str, str | None]:
 
 def read_log(path: str | Path, skip_bad_rows: bool = False) -> dict[str, np.ndarray]:
     """A tick log (a run folder or a CSV with a header of column names) as numpy columns, as written."""
-    path = Path(path)
+    table = _read_log_table(Path(path), skip_bad_rows)
+    return {name: table.column(i) for i, name in enumerate(table.header)}
+
+
+def _read_log_table(path: Path, skip_bad_rows: bool) -> Table:
+    """:func:`read_log`'s table, with the notes of reading it and each row's line."""
     file = _log_file(path)
     if not file.is_file():
         what = "no log.csv in this folder" if path.is_dir() else "no such file"
         raise PneumoError(f"{path}: {what}; expected {RECORDING_FORMAT}")
     table = read_table(file, skip_bad_rows, tolerate_cut_last_line=path.is_dir() or file.name == "log.csv")
-    log = {name: table.column(i) for i, name in enumerate(table.header)}
-    if "t" not in log and not any(_split_header(h)[0].lower() == "t" for h in table.header):
+    if not any(_split_header(h)[0].lower() == "t" for h in table.header):
         raise PneumoError(f"{file}: no column 't'; expected {RECORDING_FORMAT}")
-    log["__notes__"] = table.notes  # type: ignore[assignment]
-    log["__lines__"] = table.lines
-    return log
+    return table
 
 
-def _run_system(path: Path):
+def _run_system(path: Path) -> SystemProfile | None:
     """The system profile a run folder was recorded with, or None."""
     from pneumo_cli.profiles import loader
 
@@ -187,13 +195,11 @@ def _run_system(path: Path):
     return loader.load_system(str(profile))[0]
 
 
-def _with_units(source: str, log: dict, system, atmosphere: float | None):
+def _with_units(source: str, log: dict[str, np.ndarray], atmosphere: float | None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Columns of a recording whose headers carry units, in SI: (t, y, pa, pb, u, raw volts {name: column})."""
     out: dict[str, np.ndarray] = {}
     raw: dict[str, np.ndarray] = {}
     for header, values in log.items():
-        if header == "__notes__":
-            continue
         name, unit = _split_header(header)
         key = name.lower()
         if key.startswith(("pa", "pb")) and unit is not None:
@@ -239,7 +245,7 @@ def _with_units(source: str, log: dict, system, atmosphere: float | None):
 _EXAMPLE_UNIT = {"t": "s", "y": "mm", "pa": "kPa", "pb": "kPa", "u1": "V", "u2": "V", "u3": "V", "u4": "V"}
 
 
-def _check_ranges(source: str, y, pa, pb, u, system) -> None:
+def _check_ranges(source: str, y: Column, pa: Column, pb: Column, u: dict[int, np.ndarray], system: SystemProfile | None) -> None:
     """Values no actuator of this kind produces: almost always a wrong unit or gauge taken as absolute."""
     for name, p in (("pa", pa), ("pb", pb)):
         if p is None:
@@ -266,7 +272,7 @@ def _check_ranges(source: str, y, pa, pb, u, system) -> None:
             raise PneumoError(f"{source}: u{i} spans {format_number(np.min(finite), 3)} to {format_number(np.max(finite), 3)} V; expected valve voltages in 0–5 V")
 
 
-def load_recording(path: str | Path, system=None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
+def load_recording(path: str | Path, system: SystemSpec = None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
     """A run folder, a run's log CSV, or a CSV recording with units in its header, as a
     :class:`Recording` in SI units (absolute pressures).
 
@@ -280,9 +286,9 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     if signals not in ("auto", "raw", "estimate", "true"):
         raise PneumoError(f"signals: expected auto, raw, estimate or true, got {signals!r}")
     path = Path(path)
-    log = read_log(path, skip_bad_rows)
-    notes = list(log.pop("__notes__", []))  # type: ignore[arg-type]
-    lines = log.pop("__lines__", None)
+    table = _read_log_table(path, skip_bad_rows)
+    log = {name: table.column(i) for i, name in enumerate(table.header)}
+    notes, lines = list(table.notes), table.lines
     source = str(_log_file(path))
     own = _run_system(path)
     profile = own if own is not None else system
@@ -292,7 +298,7 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
         profile = loader.load_system(str(profile))[0]
     atmosphere = profile.gas.atmospheric_pressure_Pa if profile is not None else None
     if any(_split_header(h)[1] is not None for h in log):
-        cols, raw = _with_units(source, log, profile, atmosphere)
+        cols, raw = _with_units(source, log, atmosphere)
         if raw:
             if profile is None:
                 raise PneumoError(f"{source}: raw sensor volts ({', '.join(raw)}); expected --profile for their calibration")
@@ -345,7 +351,8 @@ def _calibrated(cal: Calibration, key: str, volts: np.ndarray) -> np.ndarray:
     return convert(volts)  # type: ignore[arg-type,return-value]
 
 
-def _fill_skipped(t, y, pa, pb, u):
+def _fill_skipped(t: np.ndarray, y: Column, pa: Column, pb: Column, u: dict[int, np.ndarray]
+                  ) -> tuple[np.ndarray, Column, Column, Column, dict[int, np.ndarray], int]:
     """Rows dropped (``--skip-bad-rows``) or holding NaN in a signal, put back on the fixed time
     grid by linear interpolation: the filters and the derivatives need evenly spaced samples."""
     columns = {"y": y, "pa": pa, "pb": pb, **{f"u{i}": c for i, c in u.items()}}
@@ -363,8 +370,11 @@ def _fill_skipped(t, y, pa, pb, u):
     filled = int(grid.size - t_good.size)
     if filled <= 0 and good.all():
         return t, y, pa, pb, u, 0
-    out = {k: (None if c is None else np.interp(grid, t_good, c[good])) for k, c in columns.items()}
-    return grid, out["y"], out["pa"], out["pb"], {i: out[f"u{i}"] for i in u}, max(filled, int(np.count_nonzero(~good)))
+    def resampled(c: np.ndarray) -> np.ndarray:
+        return np.interp(grid, t_good, c[good])
+
+    return (grid, None if y is None else resampled(y), None if pa is None else resampled(pa), None if pb is None else resampled(pb),
+            {i: resampled(c) for i, c in u.items()}, max(filled, int(np.count_nonzero(~good))))
 
 
 def _experiment(path: Path) -> dict | None:
@@ -412,7 +422,9 @@ def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) 
     return signal.sosfiltfilt(sos, extended, padtype=None)[pad:pad + n]
 
 
-def resolve_system(system, folder: Path | None = None):
+def resolve_system(system: SystemSpec, folder: Path | None = None) -> SystemProfile:
+    """The system profile ``system`` names (a SystemProfile, a shipped name or a YAML path); if
+    None, the run folder's own profile, else 3sd-t."""
     from pneumo_cli.profiles import loader
 
     if system is None and folder is not None:

@@ -42,8 +42,9 @@ def validate_model(recording: str | Path | Recording, profile: str | Path = "3sd
     src = rec.source
     missing = [name for name, col in (("y", rec.y), ("pa", rec.pa), ("pb", rec.pb)) if col is None]
     missing += [f"u{i}" for i in range(1, 5) if i not in rec.u]
-    if missing:
+    if missing or rec.y is None or rec.pa is None or rec.pb is None:
         raise PneumoError(f"{src}: no column {', '.join(missing)}; expected t, u1..u4, y, pa and pb for a validation run (3.6)")
+    measured = {"y": rec.y, "pa": rec.pa, "pb": rec.pb}
     rate = sample_rate(rec.t, src)
     k = max(1, int(round(0.01 * rate)))
     y0, pa0, pb0 = float(np.median(rec.y[:k])), _initial_pressure(rec.pa, k), _initial_pressure(rec.pb, k)
@@ -66,7 +67,6 @@ def validate_model(recording: str | Path | Recording, profile: str | Path = "3sd
             backend.write(command)
     finally:
         backend.close()
-    measured = {"y": rec.y, "pa": rec.pa, "pb": rec.pb}
     result = Validation(src, model.name, rec.t, measured, sim, notes=list(rec.notes))
     for name in ("y", "pa", "pb"):
         error = sim[name] - measured[name]

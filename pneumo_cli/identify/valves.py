@@ -5,15 +5,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.physics import PlantConstants, bipolynomial
-from pneumo_cli.profiles.schema import SystemProfile
+from pneumo_cli.interfaces import ValveModel
+from pneumo_cli.profiles.schema import GasProfile, ValveProfile
 from pneumo_cli.units import format_number
-from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
+from pneumo_cli.identify.recordings import Recording, SystemSpec, load_recording, resolve_system, sample_rate, zero_phase
 
 
 
@@ -48,8 +50,10 @@ class FlowSamples:
         for part in parts:
             seg.append(part.segment + offset)
             offset += int(part.segment.max()) + 1 if part.segment.size else 0
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("u", "p", "flow", "t")), np.concatenate(seg),
-                   [note for part in parts for note in part.notes])
+        def joined(name: str) -> np.ndarray:
+            return np.concatenate([getattr(part, name) for part in parts])
+
+        return cls(joined("u"), joined("p"), joined("flow"), joined("t"), np.concatenate(seg), [note for part in parts for note in part.notes])
 
 
 def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 0.05) -> list[tuple[int, int]]:
@@ -202,25 +206,25 @@ def _power_basis(x: np.ndarray, center: float, scale: float) -> np.ndarray:
     return np.column_stack([np.ones_like(z), z, z * z])
 
 
-def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[float]) -> tuple[list[float], float]:
+def fit_bipolynomial(u: ArrayLike, p: ArrayLike, flow: ArrayLike) -> tuple[list[float], float]:
     """The nine coefficients ``[a, b, c, d, e, f, g, h, i]`` of eq. 3.4.9 (u in V, P in Pa, flow
     in kg/s) by linear least squares, and the RMSE of the fit (eq. 3.4.10, kg/s).
 
     For conditioning the fit is made in centred, scaled variables (u', P' of order one), then
     expanded back exactly into the powers of u and P the profile uses.
     """
-    u = np.asarray(u, dtype=float).ravel()
-    p = np.asarray(p, dtype=float).ravel()
+    uv = np.asarray(u, dtype=float).ravel()
+    pv = np.asarray(p, dtype=float).ravel()
     m = np.asarray(flow, dtype=float).ravel()
-    if not (u.size == p.size == m.size):
-        raise PneumoError(f"bipolynomial fit: {u.size} voltages, {p.size} pressures, {m.size} flows; expected equal numbers")
-    if u.size < 9:
-        raise PneumoError(f"bipolynomial fit: {u.size} samples; expected at least 9 for the 9 coefficients of 3.4.9")
-    if np.unique(np.round(u, 6)).size < 3 or np.unique(np.round(p, 0)).size < 3:
+    if not (uv.size == pv.size == m.size):
+        raise PneumoError(f"bipolynomial fit: {uv.size} voltages, {pv.size} pressures, {m.size} flows; expected equal numbers")
+    if uv.size < 9:
+        raise PneumoError(f"bipolynomial fit: {uv.size} samples; expected at least 9 for the 9 coefficients of 3.4.9")
+    if np.unique(np.round(uv, 6)).size < 3 or np.unique(np.round(pv, 0)).size < 3:
         raise PneumoError("bipolynomial fit: expected at least 3 different voltages and 3 different pressures (a second-order surface in both)")
-    cu, su = float(np.mean(u)), float(np.ptp(u)) / 2 or 1.0
-    cp, sp = float(np.mean(p)), float(np.ptp(p)) / 2 or 1.0
-    bu, bp = _power_basis(u, cu, su), _power_basis(p, cp, sp)
+    cu, su = float(np.mean(uv)), float(np.ptp(uv)) / 2 or 1.0
+    cp, sp = float(np.mean(pv)), float(np.ptp(pv)) / 2 or 1.0
+    bu, bp = _power_basis(uv, cu, su), _power_basis(pv, cp, sp)
     # Column j*3+k is u'^j P'^k: the same order as [a..i] (a = u⁰P⁰, b = u⁰P¹, ..., i = u²P²).
     design = np.column_stack([bu[:, j] * bp[:, k] for j in range(3) for k in range(3)])
     norms = np.linalg.norm(design, axis=0)
@@ -228,7 +232,7 @@ def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[floa
     scaled, *_ = np.linalg.lstsq(design / norms, m, rcond=None)
     c = (scaled / norms).reshape(3, 3)
     # (x - c)^j / s^j = Σ_a binom(j, a) x^a (-c)^(j-a) / s^j
-    def expansion(center, scale):
+    def expansion(center: float, scale: float) -> np.ndarray:
         t = np.zeros((3, 3))
         for j in range(3):
             for a in range(j + 1):
@@ -238,7 +242,7 @@ def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[floa
     tu, tp = expansion(cu, su), expansion(cp, sp)
     raw = tu.T @ c @ tp  # raw[a, b] = Σ_jk tu[j, a] c[j, k] tp[k, b]
     coefficients = [float(x) for x in raw.ravel()]
-    residual = m - bipolynomial(coefficients, u, p)
+    residual = m - bipolynomial(coefficients, uv, pv)
     return coefficients, float(np.sqrt(np.mean(residual**2)))
 
 
@@ -252,10 +256,10 @@ class ModelFit:
     rmse: float                 # eq. 3.4.10 over the mesh, kg/s
     max_flow: float             # the model's largest flow over the mesh, kg/s
     max_error: float            # eq. 3.4.11 at the maximum: |model max − measured max| / measured max
-    model: Any = None           # the plugin instance
+    model: ValveModel           # the plugin instance
     complete: bool = True       # False: some keys of the block are placeholders the plugin ignores
 
-    def flow(self, u, p) -> np.ndarray:
+    def flow(self, u: ArrayLike, p: ArrayLike) -> np.ndarray:
         return np.array([self.model.flow(float(a), float(b)) for a, b in zip(np.ravel(u), np.ravel(p))])
 
 
@@ -275,7 +279,7 @@ class ValveIdentification:
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
-    def model_flow(self, u, p, name: str = "bipolynomial") -> np.ndarray:
+    def model_flow(self, u: ArrayLike, p: ArrayLike, name: str = "bipolynomial") -> np.ndarray:
         """The identified model's flow as the plant and the back-solve will use it."""
         return self.models[name].flow(u, p)
 
@@ -293,14 +297,15 @@ def _smoothed_maximum(mesh: FlowSamples) -> float:
     return best
 
 
-def _plugin(name: str, block: dict, valve_profile, gas, charging: bool):
+def _plugin(name: str, block: dict, valve_profile: ValveProfile, gas: GasProfile, charging: bool) -> ValveModel:
     from pneumo_cli import registry
 
     cls = registry.load("valve_models", name)
     return cls(valve_profile, cls.Params.model_validate(block), gas, charging)
 
 
-def _evaluate(name, block, mesh, measured_max, valve_profile, gas, charging) -> ModelFit:
+def _evaluate(name: str, block: dict, mesh: FlowSamples, measured_max: float, valve_profile: ValveProfile, gas: GasProfile,
+              charging: bool) -> ModelFit:
     model = _plugin(name, block, valve_profile, gas, charging)
     fit = ModelFit(name, block, 0.0, 0.0, 0.0, model)
     flows = fit.flow(mesh.u, mesh.p)
@@ -406,7 +411,7 @@ class ValveRequest:
     the choices of the method (each documented on :func:`identify_valve`)."""
 
     runs: Sequence[str | Path]      # one recording per voltage: run folders or CSV files
-    system: SystemProfile | str | Path | None = None  # geometry, gas, dead zone; default: the first run's profile, else 3sd-t
+    system: SystemSpec = None       # geometry, gas, dead zone; default: the first run's profile, else 3sd-t
     valve: int = 1
     cutoff_Hz: float = 25.0
     order: int = 6
@@ -491,7 +496,7 @@ def identify_valve(request: ValveRequest) -> ValveIdentification:
     if "sectional" in request.models:
         try:
             block = {**fit_sectional(mesh, samples, charging, constants.supply, constants.atmosphere, limit_margin), "max_flow": cap}
-            complete = block.pop("complete", True)
+            complete = bool(block.pop("complete", True))
             result.models["sectional"] = _evaluate("sectional", block, mesh, measured_max, valve_profile, gas, charging)
             result.models["sectional"].complete = complete
         except (PneumoError, ValueError) as exc:

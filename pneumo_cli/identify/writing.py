@@ -31,7 +31,7 @@ def valve_block(result: ValveIdentification) -> dict:
     """``valves: v<N>: {max_flow, bipolynomial: {coefficients, max_flow}}`` (3.4.9, Table 3.4.2): the
     measured maximum flow is the valve's and the fit's cap; a sectional fit (3.4.5–3.4.8) comes along
     when both its laws were measured (a charging valve with voltages that settle below Ps)."""
-    block = {"max_flow": f"{result.max_flow:.4g} kg/s"}
+    block: dict[str, object] = {"max_flow": f"{result.max_flow:.4g} kg/s"}
     for name, fit in result.models.items():
         if fit.complete:
             block[name] = dict(fit.block)
@@ -58,11 +58,11 @@ def block_yaml(block: dict) -> str:
     class _Dumper(yaml.SafeDumper):
         pass
 
-    def represent_dict(dumper, data):
+    def represent_dict(dumper: yaml.SafeDumper, data: dict) -> yaml.Node:
         flow = all(not isinstance(v, (dict, list)) for v in data.values()) and set(data) <= {"gain", "offset"}
         return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=flow)
 
-    def represent_list(dumper, data):
+    def represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
         return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True)
 
     _Dumper.add_representer(dict, represent_dict)
