@@ -178,8 +178,7 @@ def sensors(
     elif table_path is None:
         raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
     system = _system(profile)
-    # The ADC's rails: the profile's input range, symmetric about 0 V (adc_range 10 V: ±5 V).
-    cal = identify.calibrate_sensors(table_path, rail_V=0.5 * system.sensors.noise.adc_range_V)
+    cal = identify.calibrate_sensors(table_path, rail_V=identify.adc_rail_V(system.sensors.noise))
     unit, scale = cal.display_unit
     current = {}
     for key in ("pressure_a", "pressure_b"):

@@ -27,7 +27,7 @@ defaults below. Decisions on what the thesis leaves open are fields of those req
 """
 
 from pneumo_cli.identify.calibration import (
-    ADC_RAIL_V, FitStats, LinearFit, SensorCalibration, SensorFit, calibrate_linear, calibrate_sensors,
+    ADC_RAIL_V, FitStats, LinearFit, SensorCalibration, SensorFit, adc_rail_V, calibrate_linear, calibrate_sensors,
     read_calibration_table, read_sensor_points, write_calibration_table,
 )
 from pneumo_cli.identify.friction import (
@@ -49,7 +49,7 @@ from pneumo_cli.identify.valves import (
 from pneumo_cli.identify.writing import block_yaml, calibration_block, friction_block, valve_block, write_block, write_overlay
 
 __all__ = [
-    "ADC_RAIL_V", "FitStats", "LinearFit", "SensorCalibration", "SensorFit", "calibrate_linear", "calibrate_sensors",
+    "ADC_RAIL_V", "FitStats", "LinearFit", "SensorCalibration", "SensorFit", "adc_rail_V", "calibrate_linear", "calibrate_sensors",
     "read_calibration_table", "read_sensor_points", "write_calibration_table",
     "FrictionIdentification", "FrictionMap", "FrictionRequest", "FrictionSamples", "FrictionSampling", "bin_friction", "fit_stribeck", "friction_samples",
     "identify_friction", "initial_guess", "plot_friction", "stribeck", "velocity_bin_edges",

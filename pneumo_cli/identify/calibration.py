@@ -13,6 +13,7 @@ import numpy as np
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.interfaces import Backend
+from pneumo_cli.profiles.schema import NoiseProfile
 from pneumo_cli.identify.text import signed_number
 from pneumo_cli.units import format_number
 
@@ -210,7 +211,13 @@ def _sensor_key(name: str, quantity: str) -> str:
     return key or name
 
 
-ADC_RAIL_V = 5.0          # the ±5 V input range of the board (3.2.1's sensors and the profile's adc_range)
+def adc_rail_V(noise: NoiseProfile) -> float:
+    """The ADC's rails: its input range (the profile's ``sensors.noise.adc_range``, which the
+    simulator quantises over), symmetric about 0 V: ±5 V for 10 V."""
+    return 0.5 * noise.adc_range_V
+
+
+ADC_RAIL_V = adc_rail_V(NoiseProfile())  # the schema's default board: ±5 V
 RAIL_TOLERANCE_V = 0.01   # a reading this close to a rail is pinned there, not measured
 
 
