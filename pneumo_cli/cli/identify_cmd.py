@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Iterable, Iterator, Optional, Sequence
 
 import typer
 from rich.table import Table
@@ -19,6 +19,9 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.profiles.schema import SystemProfile
+from pneumo_cli.identify.text import signed_number
+from pneumo_cli.units import format_number
 
 app = typer.Typer(
     help="Identify the plant from recordings: sensor calibration (3.2.2), valve flow (3.4), friction (3.5).",
@@ -42,13 +45,7 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="With --simu
 SensorsOpt = Annotated[Optional[str], typer.Option("--sensors", help="With --simulate or --backend: sensors.mode of the runs (ideal, observer, full: with noise).")]
 
 
-def _g(x: float | None, digits: int = 4, unit: str = "") -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "—"
-    return f"{x:.{digits}g}{unit}"
-
-
-def _system(profile: str | None, first_run: Path | None = None):
+def _system(profile: str | None, first_run: Path | None = None) -> SystemProfile:
     from pneumo_cli import identify
 
     return identify.resolve_system(profile, first_run)
@@ -61,7 +58,7 @@ def _emit(as_json: bool, payload: dict, table: Table) -> None:
         console.print(table)
 
 
-def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs=()) -> None:
+def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = ()) -> None:
     if write is None:
         return
     from pneumo_cli import identify
@@ -71,7 +68,7 @@ def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bo
         info(f"wrote {path} (extends {base})")
 
 
-def _base(profile: str | None, runs) -> str:
+def _base(profile: str | None, runs: Sequence[Path]) -> str:
     """The profile the overlay extends: --profile, else the first run folder's own profile, else 3sd-t."""
     if profile:
         return profile
@@ -83,7 +80,7 @@ def _base(profile: str | None, runs) -> str:
     return "3sd-t"
 
 
-def _warn(lines, as_json: bool) -> None:
+def _warn(lines: Iterable[str], as_json: bool) -> None:
     if not as_json:
         for line in lines:
             info(f"warning: {line}")
@@ -129,7 +126,7 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
     device = build_backend(system, None, None, source)
     target = table_path or _stamp_folder("calibration") / f"{quantity}.csv"
 
-    def ask():
+    def ask() -> Iterator[float]:
         n = 0
         while True:
             text = typer.prompt(f"reference {n + 1} ({'gauge pressure' if quantity == 'pressure' else 'position'}, e.g. {example}; empty to finish)",
@@ -181,8 +178,7 @@ def sensors(
     elif table_path is None:
         raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
     system = _system(profile)
-    # The ADC's rails: the profile's input range, symmetric about 0 V (adc_range 10 V: ±5 V).
-    cal = identify.calibrate_sensors(table_path, rail_V=0.5 * system.sensors.noise.adc_range_V)
+    cal = identify.calibrate_sensors(table_path, rail_V=identify.adc_rail_V(system.sensors.noise))
     unit, scale = cal.display_unit
     current = {}
     for key in ("pressure_a", "pressure_b"):
@@ -194,14 +190,14 @@ def sensors(
     for s in cal.sensors:
         table.add_column(f"{s.column} → {s.key}", justify="right")
         table.add_column("profile", justify="right")
-    payload = {"source": cal.source, "reference": cal.reference, "quantity": cal.quantity, "unit": unit, "profile": system.name, "sensors": []}
+    payload: dict[str, Any] = {"source": cal.source, "reference": cal.reference, "quantity": cal.quantity, "unit": unit, "profile": system.name, "sensors": []}
     rows: dict[str, list[str]] = {f"gain {unit}/V": [], f"offset {unit}": [], "R²": [], f"max residual {unit}": [], "points": []}
     for s in cal.sensors:
         gain_p, offset_p = current.get(s.key, (None, None))
-        rows[f"gain {unit}/V"] += [f"{s.gain / scale:.5g}", _g(None if gain_p is None else gain_p / scale, 5)]
-        rows[f"offset {unit}"] += [f"{s.offset / scale:.5g}", _g(None if offset_p is None else offset_p / scale, 5)]
-        rows["R²"] += [f"{s.r2:.6f}", ""]
-        rows[f"max residual {unit}"] += [f"{s.max_residual / scale:.3g}", ""]
+        rows[f"gain {unit}/V"] += [format_number(s.gain / scale, 5), format_number(None if gain_p is None else gain_p / scale, 5)]
+        rows[f"offset {unit}"] += [format_number(s.offset / scale, 5), format_number(None if offset_p is None else offset_p / scale, 5)]
+        rows["R²"] += [format_number(s.r2, 6, fixed=True), ""]
+        rows[f"max residual {unit}"] += [format_number(s.max_residual / scale, 3), ""]
         rows["points"] += [str(s.n), ""]
         payload["sensors"].append({
             "column": s.column, "key": s.key, "gain_SI_per_V": s.gain, "offset_SI": s.offset, "r2": s.r2,
@@ -216,8 +212,8 @@ def sensors(
     for s in cal.sensors:
         points.add_column(f"{s.column} {unit}", justify="right")
     for k, (line, ref) in enumerate(zip(cal.lines, cal.reference_values)):
-        cells = ["pinned" if math.isnan(s.residuals[k]) else f"{s.residuals[k] / scale:+.3g}" for s in cal.sensors]
-        points.add_row(str(line), f"{ref / scale:.4g}", *cells)
+        cells = ["pinned" if math.isnan(s.residuals[k]) else signed_number(s.residuals[k] / scale, 3) for s in cal.sensors]
+        points.add_row(str(line), format_number(ref / scale, 4), *cells)
     for s, entry in zip(cal.sensors, payload["sensors"]):
         entry["residuals_SI"] = s.residuals
         entry["flags"] = s.flags
@@ -272,19 +268,20 @@ def valve(
     _check_outputs(out, write)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "valve")
     if simulate or backend is not None:
-        volts = identify.DEFAULT_VOLTAGES
+        volts: tuple[float, ...] = identify.DEFAULT_VOLTAGES
         if voltages:
             try:
                 volts = tuple(float(v) for v in voltages.split(",") if v.strip())
             except ValueError:
                 raise PneumoError(f"--voltages: {voltages!r}; expected comma-separated numbers of volts, e.g. 2,3,4,5") from None
         target = out or _stamp_folder(f"valve{valve_index}")
-        folders = identify.simulate_valve_experiment(target, valve_index, volts, profile or "3sd-t", sensors=sensors_mode, backend=backend)
+        experiment = identify.ValveExperiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend, valve=valve_index, voltages=volts)
+        folders = identify.simulate_valve_experiment(experiment)
         if not as_json:
             info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
-    result = identify.identify_valve(folders, system, valve_index, cutoff_Hz=cutoff or 25.0, pressure_step=step, signals=signals,
-                                     skip_bad_rows=skip_bad_rows)
+    result = identify.identify_valve(identify.ValveRequest(folders, system, valve_index, cutoff_Hz=cutoff or 25.0, pressure_step=step,
+                                                           signals=signals, skip_bad_rows=skip_bad_rows))
     valve_profile = system.valves.as_list[valve_index - 1]
     table = Table(title=f"valve {valve_index} · {len(folders)} recordings · Tables 3.4.1–3.4.2", title_justify="left")
     table.add_column("", style="bold")
@@ -293,11 +290,12 @@ def valve(
         table.add_column(name, justify="right")
     table.add_column(f"profile {system.name}", justify="right")
     models = list(result.models.values())
-    table.add_row("RMSE (3.4.10) 1e-5 kg/s", "", *[f"{m.rmse * 1e5:.3g}" for m in models], "")
-    table.add_row("max flow 1e-4 kg/s", f"{result.max_flow * 1e4:.4g}", *[f"{m.max_flow * 1e4:.4g} ({100 * m.max_error:.2f} %)" for m in models],
-                  _g(valve_profile.max_flow_kg_per_s * 1e4, 4))
-    table.add_row("voltages", f"{len(result.voltages)}: {result.voltages[0]:g}–{result.voltages[-1]:g} V", *[""] * len(models), "")
-    table.add_row("pressures", f"{result.pressure_range[0] / 1e6:.3f}–{result.pressure_range[1] / 1e6:.3f} MPa", *[""] * len(models), "")
+    table.add_row("RMSE (3.4.10) 1e-5 kg/s", "", *[format_number(m.rmse * 1e5, 3) for m in models], "")
+    table.add_row("max flow 1e-4 kg/s", format_number(result.max_flow * 1e4, 4),
+                  *[f"{format_number(m.max_flow * 1e4, 4)} ({format_number(100 * m.max_error, 2, '%', fixed=True)})" for m in models],
+                  format_number(valve_profile.max_flow_kg_per_s * 1e4, 4))
+    table.add_row("voltages", f"{len(result.voltages)}: {format_number(result.voltages[0], 6)}–{format_number(result.voltages[-1], 6)} V", *[""] * len(models), "")
+    table.add_row("pressures", f"{format_number(result.pressure_range[0] / 1e6, 3, fixed=True)}–{format_number(result.pressure_range[1] / 1e6, 3, fixed=True)} MPa", *[""] * len(models), "")
     table.add_row("mesh points", str(result.mesh.u.size), *[""] * len(models), "")
     coefficients = Table(title="bipolynomial 3.4.9 (u in V, P in Pa, flow in kg/s)", title_justify="left")
     coefficients.add_column("", style="bold")
@@ -306,8 +304,8 @@ def valve(
     block = valve_profile.model_blocks.get("bipolynomial")
     current = list(block["coefficients"]) if block and "coefficients" in block else None
     for name, value, now in zip("abcdefghi", result.coefficients, current or [None] * 9):
-        coefficients.add_row(name, f"{value:.5g}", _g(now, 5))
-    payload = {
+        coefficients.add_row(name, format_number(value, 5), format_number(now, 5))
+    payload: dict[str, Any] = {
         "valve": valve_index, "coefficients": result.coefficients, "rmse_kg_per_s": result.rmse,
         "max_flow_kg_per_s": result.max_flow, "fit_max_flow_kg_per_s": result.fit_max_flow,
         "models": {name: {"rmse_kg_per_s": m.rmse, "max_flow_kg_per_s": m.max_flow, "max_error_fraction": m.max_error, "block": m.block, "written": m.complete}
@@ -364,7 +362,7 @@ def friction(
     folders = _runs_or_simulate(runs, simulate or backend is not None, "friction")
     if simulate or backend is not None:
         target = out or _stamp_folder("friction")
-        folders = identify.simulate_friction_experiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend)
+        folders = identify.simulate_friction_experiment(identify.FrictionExperiment(target, profile or "3sd-t", sensors=sensors_mode, backend=backend))
         if not as_json:
             info(f"ran {len(folders)} runs in {target}")
     system = _system(profile, folders[0])
@@ -373,37 +371,38 @@ def friction(
     constants = PlantConstants(system)
     cut = cutoff or 40.0
     recordings = [identify.load_recording(f, system, signals, skip_bad_rows) for f in folders]
-    result = identify.identify_friction(recordings, constants, cutoff_Hz=cut, system=system)
-    spread = {}
+    request = identify.FrictionRequest(recordings, system, constants, identify.FrictionSampling(cutoff_Hz=cut))
+    result = identify.identify_friction(request)
+    spread: dict[float, tuple[float, float, float, float] | None] = {}
     for factor in (0.7, 1.4):
         try:
-            other = identify.identify_friction(recordings, constants, cutoff_Hz=cut * factor, system=system)
-            spread[cut * factor] = other.as_tuple()
+            spread[cut * factor] = identify.identify_friction(request.at_cutoff(cut * factor)).as_tuple()
         except PneumoError:
             spread[cut * factor] = None
-    for c, other in spread.items():
+    for c, shifted in spread.items():
         # A result the cut-off moves this much is the filter's, not the data's.
-        if other is not None and abs(other[3] / result.stribeck_velocity - 1.0) > 0.25:
-            result.problems.append(f"vs moves to {other[3]:.3g} m/s at a {c:.3g} Hz cut-off ({100 * (other[3] / result.stribeck_velocity - 1):+.0f} %)")
+        if shifted is not None and abs(shifted[3] / result.stribeck_velocity - 1.0) > 0.25:
+            change = signed_number(100 * (shifted[3] / result.stribeck_velocity - 1), 0, "%", fixed=True)
+            result.problems.append(f"vs moves to {format_number(shifted[3], 3)} m/s at a {format_number(c, 3)} Hz cut-off ({change})")
     f = system.friction
     current = (f.coulomb_N, f.static_N, f.viscous_N_s_per_m, f.stribeck_velocity_m_per_s)
-    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {cut:g} Hz", title_justify="left")
+    table = Table(title=f"friction · Stribeck 3.5.1 · {len(folders)} runs · cut-off {format_number(cut, 6)} Hz", title_justify="left")
     table.add_column("", style="bold")
     table.add_column("identified ± std. error", justify="right")
     for c in spread:
-        table.add_column(f"at {c:.3g} Hz", justify="right")
+        table.add_column(f"at {format_number(c, 3)} Hz", justify="right")
     table.add_column(f"profile {system.name}", justify="right")
     names = (("Fc coulomb", "N"), ("Fs static", "N"), ("Fv viscous", "N·s/m"), ("vs stribeck_velocity", "m/s"))
     for k, ((name, unit), value, error, now) in enumerate(zip(names, result.as_tuple(), result.errors, current)):
-        others = [("—" if s is None else f"{s[k]:.4g}") for s in spread.values()]
-        table.add_row(name, f"{value:.4g} ± {error:.2g} {unit}", *others, f"{now:.4g} {unit}")
-    table.add_row("fit RMSE", f"{result.rmse:.3g} N", *[""] * len(spread), "")
+        others = [("—" if s is None else format_number(s[k], 4)) for s in spread.values()]
+        table.add_row(name, f"{format_number(value, 4)} ± {format_number(error, 2, unit)}", *others, format_number(now, 4, unit))
+    table.add_row("fit RMSE", format_number(result.rmse, 3, "N"), *[""] * len(spread), "")
     speeds = abs(result.map.v)
     table.add_row("velocity bins", f"{result.map.v.size} ({result.map.kind.count('breakaway')} breakaway)", *[""] * len(spread), "")
-    table.add_row("speeds", f"{speeds.min():.3g}–{speeds.max():.3g} m/s", *[""] * len(spread), "")
+    table.add_row("speeds", f"{format_number(speeds.min(), 3)}–{format_number(speeds.max(), 3)} m/s", *[""] * len(spread), "")
     table.add_row("samples", str(result.n_samples), *[""] * len(spread), "")
     notes = [f"{r.source}: {n}" for r in recordings for n in r.notes]
-    payload = {
+    payload: dict[str, Any] = {
         "coulomb_N": result.coulomb, "static_N": result.static, "viscous_N_s_per_m": result.viscous,
         "stribeck_velocity_m_per_s": result.stribeck_velocity, "rmse_N": result.rmse,
         "standard_errors": dict(zip(("coulomb_N", "static_N", "viscous_N_s_per_m", "stribeck_velocity_m_per_s"), result.errors)),

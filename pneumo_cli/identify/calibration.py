@@ -12,6 +12,10 @@ import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.interfaces import Backend
+from pneumo_cli.profiles.schema import NoiseProfile
+from pneumo_cli.identify.text import signed_number
+from pneumo_cli.units import format_number
 
 
 
@@ -124,7 +128,7 @@ def read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, li
     return _read_calibration_table(path)[:4]
 
 
-def _read_calibration_table(path: str | Path):
+def _read_calibration_table(path: str | Path) -> tuple[str, tuple, np.ndarray, list[tuple[str, str, np.ndarray]], list[int]]:
     """:func:`read_calibration_table` and the line number of each data row."""
     path = Path(path)
     source = str(path)
@@ -159,7 +163,8 @@ def _read_calibration_table(path: str | Path):
             f"{source}: column {header[ref]!r}: unit {parsed[ref][3]!r} is {units.dimension_name(ref_dim)}; "
             f"expected a pressure (e.g. MPa) or a length (e.g. mm)"
         )
-    data, lines = [], []
+    data: list[list[float]] = []
+    row_lines: list[int] = []
     for n, row in rows[1:]:
         if len(row) != len(header):
             raise PneumoError(f"{source}: line {n}: {len(row)} values; expected {len(header)} (one per column of the header)")
@@ -170,7 +175,7 @@ def _read_calibration_table(path: str | Path):
             except ValueError:
                 raise PneumoError(f"{source}: line {n}: column {h!r}: {cell.strip()!r} is not a number; expected a number in every cell") from None
         data.append(values)
-        lines.append(n)
+        row_lines.append(n)
     if len(data) < 3:
         raise PneumoError(f"{source}: {len(data)} data rows; expected at least 3 calibration points")
     table = np.array(data, dtype=float)
@@ -181,7 +186,7 @@ def _read_calibration_table(path: str | Path):
             f"{source}: column {header[ref]!r} looks absolute; expected gauge pressure (the profile adds the atmospheric pressure, 3.2.1)"
         )
     if np.unique(ref_values).size < 2:
-        raise PneumoError(f"{source}: column {header[ref]!r} holds one value ({table[0, ref]:g}) on every row; expected at least two distinct reference points")
+        raise PneumoError(f"{source}: column {header[ref]!r} holds one value ({format_number(table[0, ref], 6)}) on every row; expected at least two distinct reference points")
     seen: dict[str, str] = {}
     for i in sensors:
         norm = parsed[i][0].strip().lower()
@@ -193,7 +198,7 @@ def _read_calibration_table(path: str | Path):
             if i < j and np.array_equal(table[:, i], table[:, j]):
                 raise PneumoError(f"{source}: columns {header[i]!r} and {header[j]!r} are identical; expected each sensor's own readings (a duplicated column?)")
     out = [(header[i], parsed[i][0], table[:, i] * parsed[i][1]) for i in sensors]
-    return header[ref], ref_dim, ref_values, out, lines
+    return header[ref], ref_dim, ref_values, out, row_lines
 
 
 def _sensor_key(name: str, quantity: str) -> str:
@@ -206,7 +211,13 @@ def _sensor_key(name: str, quantity: str) -> str:
     return key or name
 
 
-ADC_RAIL_V = 5.0          # the ±5 V input range of the board (3.2.1's sensors and the profile's adc_range)
+def adc_rail_V(noise: NoiseProfile) -> float:
+    """The ADC's rails: its input range (the profile's ``sensors.noise.adc_range``, which the
+    simulator quantises over), symmetric about 0 V: ±5 V for 10 V."""
+    return 0.5 * noise.adc_range_V
+
+
+ADC_RAIL_V = adc_rail_V(NoiseProfile())  # the schema's default board: ±5 V
 RAIL_TOLERANCE_V = 0.01   # a reading this close to a rail is pinned there, not measured
 
 
@@ -228,11 +239,11 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     span = float(np.ptp(reference))
     for header, name, volts in sensors:
         pinned = np.abs(np.abs(volts) - rail_V) <= RAIL_TOLERANCE_V
-        flags = [f"line {lines[k]}: {volts[k]:g} V is pinned at the ADC rail; left out of the fit" for k in np.nonzero(pinned)[0]]
+        flags = [f"line {lines[k]}: {format_number(volts[k], 6)} V is pinned at the ADC rail; left out of the fit" for k in np.nonzero(pinned)[0]]
         keep = ~pinned
         try:
             if np.unique(reference[keep]).size < 2:
-                raise PneumoError(f"{int(np.count_nonzero(keep))} readings off the ADC rail at fewer than two distinct reference points; expected readings inside the ±{rail_V:g} V range")
+                raise PneumoError(f"{int(np.count_nonzero(keep))} readings off the ADC rail at fewer than two distinct reference points; expected readings inside the ±{format_number(rail_V, 6)} V range")
             fit = calibrate_linear(reference[keep], volts[keep])
         except PneumoError as exc:
             raise PneumoError(f"{source}: column {header!r}: {str(exc).split(': ', 1)[-1]}") from None
@@ -249,8 +260,8 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
                 spread = float(np.sqrt(np.sum(rest**2) / (rest.size - 2)))
                 deleted = reference[k] - (g * volts[k] + o)
                 if abs(deleted) > max(outlier_sigmas * spread, 1e-3 * span):
-                    flags.append(f"line {lines[k]}: the point at {reference[k]:g} (SI) is {deleted:+.3g} off the line through the others "
-                                 f"({abs(deleted) / max(spread, 1e-300):.1f}× their scatter)")
+                    flags.append(f"line {lines[k]}: the point at {format_number(reference[k], 6)} (SI) is {signed_number(deleted, 3)} off the line through the others "
+                                 f"({format_number(abs(deleted) / max(spread, 1e-300), 1, fixed=True)}× their scatter)")
         result.sensors.append(SensorFit(header, _sensor_key(name, quantity), fit.gain, fit.offset, *fit.stats,
                                         [float(r) for r in residuals], flags))
     result.lines = list(lines)
@@ -258,7 +269,7 @@ def calibrate_sensors(path: str | Path, rail_V: float = ADC_RAIL_V, outlier_sigm
     return result
 
 
-def read_sensor_points(backend, references: Iterable[float], quantity: str, readings: int = 1000) -> tuple[list[float], list[tuple[float, ...]]]:
+def read_sensor_points(backend: Backend, references: Iterable[float], quantity: str, readings: int = 1000) -> tuple[list[float], list[tuple[float, ...]]]:
     """The calibration experiment of 3.2.2 on a backend: for each reference value (SI: gauge Pa or
     m, as the user set it: a tank pressure, a gauge-block position) the mean of ``readings`` reads
     of the raw channels (1000, as the thesis). Pressure: (pa_V, pb_V) per point; position: (y_V,).
@@ -268,7 +279,8 @@ def read_sensor_points(backend, references: Iterable[float], quantity: str, read
         raise PneumoError(f"quantity: {quantity!r}; expected pressure or position")
     if readings < 1:
         raise PneumoError(f"--readings: {readings}; expected at least 1")
-    refs, means = [], []
+    refs: list[float] = []
+    means: list[tuple[float, ...]] = []
     backend.safe()
     for reference in references:
         sums = [0.0, 0.0, 0.0]
@@ -292,7 +304,7 @@ def write_calibration_table(path: str | Path, quantity: str, references: Sequenc
     else:
         header, scale = "position [mm],y [V]", 1e3
     lines = [f"# {line}" for line in note.splitlines()] + [header]
-    lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]
+    lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]  # data: full precision
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("\n".join(lines) + "\n", encoding="utf-8")

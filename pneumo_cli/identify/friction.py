@@ -32,15 +32,19 @@ What the thesis leaves open, decided here (each a keyword argument):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
-from pneumo_cli.physics import PlantConstants
+from pneumo_cli.identify.recordings import Recording, SystemSpec, load_recording, resolve_system, sample_rate, zero_phase
+from pneumo_cli.physics import PlantConstants, stribeck_friction_array, stribeck_regressors
+from pneumo_cli.units import format_number
+
+Stribeck = tuple[float, float, float, float]  # (Fc, Fs, Fv, vs) of 3.5.1, or their standard errors
 
 
 @dataclass
@@ -53,23 +57,33 @@ class FrictionSamples:
     breakaway_force: np.ndarray = field(default_factory=lambda: np.zeros(0))  # friction there, N
 
 
+@dataclass(frozen=True)
+class FrictionSampling:
+    """Which samples of a recording :func:`friction_samples` keeps, and how it filters them (the
+    module notes say why). ``stop_guard`` and ``event_guard`` are in periods of the cut-off."""
+
+    cutoff_Hz: float = 40.0
+    order: int = 4
+    stop_margin_m: float = 0.3e-3   # an end stop's neighbourhood
+    min_speed: float = 1e-3         # m/s: slower is sticking
+    stop_guard: float = 1.5
+    event_guard: float = 1.0
+
+
 def friction_samples(
     log: dict | Recording,
     constants: PlantConstants,
-    cutoff_Hz: float = 40.0,
-    order: int = 4,
-    stop_margin_m: float = 0.3e-3,
-    min_speed: float = 1e-3,
-    stop_guard: float = 1.5,
-    event_guard: float = 1.0,
+    sampling: FrictionSampling | None = None,
     source: str = "recording",
 ) -> FrictionSamples:
     """Friction from the force balance 3.5.3, ``F_f = P_a·A_a − P_b·A_b − P0·A_rod − F_l − M·â``,
     on zero-phase-filtered position and pressures (the same filter on each, so the balance holds
     for the filtered signals too), velocity and acceleration by central differences; only samples
     where the piston slides clear of stops, sticking and reversals (see the module notes).
-    ``stop_guard`` and ``event_guard`` are in periods of the cut-off.
     """
+    sampling = sampling or FrictionSampling()
+    cutoff_Hz, order, stop_margin_m, min_speed = sampling.cutoff_Hz, sampling.order, sampling.stop_margin_m, sampling.min_speed
+    stop_guard, event_guard = sampling.stop_guard, sampling.event_guard
     if isinstance(log, Recording):
         source = log.source
         cols = {"t": log.t, "y": log.y, "pa": log.pa, "pb": log.pb}
@@ -88,14 +102,14 @@ def friction_samples(
     pb = np.asarray(cols["pb"], dtype=float)
     finite = np.isfinite(y) & np.isfinite(pa) & np.isfinite(pb)
     if not finite.all():
-        raise PneumoError(f"{source}: {np.count_nonzero(~finite)} samples of y, pa or pb are not numbers (first at t = {t[~finite][0]:g} s); expected measured values throughout")
+        raise PneumoError(f"{source}: {np.count_nonzero(~finite)} samples of y, pa or pb are not numbers (first at t = {format_number(t[~finite][0], 6)} s); expected measured values throughout")
     yf = zero_phase(y, cutoff_Hz, rate, order)
     paf = zero_phase(pa, cutoff_Hz, rate, order)
     pbf = zero_phase(pb, cutoff_Hz, rate, order)
     v = np.gradient(yf, dt)
     a = np.gradient(v, dt)
     c = constants
-    force = paf * c.area_a - pbf * c.area_b - c.atmosphere * c.area_rod - c.load_force - c.mass * a  # 3.5.3
+    force = c.external_force(paf, pbf) - c.mass * a  # 3.5.3: F_ext less the inertia
     period = rate / cutoff_Hz  # samples per cut-off period
     at_stop = (yf <= stop_margin_m) | (yf >= c.stroke - stop_margin_m)
     sliding = np.abs(v) >= min_speed
@@ -143,13 +157,13 @@ class FrictionMap:
     v: np.ndarray       # bin mean velocity (signed), m/s
     force: np.ndarray   # bin median friction, N
     count: np.ndarray
-    error: np.ndarray | None = None   # standard error of each bin's value, N
-    kind: list[str] | None = None     # "bin", or "breakaway" (the median friction at breakaways)
+    error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # standard error of each bin's value, N (NaN: unknown)
+    kind: list[str] = field(default_factory=list)                   # "bin", or "breakaway" (the median friction at breakaways)
 
-    def __post_init__(self):
-        if self.error is None:
+    def __post_init__(self) -> None:
+        if self.error.size == 0 and self.v.size:
             self.error = np.full(self.v.size, np.nan)
-        if self.kind is None:
+        if not self.kind:
             self.kind = ["bin"] * self.v.size
 
 
@@ -202,11 +216,11 @@ def bin_friction(v: np.ndarray, force: np.ndarray, edges: np.ndarray | None = No
                        [kinds[i] for i in order])
 
 
-def stribeck(params: Sequence[float], v):
-    """The sliding branch of 3.5.1: [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v."""
+def stribeck(params: Sequence[float], v: ArrayLike) -> np.ndarray:
+    """The sliding branch of 3.5.1, [Fc + (Fs − Fc)·exp(−(v/vs)²)]·sgn(v) + Fv·v, with the
+    parameters as one vector (Fc, Fs, Fv, vs): :func:`pneumo_cli.physics.stribeck_friction_array`."""
     fc, fs, fv, vs = params
-    v = np.asarray(v, dtype=float)
-    return (fc + (fs - fc) * np.exp(-((v / vs) ** 2))) * np.sign(v) + fv * v
+    return stribeck_friction_array(v, fc, fs, fv, vs)
 
 
 def _weights(fmap: FrictionMap) -> np.ndarray:
@@ -224,12 +238,11 @@ def _speed_bounds(fmap: FrictionMap) -> tuple[float, float]:
     return max(0.5 * float(speed.min()), 1e-4), 2.0 * float(speed.max())
 
 
-def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray):
+def _linear_fit(fmap: FrictionMap, vs: float, w: np.ndarray) -> tuple[np.ndarray, float]:
     """For a fixed vs, 3.5.1 is linear in (Fc, Fs − Fc, Fv): a non-negative weighted solve."""
     from scipy.optimize import nnls
 
-    s = np.sign(fmap.v)
-    design = np.column_stack([s, s * np.exp(-((fmap.v / vs) ** 2)), fmap.v]) * w[:, None]
+    design = np.column_stack(stribeck_regressors(fmap.v, vs)) * w[:, None]
     x, norm = nnls(design, fmap.force * w)
     return x, norm
 
@@ -241,13 +254,13 @@ def initial_guess(fmap: FrictionMap, w: np.ndarray | None = None) -> tuple[float
     Fs = 5.6 N, Fv = 6 N·s/m, vs = 0.1 m/s from Fig. 3.5.3.)"""
     w = _weights(fmap) if w is None else w
     lo, hi = _speed_bounds(fmap)
-    best = None
+    best_norm, best_x, best_vs = math.inf, np.zeros(3), lo
     for vs in np.geomspace(lo, hi, 60):
         x, norm = _linear_fit(fmap, float(vs), w)
-        if best is None or norm < best[0]:
-            best = (norm, x, float(vs))
-    _, (fc, dfs, fv), vs = best
-    return float(fc), float(fc + dfs), float(fv), vs
+        if norm < best_norm:
+            best_norm, best_x, best_vs = norm, x, float(vs)
+    fc, dfs, fv = best_x
+    return float(fc), float(fc + dfs), float(fv), best_vs
 
 
 @dataclass
@@ -275,7 +288,7 @@ class FrictionIdentification:
         return bool(self.problems)
 
 
-def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
+def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None) -> tuple[Stribeck, float, Any, Stribeck]:
     """Bounded nonlinear least squares (``scipy.optimize.least_squares``, the ``lsqnonlin`` of 3.5)
     of the sliding branch of 3.5.1 on the binned map, both signs jointly, each bin weighted by its
     standard error. Parametrised with Fs = Fc + ΔF, ΔF ≥ 0. Returns (params, rmse, result, errors)
@@ -290,7 +303,7 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
     x0 = np.array([max(fc0, 0.0), max(fs0 - fc0, 0.0), max(fv0, 0.0), min(max(vs0, lo), hi)])
     scale = np.array([max(abs(fc0), 1.0), max(abs(fs0 - fc0), 0.1), max(abs(fv0), 1.0), max(vs0, 1e-3)])
 
-    def residual(x):
+    def residual(x: np.ndarray) -> np.ndarray:
         fc, dfs, fv, vs = x
         return (stribeck((fc, fc + dfs, fv, vs), fmap.v) - fmap.force) * w
 
@@ -301,12 +314,14 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
     rmse = float(np.sqrt(np.mean(unweighted**2)))
     dof = max(fmap.v.size - 4, 1)
     s2 = float(np.sum(result.fun**2)) / dof
+    errors: Stribeck
     try:
         jac = result.jac
         cov = np.linalg.pinv(jac.T @ jac) * s2
         var = np.diag(cov)
         var_fs = cov[0, 0] + cov[1, 1] + 2 * cov[0, 1]
-        errors = tuple(float(math.sqrt(max(x, 0.0))) for x in (var[0], var_fs, var[2], var[3]))
+        sd = [float(math.sqrt(max(x, 0.0))) for x in (var[0], var_fs, var[2], var[3])]
+        errors = (sd[0], sd[1], sd[2], sd[3])
         dfs_error = float(math.sqrt(max(cov[1, 1], 0.0)))
     except np.linalg.LinAlgError:
         errors, dfs_error = (math.inf,) * 4, math.inf
@@ -318,54 +333,65 @@ def fit_stribeck(fmap: FrictionMap, initial: Sequence[float] | None = None):
 VS_UNCERTAINTY = 0.25  # a standard error of vs above this fraction of vs makes the result degenerate
 
 
-def _problems(params, errors, result, fmap: FrictionMap) -> list[str]:
+def _problems(params: Stribeck, errors: Stribeck, result: Any, fmap: FrictionMap) -> list[str]:
     fc, fs, fv, vs = params
     lo, hi = result.bounds_vs
     out = []
     if vs <= lo * 1.001:
-        out.append(f"vs = {vs:.3g} m/s is at its lower bound (half the slowest binned speed): the data do not resolve it")
+        out.append(f"vs = {format_number(vs, 3)} m/s is at its lower bound (half the slowest binned speed): the data do not resolve it")
     if vs >= hi * 0.999:
-        out.append(f"vs = {vs:.3g} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
+        out.append(f"vs = {format_number(vs, 3)} m/s is at its upper bound (twice the fastest binned speed): the data do not resolve it")
     if not fs - fc > 2.0 * result.dfs_error:
-        out.append(f"Fs − Fc = {fs - fc:.3g} ± {result.dfs_error:.2g} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
+        out.append(f"Fs − Fc = {format_number(fs - fc, 3)} ± {format_number(result.dfs_error, 2)} N: no Stribeck hump measured, the fit collapsed to a Coulomb + viscous line")
     if errors[3] > VS_UNCERTAINTY * vs and not (vs <= lo * 1.001 or vs >= hi * 0.999):
-        out.append(f"vs = {vs:.3g} ± {errors[3]:.2g} m/s: the data do not pin it down (more sliding below vs would: constant-velocity runs)")
+        out.append(f"vs = {format_number(vs, 3)} ± {format_number(errors[3], 2)} m/s: the data do not pin it down (more sliding below vs would: constant-velocity runs)")
     if not np.any(np.abs(fmap.v) < vs):
-        out.append(f"no velocity bin slower than vs = {vs:.3g} m/s: Fs is an extrapolation")
+        out.append(f"no velocity bin slower than vs = {format_number(vs, 3)} m/s: Fs is an extrapolation")
     if not result.success:
         out.append(f"the fit did not converge: {result.message}")
     return out
 
 
-def identify_friction(
-    logs: Sequence[dict | Recording | str | Path],
-    constants: PlantConstants | None = None,
-    cutoff_Hz: float = 40.0,
-    order: int = 4,
-    stop_margin_m: float = 0.3e-3,
-    min_speed: float = 1e-3,
-    stop_guard: float = 1.5,
-    event_guard: float = 1.0,
-    edges: np.ndarray | None = None,
-    min_count: int = 20,
-    system=None,
-    signals: str = "auto",
-    skip_bad_rows: bool = False,
-) -> FrictionIdentification:
+@dataclass(frozen=True)
+class FrictionRequest:
+    """What :func:`identify_friction` identifies from what: recordings where the piston slides and
+    the choices of the method (the module notes)."""
+
+    recordings: Sequence[dict | Recording | str | Path]  # dicts of columns, Recordings, run folders or CSV paths
+    system: SystemSpec = None                             # for reading paths, and the constants' default
+    constants: PlantConstants | None = None               # geometry and mass; default: system's, or the first run's profile
+    sampling: FrictionSampling = field(default_factory=FrictionSampling)
+    edges: np.ndarray | None = None                       # velocity bin edges; default velocity_bin_edges()
+    min_count: int = 20
+    signals: str = "auto"
+    skip_bad_rows: bool = False
+
+    @property
+    def cutoff_Hz(self) -> float:
+        return self.sampling.cutoff_Hz
+
+    def at_cutoff(self, cutoff_Hz: float) -> "FrictionRequest":
+        """The same request with another cut-off (the CLI's sensitivity check)."""
+        return replace(self, sampling=replace(self.sampling, cutoff_Hz=cutoff_Hz))
+
+
+def identify_friction(request: FrictionRequest) -> FrictionIdentification:
     """Stribeck friction parameters Fc, Fs, Fv, vs (3.5.1) from recordings where the piston slides:
     open-loop runs (3.5) and closed-loop constant-velocity runs (6.3(1)) alike. Friction samples by
     3.5.3 (:func:`friction_samples`), binned (:func:`bin_friction`), fitted from a grid start
     (:func:`initial_guess`, :func:`fit_stribeck`); see the module notes for each choice.
 
-    ``logs``: recordings (dicts of columns or :class:`Recording`) or run folders / CSV paths.
-    ``constants``: the plant's geometry and mass (default: from ``system``, or the first run's profile).
+    ``request.recordings``: dicts of columns, :class:`Recording` objects, run folders or CSV paths.
+    ``request.constants``: the plant's geometry and mass (default: from ``system``, or the first run's profile).
     """
+    logs, system, constants = request.recordings, request.system, request.constants
     if not logs:
         raise PneumoError("friction identification: no recordings given; expected open-loop runs (3.5)")
-    recordings, sources = [], []
+    recordings: list[dict | Recording] = []
+    sources: list[str] = []
     for item in logs:
         if isinstance(item, (str, Path)):
-            rec = load_recording(item, system, signals, skip_bad_rows)
+            rec = load_recording(item, system, request.signals, request.skip_bad_rows)
             recordings.append(rec)
             sources.append(rec.source)
         else:
@@ -375,25 +401,26 @@ def identify_friction(
         first = next((r.system for r in recordings if isinstance(r, Recording) and r.system is not None), None)
         constants = PlantConstants(resolve_system(system if system is not None else first))
     vs_, fs_, bv_, bf_ = [], [], [], []
-    for rec, src in zip(recordings, sources):
-        s = friction_samples(rec, constants, cutoff_Hz, order, stop_margin_m, min_speed, stop_guard, event_guard, source=src)
+    for recording, src in zip(recordings, sources):
+        s = friction_samples(recording, constants, request.sampling, source=src)
         vs_.append(s.v)
         fs_.append(s.force)
         bv_.append(s.breakaway_v)
         bf_.append(s.breakaway_force)
     v = np.concatenate(vs_)
     force = np.concatenate(fs_)
-    fmap = bin_friction(v, force, edges, min_count, (np.concatenate(bv_), np.concatenate(bf_)))
+    fmap = bin_friction(v, force, request.edges, request.min_count, (np.concatenate(bv_), np.concatenate(bf_)))
     if fmap.v.size < 5:
         raise PneumoError(
             f"{_sources(sources)}: {v.size} sliding samples in {fmap.v.size} velocity bins; expected runs where the piston "
-            f"slides in mid-stroke at a range of speeds (at least 5 bins of {min_count} samples)"
+            f"slides in mid-stroke at a range of speeds (at least 5 bins of {request.min_count} samples)"
         )
     initial = initial_guess(fmap)
     params, rmse, result, errors = fit_stribeck(fmap, initial)
     problems = _problems(params, errors, result, fmap)
-    return FrictionIdentification(*params, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
-                                  errors, problems, cutoff_Hz)
+    fc, fs, fv, vs = params
+    return FrictionIdentification(fc, fs, fv, vs, rmse, initial, fmap, int(v.size), sources, bool(result.success), str(result.message),
+                                  errors, problems, request.cutoff_Hz)
 
 
 def _sources(sources: Sequence[str]) -> str:
@@ -418,7 +445,7 @@ def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
     v = np.concatenate([np.linspace(-speed, -1e-5, 200), np.linspace(1e-5, speed, 200)])
     fc, fs, fv, vs = result.as_tuple()
     ax.plot(v, stribeck(result.as_tuple(), v), color="C3",
-            label=f"fit: Fc {fc:.3g} N, Fs {fs:.3g} N, Fv {fv:.3g} N·s/m, vs {vs:.3g} m/s")
+            label=f"fit: Fc {format_number(fc, 3)} N, Fs {format_number(fs, 3)} N, Fv {format_number(fv, 3)} N·s/m, vs {format_number(vs, 3)} m/s")
     ax.set_xlabel("velocity [m/s]")
     ax.set_ylabel("friction [N]")
     ax.grid(True, alpha=0.3)

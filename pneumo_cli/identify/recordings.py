@@ -5,12 +5,18 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Union
 
 import numpy as np
 
 from pneumo_cli import units
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.signals import Calibration
+from pneumo_cli.profiles.schema import SystemProfile
+from pneumo_cli.units import format_number
+
+SystemSpec = Union[SystemProfile, str, Path, None]  # a profile, a shipped profile's name or a YAML path; None: a default
+Column = Union[np.ndarray, None]                   # a signal a recording may lack
 
 
 
@@ -25,7 +31,7 @@ class Recording:
     pa: np.ndarray | None
     pb: np.ndarray | None
     u: dict[int, np.ndarray]
-    system: Any = None    # the SystemProfile the run was recorded with, when known
+    system: SystemProfile | None = None  # the profile the run was recorded with, when known
     notes: list[str] = field(default_factory=list)  # rows skipped, a cut last line
     experiment: dict | None = None  # a run folder's ``experiment`` note (kind, valve, step_at, ...)
 
@@ -43,7 +49,7 @@ def sample_rate(t: np.ndarray, source: str = "recording") -> float:
     if not step > 0 or np.any(dt <= 0):
         raise PneumoError(f"{source}: the time column t is not increasing; expected samples in time order")
     if np.max(np.abs(dt - step)) > 0.05 * step:
-        raise PneumoError(f"{source}: the samples are not evenly spaced in t (step {step:g} s ± {np.max(np.abs(dt - step)):.2g} s); expected a fixed sample rate")
+        raise PneumoError(f"{source}: the samples are not evenly spaced in t (step {format_number(step, 6)} s ± {format_number(np.max(np.abs(dt - step)), 2)} s); expected a fixed sample rate")
     return 1.0 / step
 
 
@@ -96,13 +102,15 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     for k, name in enumerate(header):
         if name in header[:k]:
             raise PneumoError(f"{source}: line {header_line}: columns {header.index(name) + 1} and {k + 1} are both {name!r}; expected one column per signal")
-    rows, lines, skipped, first_bad = [], [], 0, None
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    skipped, first_bad = 0, None
     last_line = numbered[-1][0]
     ends_with_newline = text.endswith("\n")
     for n, line in numbered[1:]:
         cells = line.split(delimiter)
-        problem = None
-        values = None
+        problem: str | None = None
+        values: list[float] | None = None
         if len(cells) != width:
             problem = f"{len(cells)} values; expected {width} (one per column of the header)"
         else:
@@ -115,7 +123,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
                     except ValueError:
                         problem = f"column {h!r}: {c.strip()!r} is not a number; expected a number in every cell"
                         break
-        if problem is None:
+        if values is not None:  # no problem found
             rows.append(values)
             lines.append(n)
             continue
@@ -129,7 +137,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     return _table(source, header, rows, lines, notes)
 
 
-def _table(source, header, rows, lines, notes) -> Table:
+def _table(source: str, header: list[str], rows: list[list[float]], lines: list[int], notes: list[str]) -> Table:
     data = np.array(rows, dtype=float).reshape(-1, len(header))
     return Table(source, header, data, np.asarray(lines, dtype=int), notes)
 
@@ -160,21 +168,23 @@ def _pressure_reference(name: str, unit: str) -> tuple[str, str, str | None]:
 
 def read_log(path: str | Path, skip_bad_rows: bool = False) -> dict[str, np.ndarray]:
     """A tick log (a run folder or a CSV with a header of column names) as numpy columns, as written."""
-    path = Path(path)
+    table = _read_log_table(Path(path), skip_bad_rows)
+    return {name: table.column(i) for i, name in enumerate(table.header)}
+
+
+def _read_log_table(path: Path, skip_bad_rows: bool) -> Table:
+    """:func:`read_log`'s table, with the notes of reading it and each row's line."""
     file = _log_file(path)
     if not file.is_file():
         what = "no log.csv in this folder" if path.is_dir() else "no such file"
         raise PneumoError(f"{path}: {what}; expected {RECORDING_FORMAT}")
     table = read_table(file, skip_bad_rows, tolerate_cut_last_line=path.is_dir() or file.name == "log.csv")
-    log = {name: table.column(i) for i, name in enumerate(table.header)}
-    if "t" not in log and not any(_split_header(h)[0].lower() == "t" for h in table.header):
+    if not any(_split_header(h)[0].lower() == "t" for h in table.header):
         raise PneumoError(f"{file}: no column 't'; expected {RECORDING_FORMAT}")
-    log["__notes__"] = table.notes  # type: ignore[assignment]
-    log["__lines__"] = table.lines
-    return log
+    return table
 
 
-def _run_system(path: Path):
+def _run_system(path: Path) -> SystemProfile | None:
     """The system profile a run folder was recorded with, or None."""
     from pneumo_cli.profiles import loader
 
@@ -185,13 +195,11 @@ def _run_system(path: Path):
     return loader.load_system(str(profile))[0]
 
 
-def _with_units(source: str, log: dict, system, atmosphere: float | None):
+def _with_units(source: str, log: dict[str, np.ndarray], atmosphere: float | None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Columns of a recording whose headers carry units, in SI: (t, y, pa, pb, u, raw volts {name: column})."""
     out: dict[str, np.ndarray] = {}
     raw: dict[str, np.ndarray] = {}
     for header, values in log.items():
-        if header == "__notes__":
-            continue
         name, unit = _split_header(header)
         key = name.lower()
         if key.startswith(("pa", "pb")) and unit is not None:
@@ -237,7 +245,7 @@ def _with_units(source: str, log: dict, system, atmosphere: float | None):
 _EXAMPLE_UNIT = {"t": "s", "y": "mm", "pa": "kPa", "pb": "kPa", "u1": "V", "u2": "V", "u3": "V", "u4": "V"}
 
 
-def _check_ranges(source: str, y, pa, pb, u, system) -> None:
+def _check_ranges(source: str, y: Column, pa: Column, pb: Column, u: dict[int, np.ndarray], system: SystemProfile | None) -> None:
     """Values no actuator of this kind produces: almost always a wrong unit or gauge taken as absolute."""
     for name, p in (("pa", pa), ("pb", pb)):
         if p is None:
@@ -245,26 +253,26 @@ def _check_ranges(source: str, y, pa, pb, u, system) -> None:
         finite = p[np.isfinite(p)]
         if finite.size and float(np.min(finite)) < 30e3:
             raise PneumoError(
-                f"{source}: {name} reaches {np.min(finite) / 1e3:.3g} kPa absolute, below any chamber pressure; "
+                f"{source}: {name} reaches {format_number(np.min(finite) / 1e3, 3)} kPa absolute, below any chamber pressure; "
                 f"expected absolute pressure in the stated unit (is the column gauge, or in another unit?)"
             )
         if finite.size and float(np.max(finite)) > 5e6:
-            raise PneumoError(f"{source}: {name} reaches {np.max(finite) / 1e6:.3g} MPa; expected chamber pressures below a few MPa (check the unit)")
+            raise PneumoError(f"{source}: {name} reaches {format_number(np.max(finite) / 1e6, 3)} MPa; expected chamber pressures below a few MPa (check the unit)")
     if y is not None and system is not None:
         stroke = system.cylinder.stroke_m
         finite = y[np.isfinite(y)]
         if finite.size and (float(np.min(finite)) < -0.2 * stroke or float(np.max(finite)) > 1.2 * stroke):
             raise PneumoError(
-                f"{source}: y spans {np.min(finite) * 1e3:.4g} to {np.max(finite) * 1e3:.4g} mm, outside the {stroke * 1e3:g} mm stroke; "
+                f"{source}: y spans {format_number(np.min(finite) * 1e3, 4)} to {format_number(np.max(finite) * 1e3, 4)} mm, outside the {format_number(stroke * 1e3, 6)} mm stroke; "
                 f"expected positions from the retracted end stop (check the unit)"
             )
     for i, values in u.items():
         finite = values[np.isfinite(values)]
         if finite.size and (float(np.min(finite)) < -0.5 or float(np.max(finite)) > 10.5):
-            raise PneumoError(f"{source}: u{i} spans {np.min(finite):.3g} to {np.max(finite):.3g} V; expected valve voltages in 0–5 V")
+            raise PneumoError(f"{source}: u{i} spans {format_number(np.min(finite), 3)} to {format_number(np.max(finite), 3)} V; expected valve voltages in 0–5 V")
 
 
-def load_recording(path: str | Path, system=None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
+def load_recording(path: str | Path, system: SystemSpec = None, signals: str = "auto", skip_bad_rows: bool = False) -> Recording:
     """A run folder, a run's log CSV, or a CSV recording with units in its header, as a
     :class:`Recording` in SI units (absolute pressures).
 
@@ -275,14 +283,12 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     A recording with units (``t [s]``, ``u1 [V]``, ``y [mm]``, ``pa_abs [kPa]``, ``pb_gauge [bar]``,
     or raw ``pa [V]``) is converted by its units; raw volts go through the calibration of ``system``.
     """
-    from pneumo_cli.signals import Calibration
-
     if signals not in ("auto", "raw", "estimate", "true"):
         raise PneumoError(f"signals: expected auto, raw, estimate or true, got {signals!r}")
     path = Path(path)
-    log = read_log(path, skip_bad_rows)
-    notes = list(log.pop("__notes__", []))  # type: ignore[arg-type]
-    lines = log.pop("__lines__", None)
+    table = _read_log_table(path, skip_bad_rows)
+    log = {name: table.column(i) for i, name in enumerate(table.header)}
+    notes, lines = list(table.notes), table.lines
     source = str(_log_file(path))
     own = _run_system(path)
     profile = own if own is not None else system
@@ -292,17 +298,15 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
         profile = loader.load_system(str(profile))[0]
     atmosphere = profile.gas.atmospheric_pressure_Pa if profile is not None else None
     if any(_split_header(h)[1] is not None for h in log):
-        cols, raw = _with_units(source, log, profile, atmosphere)
+        cols, raw = _with_units(source, log, atmosphere)
         if raw:
             if profile is None:
                 raise PneumoError(f"{source}: raw sensor volts ({', '.join(raw)}); expected --profile for their calibration")
             cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
-            conversions = {"y": (cal.y_gain, cal.y_offset), "pa": (cal.pa_gain, cal.pa_offset), "pb": (cal.pb_gain, cal.pb_offset)}
             for key, volts in raw.items():
                 if key in cols:
                     continue  # the physical column wins over the raw one
-                gain, offset = conversions[key]
-                cols[key] = gain * volts + offset
+                cols[key] = _calibrated(cal, key, volts)
         t, y, pa, pb = cols["t"], cols.get("y"), cols.get("pa"), cols.get("pb")
         u = {i: cols[f"u{i}"] for i in range(1, 5) if f"u{i}" in cols}
     else:
@@ -315,9 +319,7 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
             if profile is None:
                 raise PneumoError(f"{source}: no profile.yaml beside the log; expected a system profile to convert the sensor volts")
             cal = Calibration(profile.sensors, profile.gas.atmospheric_pressure_Pa)
-            y = cal.y_gain * log["y_V"] + cal.y_offset
-            pa = cal.pa_gain * log["pa_V"] + cal.pa_offset
-            pb = cal.pb_gain * log["pb_V"] + cal.pb_offset
+            y, pa, pb = (_calibrated(cal, key, log[f"{key}_V"]) for key in ("y", "pa", "pb"))
         else:
             suffix = "_true" if signals == "true" else ""
             y, pa, pb = (log.get(name + suffix) for name in ("y", "pa", "pb"))
@@ -334,13 +336,23 @@ def load_recording(path: str | Path, system=None, signals: str = "auto", skip_ba
     for name, column in [("t", t), ("y", y), ("pa", pa), ("pb", pb), *((f"u{i}", c) for i, c in u.items())]:
         if column is not None and not np.all(np.isfinite(column)):
             row = int(np.nonzero(~np.isfinite(column))[0][0])
-            where = f"line {int(lines[row])}" if lines is not None and row < len(lines) else f"t = {t[row]:g} s"
+            where = f"line {int(lines[row])}" if lines is not None and row < len(lines) else f"t = {format_number(t[row], 6)} s"
             raise PneumoError(f"{source}: {where}: {name} is {column[row]}; expected a measured value in every row (or skip such rows with --skip-bad-rows)")
     _check_ranges(source, y, pa, pb, u, profile)
     return Recording(source, t, y, pa, pb, u, profile, notes, _experiment(path))
 
 
-def _fill_skipped(t, y, pa, pb, u):
+def _calibrated(cal: Calibration, key: str, volts: np.ndarray) -> np.ndarray:
+    """Sensor volts of column ``key`` (y, pa, pb) in SI through the calibration 3.2.1 of the loop's
+    sensor chain (:class:`~pneumo_cli.signals.Calibration`: gain·volts + offset, P0 added to the
+    gauge offsets), on a whole column at once."""
+    convert = {"y": cal.position, "pa": cal.pressure_a, "pb": cal.pressure_b}[key]
+    # The loop calls these with floats (hence their annotation); the same linear law holds elementwise.
+    return convert(volts)  # type: ignore[arg-type,return-value]
+
+
+def _fill_skipped(t: np.ndarray, y: Column, pa: Column, pb: Column, u: dict[int, np.ndarray]
+                  ) -> tuple[np.ndarray, Column, Column, Column, dict[int, np.ndarray], int]:
     """Rows dropped (``--skip-bad-rows``) or holding NaN in a signal, put back on the fixed time
     grid by linear interpolation: the filters and the derivatives need evenly spaced samples."""
     columns = {"y": y, "pa": pa, "pb": pb, **{f"u{i}": c for i, c in u.items()}}
@@ -358,8 +370,11 @@ def _fill_skipped(t, y, pa, pb, u):
     filled = int(grid.size - t_good.size)
     if filled <= 0 and good.all():
         return t, y, pa, pb, u, 0
-    out = {k: (None if c is None else np.interp(grid, t_good, c[good])) for k, c in columns.items()}
-    return grid, out["y"], out["pa"], out["pb"], {i: out[f"u{i}"] for i in u}, max(filled, int(np.count_nonzero(~good)))
+    def resampled(c: np.ndarray) -> np.ndarray:
+        return np.interp(grid, t_good, c[good])
+
+    return (grid, None if y is None else resampled(y), None if pa is None else resampled(pa), None if pb is None else resampled(pb),
+            {i: resampled(c) for i, c in u.items()}, max(filled, int(np.count_nonzero(~good))))
 
 
 def _experiment(path: Path) -> dict | None:
@@ -392,7 +407,7 @@ def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) 
     x = np.asarray(x, dtype=float)
     n = x.size
     if not 0.0 < cutoff_Hz < 0.5 * rate_Hz:
-        raise PneumoError(f"cutoff: {cutoff_Hz:g} Hz; expected a value between 0 and half the sample rate ({0.5 * rate_Hz:g} Hz)")
+        raise PneumoError(f"cutoff: {format_number(cutoff_Hz, 6)} Hz; expected a value between 0 and half the sample rate ({format_number(0.5 * rate_Hz, 6)} Hz)")
     if n < 4:
         raise PneumoError(f"{n} samples; expected more to filter")
     sos = signal.butter(order, cutoff_Hz, btype="low", fs=rate_Hz, output="sos")
@@ -407,7 +422,9 @@ def zero_phase(x: np.ndarray, cutoff_Hz: float, rate_Hz: float, order: int = 6) 
     return signal.sosfiltfilt(sos, extended, padtype=None)[pad:pad + n]
 
 
-def resolve_system(system, folder: Path | None = None):
+def resolve_system(system: SystemSpec, folder: Path | None = None) -> SystemProfile:
+    """The system profile ``system`` names (a SystemProfile, a shipped name or a YAML path); if
+    None, the run folder's own profile, else 3sd-t."""
     from pneumo_cli.profiles import loader
 
     if system is None and folder is not None:
