@@ -80,6 +80,7 @@ def plot(run: RunArg) -> None:
     """Draw a run's plots (overview.png and one PNG per panel) into its folder."""
     from pneumo_cli.export import plot_log
     from pneumo_cli.recorder import COLUMNS, read_decimated
+    from pneumo_cli.session import OPEN_LOOP
 
     path = runfolder.log_path(run)
     log = read_decimated(path)
@@ -91,7 +92,7 @@ def plot(run: RunArg) -> None:
     for name in ("y_true", "pa_true", "pb_true"):
         log.setdefault(name, log["t"] * float("nan"))
     try:
-        open_loop = _metrics_beside(path).get("controller") == "open-loop"
+        open_loop = _metrics_beside(path).get("controller") == OPEN_LOOP
     except runfolder.RunFolderError:  # the plots do not need the metrics; only the title does
         open_loop = False
     for p in plot_log(log, path.parent, title=str(run), reference=not open_loop, panels=True):

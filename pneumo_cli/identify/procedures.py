@@ -10,13 +10,14 @@ from typing import Any, Sequence
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.identify.valves import CHAMBER_OF_VALVE
+from pneumo_cli.session import OPEN_LOOP
 
 
 
 DEFAULT_VOLTAGES = (1.8, 2.0, 2.2, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)
 
 
-def _run(profile: str, sets: list, duration: float, out: Path, ctrl: str | None = "open-loop", note: dict | None = None,
+def _run(profile: str, sets: list, duration: float, out: Path, ctrl: str | None = OPEN_LOOP, note: dict | None = None,
          sensors: str | None = None, backend: str | None = None, traj: str | None = None) -> Path:
     """One experiment run through the run machinery of ``pneumo run`` (``session.prepare`` and
     ``execute``): the backend's safety, the safe state at the end, every sample logged. On a
