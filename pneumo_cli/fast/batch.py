@@ -11,6 +11,7 @@ would give. Ctrl-C is seen between groups.
 from __future__ import annotations
 
 import time
+from typing import Any, cast
 
 import numpy as np
 
@@ -33,8 +34,8 @@ class PreparedCache:
     what a plant-only variant means (the controller keeps the profile's model)."""
 
     def __init__(self) -> None:
-        self.bases: dict = {}
-        self.controllers: dict = {}
+        self.bases: dict[Any, _Base | None] = {}  # None: the spec's profile is a run folder, not shared
+        self.controllers: dict[Any, tuple[Any, Any]] = {}
 
 
 class _Base:
@@ -75,9 +76,6 @@ def _prepare(spec, cache: PreparedCache):
         return None  # run_spec reports it, in its own words
 
 
-_NOT_SHARED = object()
-
-
 def _from_base(spec, cache: PreparedCache):
     """The spec, from the cached base of its gain-less spec with its own controller; None when it has
     no shareable base (its profile is a run folder, whose own gains mix with the spec's)."""
@@ -93,14 +91,14 @@ def _from_base(spec, cache: PreparedCache):
         hash(key)
     except TypeError:
         return None
-    base = cache.bases.get(key)
-    if base is None:
-        base = _NOT_SHARED
+    if key not in cache.bases:
+        base = None
         if not loader.run_settings(spec.profile):
             planned = _planned(prepare(_request(dataclasses.replace(key, key=spec.key), None)))
-            base = _Base(*planned) if planned is not None else _NOT_SHARED
+            base = _Base(*planned) if planned is not None else None
         cache.bases[key] = base
-    if base is _NOT_SHARED:
+    base = cache.bases[key]
+    if base is None:
         return None
     choice, controller = _controller(spec, base.prepared, cache)
     twin = base.twin
@@ -188,7 +186,8 @@ def run_specs(specs, threads: int | None = None, on_outcome=None, cache: Prepare
     from pneumo_cli import fast
 
     module = fast.load_kernel()
-    threads = max(1, min(threads or numba.config.NUMBA_NUM_THREADS, numba.config.NUMBA_NUM_THREADS))
+    most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]  # numba.config sets its names at import
+    threads = max(1, min(threads or most, most))
     pending = iter([i for i, spec in enumerate(specs) if eligible(spec)])
     done: dict = {}
     previous_threads = numba.get_num_threads()
@@ -258,6 +257,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
     from pneumo_cli.fast import layout as L
     from pneumo_cli.executor import LoopResult
     from pneumo_cli.fast.logfile import ArrayLog
+    from pneumo_cli.recorder import Recorder
     from pneumo_cli.interfaces import BackendBase
     from pneumo_cli.session import summarize
 
@@ -270,7 +270,7 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
         if reason is not None:
             prepared.backend.safe()
             safe_at = count
-        recorder = ArrayLog(log[row], count, copy=False)
+        recorder = cast("Recorder", ArrayLog(log[row], count, copy=False))  # what callers use of a Recorder after a run
         result = LoopResult(count, reason, 0, 0, budget.limit_s, recorder, 0, None, safe_at, kernel_s / len(group))
         result.extra["path"] = "compiled"
         columns = recorder.as_arrays()
