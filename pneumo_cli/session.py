@@ -399,9 +399,10 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
         "duration_s": prepared.duration_s,
         "path": result.extra.get("path", "python"),  # "compiled": the numba twin ran (pneumo_cli/fast)
     }
-    if metrics["path"] == "compiled":  # no per-tick timing inside the kernel: none rather than NaN
+    if metrics["path"] == "compiled":  # a kernel without a cycle counter times no tick: none rather than NaN
         for key in ("timing_us", "read_us", "write_us"):
-            metrics[key] = {"median": None, "p99": None, "max": None}
+            if math.isnan(metrics[key]["median"]):
+                metrics[key] = {"median": None, "p99": None, "max": None}
     else:
         metrics["plain_reason"] = result.extra.get("plain_reason")
     return metrics

@@ -1,7 +1,7 @@
 """The compiled fast path against the plain Python path: the same run, tick by tick, bit for bit.
 
 Each case runs once on each path from its own freshly prepared setup; every logged column but the
-per-tick timings (which the kernel does not measure) must be equal, NaN where NaN. The cases
+per-tick timings (measured on each path by its own clock) must be equal, NaN where NaN. The cases
 cover every built-in controller, trajectory, valve model, friction model, sensor mode and
 integrator, sticking, the end stops, the safe stops and the seeded sensor noise.
 """
@@ -200,7 +200,10 @@ def test_the_compiled_csv_is_the_recorders_format(tmp_path):
     width = len(COLUMNS) - len(TIMING)
     for a, b in zip(plain_lines[1:], compiled_lines[1:]):
         assert a.split(",")[:width] == b.split(",")[:width]
-    assert compiled.metrics["timing_us"]["median"] is None  # not measured per tick, and not made up
+    if fast.kernel_times_ticks():  # timed per tick with the cycle counter, like the plain loop with its timer
+        assert compiled.metrics["timing_us"]["median"] > 0 and compiled.metrics["read_us"]["max"] > 0
+    else:  # not measured per tick, and not made up
+        assert compiled.metrics["timing_us"]["median"] is None
 
 
 def test_a_plugin_without_a_twin_takes_the_plain_path(tmp_path):

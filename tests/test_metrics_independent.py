@@ -13,6 +13,7 @@ import csv
 import json
 import math
 import os
+import platform
 import subprocess
 import sys
 from decimal import ROUND_HALF_EVEN, Decimal
@@ -80,10 +81,11 @@ def check_against_log(folder: Path, rise_end_s: float, ends_at_rest: bool, durat
     for column, key in (("compute_us", "timing_us"), ("read_us", "read_us"), ("write_us", "write_us")):
         values = [v for v in log[column] if math.isfinite(v)]
         stats = metrics[key]
-        if metrics.get("path", "python") != "python":
-            # The compiled kernel times no single tick: its log's timing columns are empty, and so are the stats.
+        if metrics.get("path", "python") != "python" and platform.machine().lower() not in ("x86_64", "amd64"):
+            # no cycle counter for the compiled kernel here: its timing columns are empty, and so are the stats
             assert values == [] and all(stats[q] is None for q in ("max", "median", "p99")), (column, stats)
             continue
+        assert len(values) == ticks, column  # both paths time every tick (the kernel with the cycle counter)
         assert stats["max"] == pytest.approx(max(values), rel=1e-9), column
         assert stats["median"] == pytest.approx(percentile(values, 50), rel=1e-9), column
         assert stats["p99"] == pytest.approx(percentile(values, 99), rel=1e-9), column

@@ -9,13 +9,17 @@ caches under the user's cache folder instead of the package's.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.util
+import math
 import os
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 CHUNK_TICKS = 1000  # ticks per kernel call: Ctrl-C and progress are seen between calls
 #: Loading the compiled kernel into a new process costs ~0.5 s (numba's import and cache); the
@@ -82,8 +86,12 @@ def load_kernel(notice: Callable[[str], None] | None = None):
         # "warning:" like the CLI's other one-line notes on stderr (scripts read the one "error:" line)
         (notice or _stderr)("warning: compiling the fast simulation kernel (once per machine, takes a few seconds)…")
     import pneumo_cli.fast.kernel as module
+    from pneumo_cli.fast import csvformat
 
+    global _tick_clock
     module.warm_up()
+    csvformat.warm_up()
+    _tick_clock = TickClock(module.read_cycles)
     _kernel = module
     return module
 
@@ -140,12 +148,70 @@ def stop_message(code: int, row, limits, pinned: int = 0) -> str | None:
     return f"chamber pressure above the limit {limits.pressure_max:g} Pa"
 
 
+class TickClock:
+    """Cycle counts to microseconds: the counter against ``time.perf_counter_ns`` from the moment
+    the kernel loaded to now, so the rate is known better the longer the process runs (after 1 s,
+    to about 1e-6)."""
+
+    def __init__(self, read_cycles: Callable[[], int]):
+        self._read = read_cycles
+        self._base = (time.perf_counter_ns(), read_cycles())
+
+    @property
+    def available(self) -> bool:
+        return self._read() != 0
+
+    def us_per_cycle(self) -> float:
+        ns, cycles = time.perf_counter_ns(), self._read()
+        elapsed = cycles - self._base[1]
+        return (ns - self._base[0]) / elapsed / 1e3 if elapsed > 0 else math.nan
+
+
+_tick_clock: TickClock | None = None
+
+
+def kernel_times_ticks() -> bool:
+    """Whether the loaded kernel times each tick (a cycle counter on this CPU, see :class:`TickClock`)."""
+    return _tick_clock is not None and _tick_clock.available
+
+
+@contextlib.contextmanager
+def signals_held(reraise: bool = True) -> Iterator[None]:
+    """SIGINT and SIGTERM wait until the block is done, then act as their handlers say (raise
+    KeyboardInterrupt or :class:`~pneumo_cli.executor.Terminated`); ``reraise=False`` drops them
+    (a stop already under way). What the block writes is then written whole or not at all. Only
+    the main thread receives Python signals, so elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {number: signal.signal(number, lambda received, frame: caught.append(received))
+                for number in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+    if caught and reraise:
+        handler = previous[caught[0]]
+        if callable(handler):
+            handler(caught[0], None)
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(caught[0])
+
+
 def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None, progress_every: int = 250,
         notice: Callable[[str], None] | None = None):
     """Run the twin in chunks of :data:`CHUNK_TICKS` and write the tick log (CSV, the recorder's
     format) as it goes: the kernel computes chunk i+1 in a helper thread (it releases the GIL)
     while this thread writes chunk i. Ctrl-C or SIGTERM between chunks stops like the plain loop
-    does: the safe state, and every tick computed so far kept and logged."""
+    does: the safe state, and every tick computed so far kept and logged, the log holding exactly
+    the ticks the result reports (the bookkeeping of a chunk holds signals off until it is done).
+
+    Each tick is timed in the kernel with the CPU's cycle counter (see :class:`TickClock`), its
+    compute time checked against the budget as the plain loop does on a virtual clock: reported,
+    never acted on. Without a cycle counter the timing rows stay NaN and the budget is judged
+    per chunk from its mean time per tick."""
     import concurrent.futures
 
     import numpy as np
@@ -157,58 +223,72 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
 
     writer = CsvWriter(log_path) if log_path is not None else None  # before the kernel loads, which may take seconds
     k = load_kernel(notice)
+    clock = _tick_clock if kernel_times_ticks() else None
     n = twin.n_ticks
     log = np.empty((24, n))  # one row per column of the tick log
-    done = 0
-    written = 0
+    done = 0  # ticks the kernel has computed
+    settled = 0  # ... whose timing is in microseconds and checked against the budget
     code = 0
     interrupted = None
     stop_reason = None
+    limit_us = budget.limit_s * 1e6
 
     def chunk(start):
         began = time.perf_counter()
         ticks, code = k.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state,
-                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS))
+                                  twin.noise, twin.state, twin.held, log, start, min(n, start + CHUNK_TICKS),
+                                  clock is not None)
         return ticks, code, time.perf_counter() - began
 
-    def account(ticks: int, seconds: float) -> None:
-        """The budget as far as the kernel can see it: it does not time single ticks, so the ticks
-        of a chunk whose mean time per tick (plant included) exceeds the budget count as overruns.
-        Only reported: a virtual clock never acts on the budget."""
-        if ticks and seconds / ticks > budget.limit_s:
-            budget.overruns += ticks
-            budget.consecutive += ticks
-            budget.worst_streak = max(budget.worst_streak, budget.consecutive)
+    def settle(end: int, seconds: float, stopped: bool) -> None:
+        """Ticks ``settled`` to ``end``: cycles to microseconds, and the budget of each tick but a
+        stop tick (the plain loop does not check the tick it stops on)."""
+        nonlocal settled
+        if clock is not None:
+            log[20:23, settled:end] *= clock.us_per_cycle()
+            budget.overruns, budget.consecutive, budget.worst_streak = k.count_overruns(
+                log[21], settled, end - 1 if stopped else end, limit_us, budget.overruns, budget.consecutive,
+                budget.worst_streak)
         else:
-            budget.consecutive = 0
+            ticks = end - settled
+            if ticks and seconds / ticks > budget.limit_s:  # the mean per tick, plant included: over-counts
+                budget.overruns += ticks
+                budget.consecutive += ticks
+                budget.worst_streak = max(budget.worst_streak, budget.consecutive)
+            else:
+                budget.consecutive = 0
+        settled = end
 
     wall_start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-kernel") as pool:
         running = pool.submit(chunk, 0) if n else None
         try:
             while running is not None:
-                ticks, code, seconds = running.result()
-                running = None
-                account(ticks, seconds)
-                previous, done = done, done + ticks
+                ticks, code, seconds = running.result()  # a signal lands here (or in on_progress)
+                with signals_held():
+                    running = None
+                    previous, done = done, done + ticks
+                    settle(done, seconds, code != 0)
                 if on_progress is not None:
                     for tick in range((previous // progress_every + 1) * progress_every, done + 1, progress_every):
                         if code == 0 or tick < done:
                             on_progress(tick)
-                if code == 0 and done < n:
-                    running = pool.submit(chunk, done)
-                if writer is not None:
-                    writer.write(log[:, written:done].T)
-                    written = done
+                with signals_held():
+                    if code == 0 and done < n:
+                        running = pool.submit(chunk, done)
+                    if writer is not None:
+                        writer.write(log, previous, done)
         except (KeyboardInterrupt, Terminated) as exc:
-            interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
-            stop_reason = "interrupted (Ctrl-C)" if interrupted == "SIGINT" else "terminated (SIGTERM)"
-            if running is not None:  # the chunk under way finishes (milliseconds): its ticks are kept
-                ticks, code, seconds = running.result()
-                account(ticks, seconds)
-                done += ticks
-    if writer is not None and written < done:
-        writer.write(log[:, written:done].T)
+            with signals_held(reraise=False):  # a second Ctrl-C: the stop is already under way
+                interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
+                stop_reason = "interrupted (Ctrl-C)" if interrupted == "SIGINT" else "terminated (SIGTERM)"
+                if running is not None:  # the chunk under way finishes (milliseconds): its ticks are kept
+                    ticks, code, seconds = running.result()
+                    done += ticks
+                    settle(done, seconds, code != 0)
+    with signals_held(reraise=interrupted is None):
+        if writer is not None and writer.written < done:
+            writer.write(log, writer.written, done)
     wall_s = time.perf_counter() - wall_start
     if stop_reason is None:
         stop_reason = stop_message(code, log[:, done - 1] if done else None, limits, int(twin.state[L.S_PINNED]))

@@ -13,11 +13,19 @@ every combination of plugins and is compiled once per machine (``cache=True``).
 from __future__ import annotations
 
 import math
+import platform
 
 import numpy as np
-from numba import njit, prange
+from llvmlite import ir
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 JIT = dict(cache=True, error_model="numpy", nogil=True)
+#: x86's time-stamp counter (rdtsc) is what llvm.readcyclecounter reads there; it runs at a
+#: constant rate on every x86-64 CPU of the last 15 years (constant_tsc). Elsewhere (ARM's
+#: cycle counter traps in user space on Linux) the kernel reads 0 and the run is not timed per tick.
+CYCLE_COUNTER = platform.machine().lower() in ("x86_64", "amd64")
 
 from pneumo_cli.fast.layout import *  # noqa: F401,F403  (module globals are compile-time constants)
 
@@ -721,11 +729,35 @@ def sos_update(sos, state, nsec, x):
 # --- the loop ----------------------------------------------------------------------------------
 
 
+@intrinsic
+def cycles(typingctx):
+    """The CPU's cycle counter (``llvm.readcyclecounter``), or 0 where there is none to read."""
+
+    def codegen(context, builder, signature, args):
+        if not CYCLE_COUNTER:
+            return context.get_constant(types.int64, 0)
+        counter = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.IntType(64), []),
+                                                 "llvm.readcyclecounter")
+        return builder.call(counter, [])
+
+    return types.int64(), codegen
+
+
+@njit(cache=True, nogil=True)
+def read_cycles():
+    """:func:`cycles` from Python: a calibration point against ``time.perf_counter_ns``."""
+    return cycles()
+
+
 @njit(**JIT)
-def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k_end):
+def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k_end, timed):
     """Ticks ``k_start`` to ``k_end`` of executor.run_loop on a virtual clock: read (SimBackend.read),
     estimate (SensorChain.update), reference, control, guard and clamp, write (Plant.advance),
-    record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``."""
+    record into column ``k`` of ``log`` (one row per logged quantity, in recorder.COLUMNS order). Returns (ticks recorded, stop code); the state stays in ``s``.
+
+    ``timed``: the read, compute and write rows get each tick's cycle counts at the plain loop's
+    timer points (before the read, after it, after the clamps, after the write), which the caller
+    turns into microseconds; otherwise NaN."""
     out = np.empty(4)
     period = c[C_PERIOD]
     u1max, u2max, u3max, u4max = c[C_UMAX1], c[C_UMAX2], c[C_UMAX3], c[C_UMAX4]
@@ -738,6 +770,8 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
     ticks = 0
     for k in range(k_start, k_end):
         t = k * period
+        if timed:
+            c0 = cycles()
         # read
         ty, tv, tpa, tpb = s[S_Y], s[S_V], s[S_PA], s[S_PB]
         y_v = (ty - c[C_BY_OFF]) / c[C_BY_GAIN]
@@ -758,6 +792,8 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
             if lsb:
                 pb_v = round(pb_v / lsb) * lsb
             s[S_READS] = r + 1
+        if timed:
+            c1 = cycles()
         # estimate
         if sensors == SENSORS_IDEAL:
             ey, ev, ea, epa, epb = ty, tv, plant_accel(c, kinds, valves, held, s), tpa, tpb
@@ -819,19 +855,43 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
         log[4, k], log[5, k], log[6, k], log[7, k], log[8, k] = ey, ev, ea, epa, epb
         log[13, k], log[14, k], log[15, k], log[16, k] = ty, tv, tpa, tpb
         log[17, k], log[18, k], log[19, k] = y_v, pa_v, pb_v
-        log[20, k] = log[21, k] = log[22, k] = math.nan  # not timed per tick
         log[23, k] = 0.0  # a virtual clock is never late
         ticks += 1
         if stop != RUNNING:
             log[9, k] = log[10, k] = log[11, k] = log[12, k] = math.nan
+            if timed:  # the plain loop records no write on its stop tick
+                log[20, k], log[21, k], log[22, k] = float(c1 - c0), float(cycles() - c1), 0.0
+            else:
+                log[20, k] = log[21, k] = log[22, k] = math.nan
             return ticks, stop
         s[S_U1] = 0.0 if u1 < 0.0 else u1max if u1 > u1max else u1
         s[S_U2] = 0.0 if u2 < 0.0 else u2max if u2 > u2max else u2
         s[S_U3] = 0.0 if u3 < 0.0 else u3max if u3 > u3max else u3
         s[S_U4] = 0.0 if u4 < 0.0 else u4max if u4 > u4max else u4
+        if timed:
+            c2 = cycles()
         advance(c, kinds, valves, held, s)
+        if timed:
+            c3 = cycles()
+            log[20, k], log[21, k], log[22, k] = float(c1 - c0), float(c2 - c1), float(c3 - c2)
+        else:
+            log[20, k] = log[21, k] = log[22, k] = math.nan
         log[9, k], log[10, k], log[11, k], log[12, k] = s[S_U1], s[S_U2], s[S_U3], s[S_U4]
     return ticks, RUNNING
+
+
+@njit(**JIT)
+def count_overruns(compute_us, start, end, limit_us, overruns, consecutive, worst):
+    """Budget.check over ticks ``start`` to ``end`` of the compute row: (overruns, consecutive, worst streak)."""
+    for k in range(start, end):
+        if compute_us[k] <= limit_us:
+            consecutive = 0
+        else:
+            overruns += 1
+            consecutive += 1
+            if consecutive > worst:
+                worst = consecutive
+    return overruns, consecutive, worst
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -840,7 +900,7 @@ def run_batch(c, kinds, valves, sos, zi, fstate, noise, s, held, log, n_ticks, t
     spread over the cores; each runs :func:`run_ticks` from tick 0 to ``n_ticks[i]``."""
     for i in prange(c.shape[0]):
         ticks, stop = run_ticks(c[i], kinds[i], valves[i], sos[i], zi[i], fstate[i], noise[i], s[i], held[i], log[i],
-                                0, n_ticks[i])
+                                0, n_ticks[i], False)  # a batch keeps no per-tick timing
         ticks_out[i] = ticks
         stop_out[i] = stop
 
@@ -851,4 +911,6 @@ def warm_up() -> None:
 
     run_ticks(np.zeros(CONFIG_WIDTH), np.zeros(8, dtype=np.int64), np.zeros((8, VALVE_WIDTH)), np.zeros((1, 6)),
               np.zeros((1, 2)), np.zeros((3, 1, 2)), np.zeros((0, 3)), np.zeros(STATE_WIDTH),
-              np.zeros((4, HELD_WIDTH)), np.zeros((24, 0)), 0, 0)
+              np.zeros((4, HELD_WIDTH)), np.zeros((24, 0)), 0, 0, True)
+    read_cycles()
+    count_overruns(np.zeros(1), 0, 1, 1.0, 0, 0, 0)

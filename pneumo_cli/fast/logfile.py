@@ -1,15 +1,19 @@
 """The tick log of a compiled run: the rows in one numpy array, and the CSV file written from it
-in blocks, in exactly the format of :class:`pneumo_cli.recorder.Recorder` (same header, same
-columns, ``%.12g``), so every reader of ``log.csv`` reads it the same way."""
+in blocks by compiled code, in exactly the format of :class:`pneumo_cli.recorder.Recorder` (same
+header, same columns, the bytes of ``%.12g``), so every reader of ``log.csv`` reads it the same way."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import IO, TYPE_CHECKING
 
 from pneumo_cli.recorder import COLUMNS
 
-_BLOCK_ROWS = 2000
+if TYPE_CHECKING:  # csvformat imports numba, which a run without a log need not load
+    from pneumo_cli.fast.csvformat import RowWriter
+
+_BLOCK_ROWS = 1000  # the kernel's chunk: one compiled call formats it
 
 
 class ArrayLog:
@@ -46,19 +50,34 @@ class ArrayLog:
 
 
 class CsvWriter:
-    """``log.csv`` from blocks of rows: one ``%`` formatting call per block of rows."""
+    """``log.csv`` from the kernel's (columns, ticks) table, formatted by the compiled
+    :mod:`~pneumo_cli.fast.csvformat` (the bytes Python's ``%.12g`` gives). :attr:`written` is the
+    number of rows in the file; a call to :meth:`write` either writes its rows whole or raises
+    before it wrote any (signals are held off by the caller, see :func:`pneumo_cli.fast.run`)."""
 
     def __init__(self, path: Path):
-        self._file = open(path, "w", encoding="utf-8", newline="")
-        self._file.write(",".join(COLUMNS) + "\n")
+        self._file: IO[bytes] = open(path, "wb")
+        self._file.write((",".join(COLUMNS) + "\n").encode("ascii"))
         self._file.flush()  # the header is on disk before the first tick: a reader (or a kill) finds a log, not nothing
-        self._row = ",".join(["%.12g"] * len(COLUMNS)) + "\n"
+        self._rows: RowWriter | None = None  # needs numba: made on the first write, after the kernel loads
+        self.written = 0
 
-    def write(self, rows) -> None:
-        for start in range(0, len(rows), _BLOCK_ROWS):
-            block = rows[start:start + _BLOCK_ROWS]
-            self._file.write((self._row * len(block)) % tuple(block.ravel().tolist()))
+    def write(self, table, start: int, end: int) -> None:
+        """Ticks ``start`` to ``end`` (columns of ``table``) as rows; ``start`` is :attr:`written`."""
+        if start != self.written:
+            raise ValueError(f"log.csv holds {self.written} rows; rows from {start} cannot follow them")
+        if self._rows is None:
+            from pneumo_cli.fast.csvformat import RowWriter
+
+            self._rows = RowWriter(len(COLUMNS), _BLOCK_ROWS)
+        self._rows.write(self._file, table, start, end)
         self._file.flush()
+        self.written = end
+
+    @property
+    def python_rows(self) -> int:
+        """Rows Python formatted because the compiled formatter could not decide a rounding."""
+        return 0 if self._rows is None else self._rows.python_rows
 
     def close(self) -> None:
         self._file.close()

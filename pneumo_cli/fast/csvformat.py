@@ -1,0 +1,240 @@
+"""Rows of float64 as CSV text, byte for byte what Python's ``'%.12g' % x`` gives, compiled.
+
+:func:`format_rows` writes whole rows (``,`` between numbers, ``\\n`` after each row) into a
+``uint8`` buffer. A number is scaled to twelve digits in double-double arithmetic (Dekker's exact
+product, a 106-bit table of powers of ten), which knows the discarded part to within ~1e-19 of a
+unit of the last digit. When that part lies within :data:`HALF_MARGIN` of a half, or the number is
+outside the table's range (below 1e-269, above 1e291, subnormals included), the function does not
+guess: it stops before that row, and :func:`write_rows` lets Python format the row. So no digit
+ever differs from Python's correctly rounded output; such rows are about two in a billion
+numbers, and exact ties (a 13th digit of exactly 5).
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from typing import IO, Any, Callable, cast
+
+import numpy as np
+from numba import njit
+
+SIGNIFICANT = 12  # the recorder's %.12g
+#: Longest field: "-1.23456789012e-269" and a separator.
+FIELD_BYTES = 20
+#: How close to a half the discarded part may come before Python decides the rounding: the
+#: double-double scaling is accurate to ~1e-19 of a unit, so this margin is generous by far.
+HALF_MARGIN = 1e-9
+_K_MIN, _K_MAX = -280, 280  # powers 10^k in the table: 10^k's low part stays a normal double
+_SPLIT = 134217729.0  # 2^27 + 1, Dekker's splitter
+
+
+def _power_table() -> np.ndarray:
+    """Rows (hi, lo, hi's high half, hi's low half) with hi + lo = 10^k to ~2^-107, k from _K_MIN."""
+    table = np.empty((_K_MAX - _K_MIN + 1, 4))
+    for i, k in enumerate(range(_K_MIN, _K_MAX + 1)):
+        exact = Fraction(10) ** k
+        hi = float(exact)  # correctly rounded
+        lo = float(exact - Fraction(hi))
+        t = _SPLIT * hi
+        hi_high = t - (t - hi)
+        table[i] = hi, lo, hi_high, hi - hi_high
+    return table
+
+
+_POWERS = _power_table()
+#: 10^j as the nearest double, j from _DECADE_MIN: where a number's decimal exponent starts.
+_DECADE_MIN = -330
+_DECADES = np.array([float(Fraction(10) ** j) for j in range(_DECADE_MIN, 300)])
+_U100, _U1E6, _U1E11, _U1E12 = np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
+UNDECIDED = -10000  # not a decimal exponent: Python decides
+_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode("ascii"), dtype=np.uint8).copy()
+_LOG10_2 = 0.30102999566398120
+
+
+def typed_njit(function: Callable) -> Callable:
+    """``njit(cache=True, nogil=True)`` with the type the callers see (numba's decorator is untyped)."""
+    return cast(Callable, njit(cache=True, nogil=True)(function))
+
+
+def inlined_njit(function: Callable) -> Callable:
+    """:func:`typed_njit`, inlined into its callers by numba itself: a call that passes an array
+    otherwise costs a reference count increment and decrement (atomic) per number."""
+    return cast(Callable, njit(cache=True, nogil=True, inline="always")(function))
+
+
+@inlined_njit
+def _scaled(ax, k):
+    """(hi, lo): ax · 10^k as a double-double (Dekker's exact product of ax and 10^k's high part)."""
+    row = k - _K_MIN
+    p_hi, p_lo, ph, pl = _POWERS[row, 0], _POWERS[row, 1], _POWERS[row, 2], _POWERS[row, 3]
+    product = ax * p_hi
+    t = _SPLIT * ax
+    ah = t - (t - ax)
+    al = ax - ah
+    error = ((ah * ph - product) + ah * pl + al * ph) + al * pl
+    error += ax * p_lo
+    hi = product + error
+    lo = error - (hi - product)
+    return hi, lo
+
+
+@inlined_njit
+def _put_six(out, pos, n):
+    """``n`` (below 10^6, unsigned) as six digits, two at a time."""
+    for q in (pos + 4, pos + 2, pos):
+        rest = n // _U100  # unsigned: a division by a constant becomes a multiplication
+        at = np.int64(n - rest * _U100) * 2  # int64: numba turns uint64 mixed with int64 into float64
+        out[q] = _PAIRS[at]
+        out[q + 1] = _PAIRS[at + 1]
+        n = rest
+
+
+@inlined_njit
+def _twelve_digits(x, out, at):
+    """The twelve significant digits of ``x`` (> 0, finite) at ``out[at:at + 12]``, correctly
+    rounded; returns the decimal exponent, or :data:`UNDECIDED`."""
+    if not (1e-269 <= x < 1e291):
+        return UNDECIDED
+    # the decimal exponent from the binary one, then one comparison (a miss by one is caught below)
+    e10 = int(math.floor((math.frexp(x)[1] - 1) * _LOG10_2))
+    if x >= _DECADES[e10 + 1 - _DECADE_MIN]:
+        e10 += 1
+    hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+    if hi < 1e11 or (hi == 1e11 and lo < 0.0):  # the estimate was one too high
+        e10 -= 1
+        hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+    elif hi > 1e12 or (hi == 1e12 and lo >= 0.0):
+        e10 += 1
+        hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+    if hi < 1e11 or hi >= 1e12 or (hi == 1e11 and lo < 0.0):
+        return UNDECIDED
+    whole = math.floor(hi)
+    discarded = (hi - whole) + lo  # hi - whole is exact: hi < 2^40
+    if abs(discarded - 0.5) < HALF_MARGIN:
+        return UNDECIDED
+    n = np.uint64(whole)
+    if discarded > 0.5:
+        n += np.uint64(1)
+        if n == _U1E12:  # 999999999999.5 and up: one more digit before the point
+            n = _U1E11
+            e10 += 1
+    upper = n // _U1E6
+    _put_six(out, at, upper)
+    _put_six(out, at + 6, n - upper * _U1E6)
+    return e10
+
+
+@inlined_njit
+def put_number(x, out, pos):
+    """``'%.12g' % x`` into ``out`` at ``pos``; the position after it, or -1 when the rounding is
+    too close to call (or ``x`` is outside the table's range) and Python must format it."""
+    if x != x:
+        out[pos], out[pos + 1], out[pos + 2] = 110, 97, 110  # nan
+        return pos + 3
+    if x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0):
+        out[pos] = 45  # "-"
+        pos += 1
+        x = -x
+    if x == 0.0:
+        out[pos] = 48
+        return pos + 1
+    if x == math.inf:
+        out[pos], out[pos + 1], out[pos + 2] = 105, 110, 102  # inf
+        return pos + 3
+    # Digits first one place to the right: the form then moves the leading ones left over it.
+    e10 = _twelve_digits(x, out, pos + 1)
+    if e10 == UNDECIDED:
+        return -1
+    if -4 <= e10 < 0:  # 0.000ddd: the digits move right instead
+        shift = -e10
+        for i in range(SIGNIFICANT, 0, -1):
+            out[pos + i + shift] = out[pos + i]
+        out[pos], out[pos + 1] = 48, 46  # "0."
+        for i in range(pos + 2, pos + 1 + shift):
+            out[i] = 48
+        end = pos + 1 + shift + SIGNIFICANT
+        while out[end - 1] == 48:
+            end -= 1
+        return end
+    end = pos + 1 + SIGNIFICANT
+    while out[end - 1] == 48:  # trailing zeros go (the first digit is never 0)
+        end -= 1
+    if 0 <= e10 < SIGNIFICANT:  # fixed: e10 + 1 digits before the point
+        whole = e10 + 1
+        for i in range(pos, pos + whole):
+            out[i] = out[i + 1]
+        if end <= pos + 1 + whole:  # an integer: its digits, zeros included
+            return pos + whole
+        out[pos + whole] = 46  # "."
+        return end
+    out[pos] = out[pos + 1]
+    if end > pos + 2:
+        out[pos + 1] = 46  # "."
+    else:
+        end = pos + 1
+    out[end] = 101  # "e"
+    out[end + 1] = 45 if e10 < 0 else 43
+    end += 2
+    exponent = -e10 if e10 < 0 else e10
+    if exponent >= 100:
+        out[end] = 48 + exponent // 100
+        end += 1
+    out[end], out[end + 1] = 48 + exponent // 10 % 10, 48 + exponent % 10
+    return end + 2
+
+
+@typed_njit
+def format_rows(table, start, end, out):
+    """Rows ``start`` to ``end`` (the columns of ``table``, one CSV row each) into ``out``, which
+    holds at least ``(end - start) * table.shape[0] * FIELD_BYTES`` bytes. Returns (bytes written,
+    the row it stopped at): ``end``, or the first row with a number only Python can format."""
+    width = table.shape[0]
+    pos = 0
+    for k in range(start, end):
+        row_start = pos
+        for j in range(width):
+            pos = put_number(table[j, k], out, pos)
+            if pos < 0:
+                return row_start, k
+            out[pos] = 44 if j < width - 1 else 10
+            pos += 1
+    return pos, end
+
+
+class RowWriter:
+    """Writes blocks of a (columns, ticks) table as CSV rows to a binary file, compiled, with the
+    rare undecidable row formatted by Python; :attr:`python_rows` counts those."""
+
+    def __init__(self, width: int, block_rows: int = 1000):
+        self.width = width
+        self.block_rows = block_rows
+        self._buffer = np.empty(block_rows * width * FIELD_BYTES, dtype=np.uint8)
+        self._python_row = ",".join(["%.12g"] * width) + "\n"
+        self.python_rows = 0
+
+    def write(self, file: IO[bytes], table: Any, start: int, end: int) -> None:
+        """Rows ``start`` to ``end`` of ``table`` (shape (width, ticks)) to ``file``."""
+        buffer = self._buffer
+        while start < end:
+            stop = min(end, start + self.block_rows)
+            size, reached = format_rows(table, start, stop, buffer)
+            file.write(memoryview(buffer)[:size])
+            if reached < stop:
+                file.write((self._python_row % tuple(table[:, reached].tolist())).encode("ascii"))
+                self.python_rows += 1
+                reached += 1
+            start = reached
+
+    def text(self, table: Any, start: int = 0, end: int | None = None) -> bytes:
+        """The rows as bytes (for tests and small tables)."""
+        import io
+
+        sink = io.BytesIO()
+        self.write(sink, table, start, table.shape[1] if end is None else end)
+        return sink.getvalue()
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) :func:`format_rows` for a float64 table and a uint8 buffer."""
+    format_rows(np.zeros((1, 1)), 0, 1, np.empty(FIELD_BYTES, dtype=np.uint8))
