@@ -19,7 +19,10 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator, cast
+
+if TYPE_CHECKING:
+    from pneumo_cli.recorder import Recorder
 
 CHUNK_TICKS = 1000  # ticks per kernel call: Ctrl-C and progress are seen between calls
 #: Loading the compiled kernel into a new process costs ~0.5 s (numba's import and cache); the
@@ -185,7 +188,7 @@ def signals_held(reraise: bool = True) -> Iterator[None]:
         yield
         return
     caught: list[int] = []
-    previous = {number: signal.signal(number, lambda received, frame: caught.append(received))
+    previous: dict[int, Any] = {number: signal.signal(number, lambda received, frame: caught.append(received))
                 for number in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
@@ -302,7 +305,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
         safe_at_tick = done
     if writer is not None:
         writer.close()
-    recorder = ArrayLog(log, done)
+    recorder = cast("Recorder", ArrayLog(log, done))  # what callers use of a Recorder after a run
     result = LoopResult(done, stop_reason, budget.overruns, 0, budget.limit_s, recorder, budget.worst_streak,
                         interrupted, safe_at_tick, wall_s)
     result.extra["path"] = "compiled"

@@ -219,7 +219,7 @@ class RowWriter:
         while start < end:
             stop = min(end, start + self.block_rows)
             size, reached = format_rows(table, start, stop, buffer)
-            file.write(memoryview(buffer)[:size])
+            file.write(buffer.data[:size])
             if reached < stop:
                 file.write((self._python_row % tuple(table[:, reached].tolist())).encode("ascii"))
                 self.python_rows += 1

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import platform
+from typing import Any, Callable, cast
 
 import numpy as np
 from llvmlite import ir
@@ -21,7 +22,7 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-JIT = dict(cache=True, error_model="numpy", nogil=True)
+JIT: dict[str, Any] = dict(cache=True, error_model="numpy", nogil=True)
 #: x86's time-stamp counter (rdtsc) is what llvm.readcyclecounter reads there; it runs at a
 #: constant rate on every x86-64 CPU of the last 15 years (constant_tsc). Elsewhere (ARM's
 #: cycle counter traps in user space on Linux) the kernel reads 0 and the run is not timed per tick.
@@ -730,7 +731,7 @@ def sos_update(sos, state, nsec, x):
 
 
 @intrinsic
-def cycles(typingctx):
+def _cycle_counter(typingctx):
     """The CPU's cycle counter (``llvm.readcyclecounter``), or 0 where there is none to read."""
 
     def codegen(context, builder, signature, args):
@@ -741,6 +742,9 @@ def cycles(typingctx):
         return builder.call(counter, [])
 
     return types.int64(), codegen
+
+
+cycles = cast(Callable[[], int], _cycle_counter)  # as compiled code calls it: no typing context
 
 
 @njit(cache=True, nogil=True)

@@ -181,7 +181,7 @@ def _miso(controller, c) -> None:
     curve = getattr(ff.steady_force, "__self__", None)
     law, params = friction_twin(curve)
     slope_of = getattr(ff.steady_slope, "__self__", None)
-    if slope_of is not curve or type(curve).steady_slope is not _builtin_slope(curve):
+    if slope_of is not curve or getattr(type(curve), "steady_slope", None) is not _builtin_slope(curve):
         raise NoTwin("the controller's friction slope is not its Stribeck curve's")
     c[k.K_VTH], c[k.K_FS], c[k.K_FF_OFFSET] = ff.v_th, ff.fs, ff.offset
     c[k.K_FC], c[k.K_EXCESS], c[k.K_INV_VS], c[k.K_FV] = params[0], params[1], params[2], params[3]
