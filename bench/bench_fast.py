@@ -8,12 +8,15 @@ a loaded machine slows both sides alike.
 2. batched: a robust-tuning-like batch (trajectories × payloads × gain variants) through
    ``batch.run_batch`` (the compiled batch kernel over every core), and optionally the same batch
    on the plain path (``--plain-batch``, slow);
-3. whole ``pneumo sim`` (a new process: imports, profile, loop, files, one figure) against a bare
+3. the tick log of a compiled run (``--log-duration``, 60 s): the loop alone against the loop
+   writing log.csv with the compiled formatter and with the former Python ``%`` writer, and the
+   kernel timed per tick (the cycle counter) against untimed;
+4. whole ``pneumo sim`` (a new process: imports, profile, loop, files, one figure) against a bare
    reference script that does the same simulation in plain Python and writes nothing. A short
    run in a fresh process takes the plain path by default (loading the kernel costs more than
    it saves); ``PNEUMO_FAST=always`` shows the compiled one.
 
-    python bench/bench_fast.py [--duration 5] [--gain-variants 4] [--repeat 3] [--plain-batch]
+    python bench/bench_fast.py [--duration 5] [--gain-variants 4] [--repeat 3] [--plain-batch] [--log-duration 60]
 """
 
 from __future__ import annotations
@@ -78,8 +81,102 @@ def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
     log = np.empty((24, n))
     start, cpu = time.perf_counter(), time.process_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n)
+                     twin.state, twin.held, log, 0, n, False)
     return time.perf_counter() - start, time.process_time() - cpu
+
+
+class PercentCsvWriter:
+    """The compiled run's former log.csv writer: Python's ``%`` over blocks of 2000 rows."""
+
+    def __init__(self, path: Path):
+        from pneumo_cli.recorder import COLUMNS
+
+        self._file = open(path, "w", encoding="utf-8", newline="")
+        self._file.write(",".join(COLUMNS) + "\n")
+        self._row = ",".join(["%.12g"] * len(COLUMNS)) + "\n"
+        self.written = 0
+
+    def write(self, table, start: int, end: int) -> None:
+        for first in range(start, end, 2000):
+            block = table[:, first:min(end, first + 2000)].T
+            self._file.write((self._row * len(block)) % tuple(block.ravel().tolist()))
+        self._file.flush()
+        self.written = end
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def compiled_run(ctrl: str, traj: str, duration: float, log_path: Path | None, writer=None) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``fast.run``: the kernel in its thread, the log written as it goes."""
+    from pneumo_cli import fast
+    from pneumo_cli.fast import logfile
+    from pneumo_cli.session import RunRequest, loop_setup, prepare
+
+    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
+    n, budget, limits = loop_setup(prepared)
+    prepared.backend.open()
+    twin, why = fast.plan(prepared, n, limits)
+    assert twin is not None, why
+    default = logfile.CsvWriter
+    logfile.CsvWriter = writer or default
+    try:
+        start, cpu = time.perf_counter(), time.process_time()
+        fast.run(prepared, twin, log_path, budget, limits)
+        return time.perf_counter() - start, time.process_time() - cpu
+    finally:
+        logfile.CsvWriter = default
+
+
+def timed_kernel(ctrl: str, traj: str, duration: float, timed: bool) -> float:
+    """Wall seconds of the kernel alone, timing each tick or not."""
+    import numpy as np
+
+    from pneumo_cli import fast
+    from pneumo_cli.session import RunRequest, loop_setup, prepare
+
+    kernel = fast.load_kernel()
+    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
+    n, budget, limits = loop_setup(prepared)
+    prepared.backend.open()
+    twin, why = fast.plan(prepared, n, limits)
+    assert twin is not None, why
+    log = np.empty((24, n))
+    start = time.perf_counter()
+    kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
+                     twin.state, twin.held, log, 0, n, timed)
+    return time.perf_counter() - start
+
+
+def log_section(ctrl: str, traj: str, duration: float, repeat: int) -> None:
+    """The compiled run with and without its log.csv, each writer's bytes checked equal."""
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        alone = min(compiled_run(ctrl, traj, duration, None) for _ in range(repeat))
+        compiled = min(compiled_run(ctrl, traj, duration, folder / "compiled.csv") for _ in range(repeat))
+        percent = min(compiled_run(ctrl, traj, duration, folder / "percent.csv", PercentCsvWriter)
+                      for _ in range(repeat))
+        compiled_text = (folder / "compiled.csv").read_bytes()
+        percent_text = (folder / "percent.csv").read_bytes()
+        width = compiled_text.index(b"\n")
+
+        def without_timing(text: bytes) -> list[bytes]:  # the timing columns differ from run to run
+            return [b",".join(line.split(b",")[:20]) for line in text.split(b"\n")]
+
+        same = compiled_text[:width] == percent_text[:width] and without_timing(compiled_text) == without_timing(percent_text)
+        size = len(compiled_text) / 1e6
+    untimed = min(timed_kernel(ctrl, traj, duration, False) for _ in range(repeat))
+    timed = min(timed_kernel(ctrl, traj, duration, True) for _ in range(repeat))
+    n = duration / 1e-3
+    print(f"  tick log   {duration:g} s compiled run (fast.run), best of {repeat}; log.csv {size:.0f} MB, "
+          f"the two writers' rows {'identical' if same else 'DIFFERENT'} but for the timing")
+    print(f"             loop alone (no log)       : {alone[0]:6.3f} s  1.00x   [CPU {alone[1]:6.3f} s]")
+    print(f"             loop + log.csv, compiled  : {compiled[0]:6.3f} s  {compiled[0] / alone[0]:5.2f}x   "
+          f"[CPU {compiled[1]:6.3f} s, {compiled[1] / alone[1]:5.2f}x]")
+    print(f"             loop + log.csv, Python %  : {percent[0]:6.3f} s  {percent[0] / alone[0]:5.2f}x   "
+          f"[CPU {percent[1]:6.3f} s, {percent[1] / alone[1]:5.2f}x]  (compiled writer {percent[0] / compiled[0]:.1f}x faster)")
+    print(f"             kernel untimed / timed    : {untimed / n * 1e6:5.2f} / {timed / n * 1e6:5.2f} us/tick "
+          f"({timed / untimed:5.3f}x with the cycle counter read 4 times a tick)")
 
 
 def tuning_batch(ctrl: str, variants: int, duration: float | None = None):
@@ -136,6 +233,7 @@ def main() -> None:
     parser.add_argument("--gain-variants", type=int, default=4, help="gain sets per trajectory x payload (9 cases each)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--plain-batch", action="store_true", help="also run the batch on the plain path (slow)")
+    parser.add_argument("--log-duration", type=float, default=60.0, help="simulated s of the tick-log section (0: skip)")
     args = parser.parse_args()
     from pneumo_cli import fast
 
@@ -163,6 +261,8 @@ def main() -> None:
     if args.plain_batch:
         wall, _, simulated, seen = run_batch_timed(specs, plain=True)
         print(f"             plain, local processes : {simulated / wall:8.1f}  {simulated / wall / reference:6.1f}x  {seen}")
+    if args.log_duration > 0:
+        log_section(args.ctrl, args.traj, args.log_duration, args.repeat)
     with tempfile.TemporaryDirectory() as scratch:
         bare = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d)], args.repeat)
         bare_plot = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d), scratch],
