@@ -5,15 +5,14 @@
 product, a 106-bit table of powers of ten), which knows the discarded part to within ~1e-19 of a
 unit of the last digit. When that part lies within :data:`HALF_MARGIN` of a half, or the number is
 outside the table's range (below 1e-269, above 1e291, subnormals included), the function does not
-guess: it stops before that row, and :func:`write_rows` lets Python format the row. So no digit
-ever differs from Python's correctly rounded output; such rows are about two in a billion
-numbers, and exact ties (a 13th digit of exactly 5).
+guess: it stops before that row, and :class:`RowWriter` lets Python format the row. So no digit
+ever differs from Python's correctly rounded output. Python formats every exact tie (the part
+after the 12th digit exactly one half) and, by construction, about two other numbers in a billion.
 """
 
 from __future__ import annotations
 
 import math
-from fractions import Fraction
 from typing import IO, Any, Callable, cast
 
 import numpy as np
@@ -29,13 +28,19 @@ _K_MIN, _K_MAX = -280, 280  # powers 10^k in the table: 10^k's low part stays a 
 _SPLIT = 134217729.0  # 2^27 + 1, Dekker's splitter
 
 
+def _ten_to(k: int) -> tuple[int, int]:
+    """10^k as an exact ratio of integers."""
+    return (10 ** k, 1) if k >= 0 else (1, 10 ** -k)
+
+
 def _power_table() -> np.ndarray:
     """Rows (hi, lo, hi's high half, hi's low half) with hi + lo = 10^k to ~2^-107, k from _K_MIN."""
     table = np.empty((_K_MAX - _K_MIN + 1, 4))
     for i, k in enumerate(range(_K_MIN, _K_MAX + 1)):
-        exact = Fraction(10) ** k
-        hi = float(exact)  # correctly rounded
-        lo = float(exact - Fraction(hi))
+        numerator, denominator = _ten_to(k)
+        hi = numerator / denominator  # Python's integer division is correctly rounded
+        p, q = hi.as_integer_ratio()
+        lo = (numerator * q - p * denominator) / (denominator * q)  # the exact remainder, rounded
         t = _SPLIT * hi
         hi_high = t - (t - hi)
         table[i] = hi, lo, hi_high, hi - hi_high
@@ -45,7 +50,7 @@ def _power_table() -> np.ndarray:
 _POWERS = _power_table()
 #: 10^j as the nearest double, j from _DECADE_MIN: where a number's decimal exponent starts.
 _DECADE_MIN = -330
-_DECADES = np.array([float(Fraction(10) ** j) for j in range(_DECADE_MIN, 300)])
+_DECADES = np.array([numerator / denominator for numerator, denominator in map(_ten_to, range(_DECADE_MIN, 300))])
 _U100, _U1E6, _U1E11, _U1E12 = np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
 UNDECIDED = -10000  # not a decimal exponent: Python decides
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode("ascii"), dtype=np.uint8).copy()
