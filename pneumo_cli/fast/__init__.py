@@ -162,12 +162,23 @@ class TickClock:
 
     @property
     def available(self) -> bool:
-        return self._read() != 0
+        return self._read() != 0 and _constant_rate_counter()
 
     def us_per_cycle(self) -> float:
         ns, cycles = time.perf_counter_ns(), self._read()
         elapsed = cycles - self._base[1]
         return (ns - self._base[0]) / elapsed / 1e3 if elapsed > 0 else math.nan
+
+
+@functools.lru_cache(maxsize=1)
+def _constant_rate_counter() -> bool:
+    """False where Linux says the time-stamp counter's rate follows the CPU's clock (no
+    ``constant_tsc``): its counts would not be time. Elsewhere the rate measured is trusted."""
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text(errors="replace")
+    except OSError:
+        return True
+    return "flags" not in cpuinfo or "constant_tsc" in cpuinfo
 
 
 _tick_clock: TickClock | None = None

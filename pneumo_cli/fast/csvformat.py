@@ -51,7 +51,7 @@ _POWERS = _power_table()
 #: 10^j as the nearest double, j from _DECADE_MIN: where a number's decimal exponent starts.
 _DECADE_MIN = -330
 _DECADES = np.array([numerator / denominator for numerator, denominator in map(_ten_to, range(_DECADE_MIN, 300))])
-_U100, _U1E6, _U1E11, _U1E12 = np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
+_U0, _U100, _U1E6, _U1E11, _U1E12 = np.uint64(0), np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
 UNDECIDED = -10000  # not a decimal exponent: Python decides
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode("ascii"), dtype=np.uint8).copy()
 _LOG10_2 = 0.30102999566398120
@@ -96,61 +96,61 @@ def _put_six(out, pos, n):
 
 
 @inlined_njit
-def _twelve_digits(x, out, at):
-    """The twelve significant digits of ``x`` (> 0, finite) at ``out[at:at + 12]``, correctly
-    rounded; returns the decimal exponent, or :data:`UNDECIDED`."""
-    if not (1e-269 <= x < 1e291):
-        return UNDECIDED
+def _decide(x):
+    """(n, e10): the twelve significant digits of ``|x|`` correctly rounded, as an integer, and
+    its decimal exponent; e10 is :data:`UNDECIDED` when Python must decide (and for 0, inf, NaN,
+    which :func:`_put_decided` writes without it)."""
+    ax = abs(x)
+    if not (1e-269 <= ax < 1e291):
+        return _U0, UNDECIDED
     # the decimal exponent from the binary one, then one comparison (a miss by one is caught below)
-    e10 = int(math.floor((math.frexp(x)[1] - 1) * _LOG10_2))
-    if x >= _DECADES[e10 + 1 - _DECADE_MIN]:
+    e10 = int(math.floor((math.frexp(ax)[1] - 1) * _LOG10_2))
+    if ax >= _DECADES[e10 + 1 - _DECADE_MIN]:
         e10 += 1
-    hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+    hi, lo = _scaled(ax, SIGNIFICANT - 1 - e10)
     if hi < 1e11 or (hi == 1e11 and lo < 0.0):  # the estimate was one too high
         e10 -= 1
-        hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+        hi, lo = _scaled(ax, SIGNIFICANT - 1 - e10)
     elif hi > 1e12 or (hi == 1e12 and lo >= 0.0):
         e10 += 1
-        hi, lo = _scaled(x, SIGNIFICANT - 1 - e10)
+        hi, lo = _scaled(ax, SIGNIFICANT - 1 - e10)
     if hi < 1e11 or hi >= 1e12 or (hi == 1e11 and lo < 0.0):
-        return UNDECIDED
+        return _U0, UNDECIDED
     whole = math.floor(hi)
     discarded = (hi - whole) + lo  # hi - whole is exact: hi < 2^40
     if abs(discarded - 0.5) < HALF_MARGIN:
-        return UNDECIDED
+        return _U0, UNDECIDED
     n = np.uint64(whole)
     if discarded > 0.5:
         n += np.uint64(1)
         if n == _U1E12:  # 999999999999.5 and up: one more digit before the point
             n = _U1E11
             e10 += 1
-    upper = n // _U1E6
-    _put_six(out, at, upper)
-    _put_six(out, at + 6, n - upper * _U1E6)
-    return e10
+    return n, e10
 
 
 @inlined_njit
-def put_number(x, out, pos):
-    """``'%.12g' % x`` into ``out`` at ``pos``; the position after it, or -1 when the rounding is
-    too close to call (or ``x`` is outside the table's range) and Python must format it."""
+def _put_decided(x, n, e10, out, pos):
+    """``'%.12g' % x`` into ``out`` at ``pos``, given ``(n, e10) = _decide(x)``; the position
+    after it, or -1 when Python must format it."""
     if x != x:
         out[pos], out[pos + 1], out[pos + 2] = 110, 97, 110  # nan
         return pos + 3
     if x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0):
         out[pos] = 45  # "-"
         pos += 1
-        x = -x
     if x == 0.0:
         out[pos] = 48
         return pos + 1
-    if x == math.inf:
+    if x == math.inf or x == -math.inf:
         out[pos], out[pos + 1], out[pos + 2] = 105, 110, 102  # inf
         return pos + 3
-    # Digits first one place to the right: the form then moves the leading ones left over it.
-    e10 = _twelve_digits(x, out, pos + 1)
     if e10 == UNDECIDED:
         return -1
+    # Digits first one place to the right: the form then moves the leading ones left over it.
+    upper = n // _U1E6
+    _put_six(out, pos + 1, upper)
+    _put_six(out, pos + 7, n - upper * _U1E6)
     if -4 <= e10 < 0:  # 0.000ddd: the digits move right instead
         shift = -e10
         for i in range(SIGNIFICANT, 0, -1):
@@ -189,21 +189,42 @@ def put_number(x, out, pos):
     return end + 2
 
 
+@inlined_njit
+def put_number(x, out, pos):
+    """``'%.12g' % x`` into ``out`` at ``pos``; the position after it, or -1 when the rounding is
+    too close to call (or ``x`` is outside the table's range) and Python must format it."""
+    n, e10 = _decide(x)
+    return _put_decided(x, n, e10, out, pos)
+
+
 @typed_njit
 def format_rows(table, start, end, out):
     """Rows ``start`` to ``end`` (the columns of ``table``, one CSV row each) into ``out``, which
     holds at least ``(end - start) * table.shape[0] * FIELD_BYTES`` bytes. Returns (bytes written,
-    the row it stopped at): ``end``, or the first row with a number only Python can format."""
+    the row it stopped at): ``end``, or the first row with a number only Python can format.
+
+    Two passes: the digits of every number first, which depend on nothing but the number (so the
+    CPU overlaps one number's long chain of dependent operations with the next ones'), then the
+    text, where each number's place depends on the one before it."""
     width = table.shape[0]
+    digits = np.empty((end - start) * width, dtype=np.uint64)
+    exponents = np.empty((end - start) * width, dtype=np.int64)
+    i = 0
+    for k in range(start, end):
+        for j in range(width):
+            digits[i], exponents[i] = _decide(table[j, k])
+            i += 1
     pos = 0
+    i = 0
     for k in range(start, end):
         row_start = pos
         for j in range(width):
-            pos = put_number(table[j, k], out, pos)
+            pos = _put_decided(table[j, k], digits[i], exponents[i], out, pos)
             if pos < 0:
                 return row_start, k
             out[pos] = 44 if j < width - 1 else 10
             pos += 1
+            i += 1
     return pos, end
 
 

@@ -23,9 +23,10 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 JIT: dict[str, Any] = dict(cache=True, error_model="numpy", nogil=True)
-#: x86's time-stamp counter (rdtsc) is what llvm.readcyclecounter reads there; it runs at a
-#: constant rate on every x86-64 CPU of the last 15 years (constant_tsc). Elsewhere (ARM's
-#: cycle counter traps in user space on Linux) the kernel reads 0 and the run is not timed per tick.
+#: On x86-64, llvm.readcyclecounter reads the time-stamp counter (rdtsc), which ticks at one
+#: constant rate on every core where the CPU has an invariant TSC (constant_tsc and nonstop_tsc in
+#: /proc/cpuinfo; Intel and AMD CPUs since about 2008). Elsewhere (ARM's cycle counter traps in
+#: user space on Linux) the kernel reads 0 and the run is not timed per tick.
 CYCLE_COUNTER = platform.machine().lower() in ("x86_64", "amd64")
 
 from pneumo_cli.fast.layout import *  # noqa: F401,F403  (module globals are compile-time constants)
