@@ -129,7 +129,7 @@ def compiled_run(ctrl: str, traj: str, duration: float, log_path: Path | None, w
 
 
 def timed_kernel(ctrl: str, traj: str, duration: float, timed: bool) -> float:
-    """Wall seconds of the kernel alone, timing each tick or not."""
+    """CPU seconds of the kernel alone (this thread runs it), timing each tick or not."""
     import numpy as np
 
     from pneumo_cli import fast
@@ -142,10 +142,10 @@ def timed_kernel(ctrl: str, traj: str, duration: float, timed: bool) -> float:
     twin, why = fast.plan(prepared, n, limits)
     assert twin is not None, why
     log = np.empty((24, n))
-    start = time.perf_counter()
+    start = time.thread_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
                      twin.state, twin.held, log, 0, n, timed)
-    return time.perf_counter() - start
+    return time.thread_time() - start
 
 
 def log_section(ctrl: str, traj: str, duration: float, repeat: int) -> None:
@@ -175,7 +175,7 @@ def log_section(ctrl: str, traj: str, duration: float, repeat: int) -> None:
           f"[CPU {compiled[1]:6.3f} s, {compiled[1] / alone[1]:5.2f}x]")
     print(f"             loop + log.csv, Python %  : {percent[0]:6.3f} s  {percent[0] / alone[0]:5.2f}x   "
           f"[CPU {percent[1]:6.3f} s, {percent[1] / alone[1]:5.2f}x]  (compiled writer {percent[0] / compiled[0]:.1f}x faster)")
-    print(f"             kernel untimed / timed    : {untimed / n * 1e6:5.2f} / {timed / n * 1e6:5.2f} us/tick "
+    print(f"             kernel untimed / timed    : {untimed / n * 1e6:5.2f} / {timed / n * 1e6:5.2f} us/tick CPU "
           f"({timed / untimed:5.3f}x with the cycle counter read 4 times a tick)")
 
 
@@ -268,7 +268,7 @@ def main() -> None:
         bare_plot = process_seconds([sys.executable, "-c", BARE_REFERENCE, args.ctrl, args.traj, str(d), scratch],
                                     args.repeat)
         sim = [sys.executable, "-m", "pneumo_cli", "sim", "--ctrl", args.ctrl, "--traj", args.traj, "--duration", str(d),
-               "--json", "--out"]
+               "--json", "--overwrite", "--out"]
         whole = process_seconds(sim + [str(Path(scratch) / "plots")], args.repeat)
         no_plots = process_seconds(sim + [str(Path(scratch) / "no-plots"), "--no-plots"], args.repeat)
         forced = process_seconds(sim + [str(Path(scratch) / "forced"), "--no-plots"], args.repeat, fast="always")
