@@ -52,6 +52,7 @@ _POWERS = _power_table()
 _DECADE_MIN = -330
 _DECADES = np.array([numerator / denominator for numerator, denominator in map(_ten_to, range(_DECADE_MIN, 300))])
 _U0, _U100, _U1E6, _U1E11, _U1E12 = np.uint64(0), np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
+_U52, _U2047 = np.uint64(52), np.uint64(2047)
 UNDECIDED = -10000  # not a decimal exponent: Python decides
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode("ascii"), dtype=np.uint8).copy()
 _LOG10_2 = 0.30102999566398120
@@ -96,15 +97,15 @@ def _put_six(out, pos, n):
 
 
 @inlined_njit
-def _decide(x):
+def _decide(x, bits):
     """(n, e10): the twelve significant digits of ``|x|`` correctly rounded, as an integer, and
-    its decimal exponent; e10 is :data:`UNDECIDED` when Python must decide (and for 0, inf, NaN,
+    its decimal exponent (``bits``: x's IEEE bits, whose exponent field starts the search); e10 is :data:`UNDECIDED` when Python must decide (and for 0, inf, NaN,
     which :func:`_put_decided` writes without it)."""
     ax = abs(x)
     if not (1e-269 <= ax < 1e291):
         return _U0, UNDECIDED
     # the decimal exponent from the binary one, then one comparison (a miss by one is caught below)
-    e10 = int(math.floor((math.frexp(ax)[1] - 1) * _LOG10_2))
+    e10 = int(math.floor((np.int64((bits >> _U52) & _U2047) - 1023) * _LOG10_2))  # ax is normal here
     if ax >= _DECADES[e10 + 1 - _DECADE_MIN]:
         e10 += 1
     hi, lo = _scaled(ax, SIGNIFICANT - 1 - e10)
@@ -193,7 +194,7 @@ def _put_decided(x, n, e10, out, pos):
 def put_number(x, out, pos):
     """``'%.12g' % x`` into ``out`` at ``pos``; the position after it, or -1 when the rounding is
     too close to call (or ``x`` is outside the table's range) and Python must format it."""
-    n, e10 = _decide(x)
+    n, e10 = _decide(x, np.array([x]).view(np.uint64)[0])
     return _put_decided(x, n, e10, out, pos)
 
 
@@ -203,17 +204,18 @@ def format_rows(table, start, end, out):
     holds at least ``(end - start) * table.shape[0] * FIELD_BYTES`` bytes. Returns (bytes written,
     the row it stopped at): ``end``, or the first row with a number only Python can format.
 
-    Two passes: the digits of every number first, which depend on nothing but the number (so the
-    CPU overlaps one number's long chain of dependent operations with the next ones'), then the
-    text, where each number's place depends on the one before it."""
+    Two passes: the digits of every number first, column by column, which depend on nothing but
+    the number (so the CPU overlaps one number's long chain of dependent operations with the next
+    ones', and a column's numbers take the same branches), then the text, row by row, where each
+    number's place depends on the one before it. ``table`` is C-contiguous."""
     width = table.shape[0]
+    bits = table.view(np.uint64)
     digits = np.empty((end - start) * width, dtype=np.uint64)
     exponents = np.empty((end - start) * width, dtype=np.int64)
-    i = 0
-    for k in range(start, end):
-        for j in range(width):
-            digits[i], exponents[i] = _decide(table[j, k])
-            i += 1
+    for j in range(width):  # column by column: the memory in order, and alike numbers in a row
+        for k in range(start, end):
+            i = (k - start) * width + j
+            digits[i], exponents[i] = _decide(table[j, k], bits[j, k])
     pos = 0
     i = 0
     for k in range(start, end):
@@ -242,6 +244,8 @@ class RowWriter:
     def write(self, file: IO[bytes], table: Any, start: int, end: int) -> None:
         """Rows ``start`` to ``end`` of ``table`` (shape (width, ticks)) to ``file``."""
         buffer = self._buffer
+        if not table.flags.c_contiguous:  # format_rows reads the numbers' bits through a view
+            table = np.ascontiguousarray(table)
         while start < end:
             stop = min(end, start + self.block_rows)
             size, reached = format_rows(table, start, stop, buffer)
