@@ -53,6 +53,7 @@ _DECADE_MIN = -330
 _DECADES = np.array([numerator / denominator for numerator, denominator in map(_ten_to, range(_DECADE_MIN, 300))])
 _U0, _U100, _U1E6, _U1E11, _U1E12 = np.uint64(0), np.uint64(100), np.uint64(10 ** 6), np.uint64(10 ** 11), np.uint64(10 ** 12)
 _U52, _U2047 = np.uint64(52), np.uint64(2047)
+_U10000 = np.uint64(10000)
 UNDECIDED = -10000  # not a decimal exponent: Python decides
 _PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode("ascii"), dtype=np.uint8).copy()
 _LOG10_2 = 0.30102999566398120
@@ -87,13 +88,16 @@ def _scaled(ax, k):
 
 @inlined_njit
 def _put_six(out, pos, n):
-    """``n`` (below 10^6, unsigned) as six digits, two at a time."""
-    for q in (pos + 4, pos + 2, pos):
-        rest = n // _U100  # unsigned: a division by a constant becomes a multiplication
-        at = np.int64(n - rest * _U100) * 2  # int64: numba turns uint64 mixed with int64 into float64
-        out[q] = _PAIRS[at]
-        out[q + 1] = _PAIRS[at + 1]
-        n = rest
+    """``n`` (below 10^6, unsigned) as six digits: three pairs, each from its own division (no
+    chain of dependent ones)."""
+    high = n // _U10000
+    middle = n // _U100
+    a = np.int64(high) * 2
+    b = np.int64(middle - high * _U100) * 2
+    c = np.int64(n - middle * _U100) * 2
+    out[pos], out[pos + 1] = _PAIRS[a], _PAIRS[a + 1]
+    out[pos + 2], out[pos + 3] = _PAIRS[b], _PAIRS[b + 1]
+    out[pos + 4], out[pos + 5] = _PAIRS[c], _PAIRS[c + 1]
 
 
 @inlined_njit
