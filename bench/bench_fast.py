@@ -81,7 +81,7 @@ def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
     log = np.empty((24, n))
     start, cpu = time.perf_counter(), time.process_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n, False)
+                     twin.state, twin.held, log, 0, n, twin.controller, False)
     return time.perf_counter() - start, time.process_time() - cpu
 
 
@@ -144,7 +144,7 @@ def timed_kernel(ctrl: str, traj: str, duration: float, timed: bool) -> float:
     log = np.empty((24, n))
     start = time.thread_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n, timed)
+                     twin.state, twin.held, log, 0, n, twin.controller, timed)
     return time.thread_time() - start
 
 

@@ -40,15 +40,15 @@ def show(run: RunArg) -> None:
             last = float(table[-1, 0])
             ticks += len(table)
     metrics = _metrics_beside(path)
-    table = Table(title=str(run), show_header=False, title_justify="left")
-    table.add_column("key", style="bold")
-    table.add_column("value", overflow="fold")
-    table.add_row("ticks in log", str(ticks))
+    shown = Table(title=str(run), show_header=False, title_justify="left")
+    shown.add_column("key", style="bold")
+    shown.add_column("value", overflow="fold")
+    shown.add_row("ticks in log", str(ticks))
     if ticks:
-        table.add_row("time span", f"{first:.3f} - {last:.3f} s")
+        shown.add_row("time span", f"{first:.3f} - {last:.3f} s")
     for key, value in metrics.items():
-        table.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
-    console.print(table)
+        shown.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
+    console.print(shown)
 
 
 @app.command("export")
@@ -80,6 +80,7 @@ def plot(run: RunArg) -> None:
     """Draw a run's plots (overview.png and one PNG per panel) into its folder."""
     from pneumo_cli.export import plot_log
     from pneumo_cli.recorder import COLUMNS, read_decimated
+    from pneumo_cli.session import OPEN_LOOP
 
     path = runfolder.log_path(run)
     log = read_decimated(path)
@@ -91,7 +92,7 @@ def plot(run: RunArg) -> None:
     for name in ("y_true", "pa_true", "pb_true"):
         log.setdefault(name, log["t"] * float("nan"))
     try:
-        open_loop = _metrics_beside(path).get("controller") == "open-loop"
+        open_loop = _metrics_beside(path).get("controller") == OPEN_LOOP
     except runfolder.RunFolderError:  # the plots do not need the metrics; only the title does
         open_loop = False
     for p in plot_log(log, path.parent, title=str(run), reference=not open_loop, panels=True):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Literal, Optional
 
 import typer
 from rich import box
@@ -17,6 +17,7 @@ from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, err_console, handled
 from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.exitcodes import ExitCode
+from pneumo_cli.units import format_number
 
 app = typer.Typer(help="Tune controller gains in simulation.", no_args_is_help=True)
 
@@ -64,20 +65,14 @@ WriteOpt = Annotated[
     typer.Option("--write", help="Where that overlay profile goes (.yaml; default OUT/<profile>-<NAME>.yaml); "
                                  "it extends the tuned profile: load it with --profile PATH --gains NAME."),
 ]
-PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="PNG plots in the start/ and tuned/ run folders.")]
+PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="The overview figure (overview.svg) in the start/ and tuned/ run folders.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder (default: a new runs/tune-TIMESTAMP-... folder).")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped run in --out from its checkpoint.")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
 
 
-def _num(x, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return "—"
-    return f"{x:.{digits}g}"
-
-
 def _cost(x: float, penalised: bool) -> str:
-    return f"[red]{_num(x)} (penalised)[/]" if penalised else _num(x)
+    return f"[red]{format_number(x)} (penalised)[/]" if penalised else format_number(x)
 
 
 def _short(status: str) -> str:
@@ -106,14 +101,15 @@ def _print(result: tuning.TuneResult) -> None:
     cases = Table(title=f"per case · cost ({_cost_unit(result.objective)}): {result.objective} RMSE of the stable cases + penalties",
                   title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
     cases.add_column("case", overflow="fold")
-    for name, justify in (("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
-                          ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left")):
+    justified: tuple[tuple[str, Literal["left", "right"]], ...] = (("RMSE start (mm)", "right"), ("RMSE tuned (mm)", "right"), ("change", "right"),
+        ("max |e| start (mm)", "right"), ("max |e| tuned (mm)", "right"), ("status (start → tuned)", "left"))
+    for name, justify in justified:
         cases.add_column(name, justify=justify)
     for row in tuning.case_rows(result):
         change = "—" if row["rmse_change_percent"] is None else f"{row['rmse_change_percent']:+.1f} %"
         status = f"{_short(row['start_status'])} → {_short(row['tuned_status'])}" + (" (infeasible)" if row["infeasible"] else "")
-        cases.add_row(row["case"], _num(row["start_rmse_mm"]), _num(row["tuned_rmse_mm"]), change,
-                      _num(row["start_max_error_mm"]), _num(row["tuned_max_error_mm"]), status)
+        cases.add_row(row["case"], format_number(row["start_rmse_mm"]), format_number(row["tuned_rmse_mm"]), change,
+                      format_number(row["start_max_error_mm"]), format_number(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
     cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
     console.print(cases)
@@ -146,8 +142,8 @@ class _Progress:
         self.show = show
         self.unit = unit
         self.total = total_runs
-        self.bar = None
-        self.task = None
+        self.bar: Any = None  # a rich Progress, made on the first run (rich is imported then)
+        self.task: Any = None
         self.best = math.inf
         self.best_text = "—"
 
@@ -156,10 +152,10 @@ class _Progress:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                        TimeRemainingColumn)
 
-            self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} " + self.unit),
-                                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
-            self.bar.start()
-            self.task = self.bar.add_task("tuning", total=self.total, best="—")
+            bar = self.bar = Progress(TextColumn("[bold]tuning"), BarColumn(), MofNCompleteColumn(), TextColumn("runs · best {task.fields[best]} " + self.unit),
+                                      TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=err_console, transient=True)
+            bar.start()
+            self.task = bar.add_task("tuning", total=self.total, best="—")
         return self.bar
 
     def run(self, done: int) -> None:
@@ -171,10 +167,10 @@ class _Progress:
             return
         if best.cost < self.best:
             self.best = best.cost
-            self.best_text = _num(best.cost)
+            self.best_text = format_number(best.cost)
             if not err_console.is_terminal:
                 gains = ", ".join(f"{k}={v:.4g}" for k, v in best.gains.items())
-                err_console.print(f"  #{ev.index}: cost {_num(best.cost)} {self.unit} ({gains})", markup=False)
+                err_console.print(f"  #{ev.index}: cost {format_number(best.cost)} {self.unit} ({gains})", markup=False)
 
     def stop(self) -> None:
         if self.bar is not None:

@@ -5,13 +5,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pneumo_cli.errors import PneumoError
-from pneumo_cli.physics import PlantConstants
-from pneumo_cli.identify.recordings import Recording, load_recording, resolve_system, sample_rate, zero_phase
+from pneumo_cli.physics import PlantConstants, bipolynomial
+from pneumo_cli.interfaces import ValveModel
+from pneumo_cli.profiles.schema import GasProfile, ValveProfile
+from pneumo_cli.units import format_number
+from pneumo_cli.identify.recordings import Recording, SystemSpec, load_recording, resolve_system, sample_rate, zero_phase
 
 
 
@@ -46,8 +50,10 @@ class FlowSamples:
         for part in parts:
             seg.append(part.segment + offset)
             offset += int(part.segment.max()) + 1 if part.segment.size else 0
-        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("u", "p", "flow", "t")), np.concatenate(seg),
-                   [note for part in parts for note in part.notes])
+        def joined(name: str) -> np.ndarray:
+            return np.concatenate([getattr(part, name) for part in parts])
+
+        return cls(joined("u"), joined("p"), joined("flow"), joined("t"), np.concatenate(seg), [note for part in parts for note in part.notes])
 
 
 def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 0.05) -> list[tuple[int, int]]:
@@ -69,36 +75,39 @@ def _segments(mask: np.ndarray, u: np.ndarray, tolerance: float = 0.05) -> list[
     return out
 
 
+@dataclass(frozen=True)
+class FlowMeasurement:
+    """How :func:`measure_valve_flow` measures one valve's flow (3.4.2) in one recording."""
+
+    valve: int = 1                  # 1 charges A, 2 exhausts A, 3 charges B, 4 exhausts B
+    cutoff_Hz: float = 25.0         # the zero-phase low-pass of the pressure (see identify_valve)
+    order: int = 6
+    dead_zone_V: float = 1.6        # a valve at or below this is closed
+    position: float | None = None   # the held piston position, m; default: the median y, else the end stop
+    min_samples: int = 20           # a shorter open stretch is no segment
+    max_motion_m: float = 0.5e-3    # a segment where the piston moved more is left out
+
+
 def measure_valve_flow(
     log: dict | Recording,
     constants: PlantConstants,
-    chamber: str | None = None,
-    valve_index: int = 1,
-    cutoff_Hz: float = 25.0,
-    order: int = 6,
-    dead_zone_V: float = 1.6,
-    position: float | None = None,
-    min_samples: int = 20,
-    max_motion_m: float = 0.5e-3,
+    measurement: FlowMeasurement | None = None,
     source: str = "recording",
 ) -> FlowSamples:
     """Mass flow of one valve from the chamber pressure at a fixed piston, eq. 3.4.2:
     ``ṁ = V / (K·R·T) · dP/dt`` with V the chamber volume at the held position (A_a·L + V_a0 at
     the extended stop), dP/dt the central difference of the zero-phase low-passed pressure.
 
-    ``log`` holds columns ``t``, ``pa`` or ``pb`` (Pa, absolute), ``u<valve_index>`` (V) and
+    ``log`` holds columns ``t``, ``pa`` or ``pb`` (Pa, absolute), ``u<valve>`` (V) and
     optionally ``y`` (m) and the partner valve's voltage. Each stretch where the valve is open
     (``u > dead_zone_V``) at a constant voltage and the chamber's other valve is closed is one
     segment, filtered on its own. An exhaust valve's flow is ``−V/(KRT)·dP/dt``.
     """
+    m = measurement or FlowMeasurement()
+    valve_index, cutoff_Hz, order, dead_zone_V, position = m.valve, m.cutoff_Hz, m.order, m.dead_zone_V, m.position
     if valve_index not in CHAMBER_OF_VALVE:
         raise PneumoError(f"valve: {valve_index!r}; expected 1, 2, 3 or 4")
-    own = CHAMBER_OF_VALVE[valve_index]
-    chamber = (chamber or own).lower()
-    if chamber not in ("a", "b"):
-        raise PneumoError(f"chamber: {chamber!r}; expected a or b")
-    if chamber != own:
-        raise PneumoError(f"chamber {chamber.upper()}: valve {valve_index} is on chamber {own.upper()}")
+    chamber = CHAMBER_OF_VALVE[valve_index]
     after = -math.inf
     if isinstance(log, Recording):
         source = log.source
@@ -126,7 +135,7 @@ def measure_valve_flow(
     mask &= t >= after  # a procedure's preparation (drive to the stop, vent) is no measurement
     parts, moved = [], []
     for start, stop in _segments(mask, u):
-        if stop - start < min_samples:
+        if stop - start < m.min_samples:
             continue
         seg_p = p[start:stop]
         if y is not None:
@@ -136,12 +145,12 @@ def measure_valve_flow(
             fifth = max(1, seg_y.size // 5)
             ends = np.array([np.median(seg_y[:fifth]), np.median(seg_y[-fifth:]), np.median(seg_y)])
             motion = float(np.ptp(ends))
-            if motion > max_motion_m:
+            if motion > m.max_motion_m:
                 # Not a measurement (e.g. step (1) of 3.4.1, driving the piston to the stop, in
                 # the same file): left out, and an error only if nothing else is left.
                 moved.append(
-                    f"the piston moved {motion * 1e3:.3f} mm while valve {valve_index} was at {u[start]:.3g} V "
-                    f"(t = {t[start]:.3f}–{t[stop - 1]:.3f} s)"
+                    f"the piston moved {format_number(motion * 1e3, 3, fixed=True)} mm while valve {valve_index} was at {format_number(u[start], 3)} V "
+                    f"(t = {format_number(t[start], 3, fixed=True)}–{format_number(t[stop - 1], 3, fixed=True)} s)"
                 )
                 continue
             held = float(np.median(seg_y)) if position is None else position
@@ -150,7 +159,7 @@ def measure_valve_flow(
         volume = constants.volume_a(held) if chamber == "a" else constants.volume_b(held)
         smooth = zero_phase(seg_p, cutoff_Hz, rate, order)
         dp = np.gradient(smooth, dt)  # central differences inside, second order at the ends
-        flow = volume / constants.krt * dp  # 3.4.2
+        flow = constants.held_chamber_flow(volume, dp)  # 3.4.2
         if not CHARGING[valve_index]:
             flow = -flow
         n = stop - start
@@ -159,7 +168,7 @@ def measure_valve_flow(
         raise PneumoError(f"{source}: {moved[0]}; expected it held at an end stop (3.4.1)")
     if not parts:
         raise PneumoError(
-            f"{source}: valve {valve_index} is never open (above {dead_zone_V:g} V for {min_samples} samples) with valve "
+            f"{source}: valve {valve_index} is never open (above {format_number(dead_zone_V, 6)} V for {m.min_samples} samples) with valve "
             f"{PARTNER[valve_index]} closed; expected a valve {valve_index} step experiment (3.4.1)"
         )
     samples = FlowSamples.concat(parts)
@@ -197,25 +206,25 @@ def _power_basis(x: np.ndarray, center: float, scale: float) -> np.ndarray:
     return np.column_stack([np.ones_like(z), z, z * z])
 
 
-def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[float]) -> tuple[list[float], float]:
+def fit_bipolynomial(u: ArrayLike, p: ArrayLike, flow: ArrayLike) -> tuple[list[float], float]:
     """The nine coefficients ``[a, b, c, d, e, f, g, h, i]`` of eq. 3.4.9 (u in V, P in Pa, flow
     in kg/s) by linear least squares, and the RMSE of the fit (eq. 3.4.10, kg/s).
 
     For conditioning the fit is made in centred, scaled variables (u', P' of order one), then
     expanded back exactly into the powers of u and P the profile uses.
     """
-    u = np.asarray(u, dtype=float).ravel()
-    p = np.asarray(p, dtype=float).ravel()
+    uv = np.asarray(u, dtype=float).ravel()
+    pv = np.asarray(p, dtype=float).ravel()
     m = np.asarray(flow, dtype=float).ravel()
-    if not (u.size == p.size == m.size):
-        raise PneumoError(f"bipolynomial fit: {u.size} voltages, {p.size} pressures, {m.size} flows; expected equal numbers")
-    if u.size < 9:
-        raise PneumoError(f"bipolynomial fit: {u.size} samples; expected at least 9 for the 9 coefficients of 3.4.9")
-    if np.unique(np.round(u, 6)).size < 3 or np.unique(np.round(p, 0)).size < 3:
+    if not (uv.size == pv.size == m.size):
+        raise PneumoError(f"bipolynomial fit: {uv.size} voltages, {pv.size} pressures, {m.size} flows; expected equal numbers")
+    if uv.size < 9:
+        raise PneumoError(f"bipolynomial fit: {uv.size} samples; expected at least 9 for the 9 coefficients of 3.4.9")
+    if np.unique(np.round(uv, 6)).size < 3 or np.unique(np.round(pv, 0)).size < 3:
         raise PneumoError("bipolynomial fit: expected at least 3 different voltages and 3 different pressures (a second-order surface in both)")
-    cu, su = float(np.mean(u)), float(np.ptp(u)) / 2 or 1.0
-    cp, sp = float(np.mean(p)), float(np.ptp(p)) / 2 or 1.0
-    bu, bp = _power_basis(u, cu, su), _power_basis(p, cp, sp)
+    cu, su = float(np.mean(uv)), float(np.ptp(uv)) / 2 or 1.0
+    cp, sp = float(np.mean(pv)), float(np.ptp(pv)) / 2 or 1.0
+    bu, bp = _power_basis(uv, cu, su), _power_basis(pv, cp, sp)
     # Column j*3+k is u'^j P'^k: the same order as [a..i] (a = u⁰P⁰, b = u⁰P¹, ..., i = u²P²).
     design = np.column_stack([bu[:, j] * bp[:, k] for j in range(3) for k in range(3)])
     norms = np.linalg.norm(design, axis=0)
@@ -223,7 +232,7 @@ def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[floa
     scaled, *_ = np.linalg.lstsq(design / norms, m, rcond=None)
     c = (scaled / norms).reshape(3, 3)
     # (x - c)^j / s^j = Σ_a binom(j, a) x^a (-c)^(j-a) / s^j
-    def expansion(center, scale):
+    def expansion(center: float, scale: float) -> np.ndarray:
         t = np.zeros((3, 3))
         for j in range(3):
             for a in range(j + 1):
@@ -233,16 +242,8 @@ def fit_bipolynomial(u: Sequence[float], p: Sequence[float], flow: Sequence[floa
     tu, tp = expansion(cu, su), expansion(cp, sp)
     raw = tu.T @ c @ tp  # raw[a, b] = Σ_jk tu[j, a] c[j, k] tp[k, b]
     coefficients = [float(x) for x in raw.ravel()]
-    residual = m - bipolynomial(coefficients, u, p)
+    residual = m - bipolynomial(coefficients, uv, pv)
     return coefficients, float(np.sqrt(np.mean(residual**2)))
-
-
-def bipolynomial(coefficients: Sequence[float], u, p):
-    """Eq. 3.4.9 as it stands (no dead zone, no clipping): numpy-vectorised."""
-    a, b, c, d, e, f, g, h, i = coefficients
-    u = np.asarray(u, dtype=float)
-    p = np.asarray(p, dtype=float)
-    return (a + (b + c * p) * p) + (d + (e + f * p) * p) * u + (g + (h + i * p) * p) * u * u
 
 
 @dataclass
@@ -255,10 +256,10 @@ class ModelFit:
     rmse: float                 # eq. 3.4.10 over the mesh, kg/s
     max_flow: float             # the model's largest flow over the mesh, kg/s
     max_error: float            # eq. 3.4.11 at the maximum: |model max − measured max| / measured max
-    model: Any = None           # the plugin instance
+    model: ValveModel           # the plugin instance
     complete: bool = True       # False: some keys of the block are placeholders the plugin ignores
 
-    def flow(self, u, p) -> np.ndarray:
+    def flow(self, u: ArrayLike, p: ArrayLike) -> np.ndarray:
         return np.array([self.model.flow(float(a), float(b)) for a, b in zip(np.ravel(u), np.ravel(p))])
 
 
@@ -278,7 +279,7 @@ class ValveIdentification:
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
-    def model_flow(self, u, p, name: str = "bipolynomial") -> np.ndarray:
+    def model_flow(self, u: ArrayLike, p: ArrayLike, name: str = "bipolynomial") -> np.ndarray:
         """The identified model's flow as the plant and the back-solve will use it."""
         return self.models[name].flow(u, p)
 
@@ -296,14 +297,15 @@ def _smoothed_maximum(mesh: FlowSamples) -> float:
     return best
 
 
-def _plugin(name: str, block: dict, valve_profile, gas, charging: bool):
+def _plugin(name: str, block: dict, valve_profile: ValveProfile, gas: GasProfile, charging: bool) -> ValveModel:
     from pneumo_cli import registry
 
     cls = registry.load("valve_models", name)
     return cls(valve_profile, cls.Params.model_validate(block), gas, charging)
 
 
-def _evaluate(name, block, mesh, measured_max, valve_profile, gas, charging) -> ModelFit:
+def _evaluate(name: str, block: dict, mesh: FlowSamples, measured_max: float, valve_profile: ValveProfile, gas: GasProfile,
+              charging: bool) -> ModelFit:
     model = _plugin(name, block, valve_profile, gas, charging)
     fit = ModelFit(name, block, 0.0, 0.0, 0.0, model)
     flows = fit.flow(mesh.u, mesh.p)
@@ -340,25 +342,26 @@ def fit_sectional(mesh: FlowSamples, samples: FlowSamples, charging: bool, suppl
     if len(high) < 2:
         raise PneumoError(f"sectional fit: {len(high)} voltages where the chamber reaches the end pressure; expected at least 2")
 
-    def area(u, x_of_p):
+    def area(u: float, x: np.ndarray) -> float:
+        """The least-squares area of ``flow ≈ area·x`` over the mesh points at voltage ``u``."""
         sel = np.isclose(mesh.u, u)
-        x = x_of_p(mesh.p[sel])
-        return float(np.sum(mesh.flow[sel] * x) / max(float(np.sum(x * x)), 1e-300))
+        return float(np.sum(mesh.flow[sel] * x[sel]) / max(float(np.sum(x[sel] * x[sel])), 1e-300))
 
-    if charging:
-        high_x = lambda p: np.sqrt(np.maximum(supply - p, 0.0))  # noqa: E731
-    else:
-        high_x = lambda p: np.sqrt(np.maximum(p - atmosphere, 0.0))  # noqa: E731
+    from pneumo_cli import registry
+
+    law = registry.load("valve_models", "sectional")  # the pressure terms of 3.4.5, as the plugin evaluates them
+    high_x = law.high_opening_term(mesh.p, charging, supply, atmosphere)
     a12 = [area(u, high_x) for u in high]
     slope, intercept = np.polyfit(high, a12, 1)
     if not slope > 0:
-        raise PneumoError(f"sectional fit: the high-opening area A12 falls with the voltage (slope {slope:.3g}); expected it to grow")
+        raise PneumoError(f"sectional fit: the high-opening area A12 falls with the voltage (slope {format_number(slope, 3)}); expected it to grow")
+    # The block is profile data, rounded to the 5 digits the shipped profiles give (not display).
     block: dict = {"high_area": [float(f"{slope:.5g}"), float(f"{intercept:.5g}")]}
     if charging and len(low) >= 2:
         pf_slope, pf_intercept = np.polyfit(low, settled, 1)
         if not pf_slope > 0:
             pf_slope, pf_intercept = (supply - atmosphere) / (max(high[0], low[-1] + 0.1) - low[0]), atmosphere
-        a11 = [area(u, lambda p, u=u: np.maximum(pf_slope * u + pf_intercept - p, 0.0) ** 1.5) for u in low]
+        a11 = [area(u, law.low_opening_term(u, mesh.p, (pf_slope, pf_intercept))) for u in low]
         degree = min(3, len(low) - 1)
         cubic = [0.0] * (3 - degree) + [float(x) for x in np.polyfit(low, a11, degree)]
         block.update({
@@ -387,40 +390,46 @@ def coverage_warnings(mesh: FlowSamples, charging: bool, supply: float, atmosphe
     out = []
     voltages = np.array(sorted(set(np.round(mesh.u, 4))))
     if voltages.max() < max_voltage - 0.25:
-        out.append(f"the highest voltage measured is {voltages.max():.3g} V; the model extrapolates up to {max_voltage:g} V")
+        out.append(f"the highest voltage measured is {format_number(voltages.max(), 3)} V; the model extrapolates up to {format_number(max_voltage, 6)} V")
     if voltages.min() > dead_zone + 0.6:
-        out.append(f"the lowest open voltage measured is {voltages.min():.3g} V; the model extrapolates down to the {dead_zone:g} V dead zone")
+        out.append(f"the lowest open voltage measured is {format_number(voltages.min(), 3)} V; the model extrapolates down to the {format_number(dead_zone, 6)} V dead zone")
     gaps = np.diff(voltages)
     if gaps.size and gaps.max() > 1.0:
         k = int(np.argmax(gaps))
-        out.append(f"no voltage between {voltages[k]:.3g} and {voltages[k + 1]:.3g} V")
+        out.append(f"no voltage between {format_number(voltages[k], 3)} and {format_number(voltages[k + 1], 3)} V")
     pressures = mesh.p
     if charging and pressures.min() > atmosphere + 50e3:
-        out.append(f"the lowest chamber pressure measured is {pressures.min() / 1e3:.0f} kPa; the largest flows (near P0) are extrapolated")
+        out.append(f"the lowest chamber pressure measured is {format_number(pressures.min() / 1e3, 0, fixed=True)} kPa; the largest flows (near P0) are extrapolated")
     if not charging and pressures.max() < supply - 50e3:
-        out.append(f"the highest chamber pressure measured is {pressures.max() / 1e3:.0f} kPa; the largest flows (near Ps) are extrapolated")
+        out.append(f"the highest chamber pressure measured is {format_number(pressures.max() / 1e3, 0, fixed=True)} kPa; the largest flows (near Ps) are extrapolated")
     return out
 
 
-def identify_valve(
-    run_folders: Sequence[str | Path],
-    system=None,
-    valve: int = 1,
-    cutoff_Hz: float = 25.0,
-    order: int = 6,
-    pressure_step: float = 10e3,
-    min_flow_fraction: float = 0.02,
-    limit_margin: float = 10e3,
-    signals: str = "auto",
-    skip_bad_rows: bool = False,
-    models: Sequence[str] = ("bipolynomial", "sectional"),
-) -> ValveIdentification:
+@dataclass(frozen=True)
+class ValveRequest:
+    """What :func:`identify_valve` identifies from what: the recordings of one valve's experiment and
+    the choices of the method (each documented on :func:`identify_valve`)."""
+
+    runs: Sequence[str | Path]      # one recording per voltage: run folders or CSV files
+    system: SystemSpec = None       # geometry, gas, dead zone; default: the first run's profile, else 3sd-t
+    valve: int = 1
+    cutoff_Hz: float = 25.0
+    order: int = 6
+    pressure_step: float = 10e3     # Pa between the mesh's pressure points (3.4.2.2)
+    min_flow_fraction: float = 0.02
+    limit_margin: float = 10e3      # Pa
+    signals: str = "auto"
+    skip_bad_rows: bool = False
+    models: tuple[str, ...] = ("bipolynomial", "sectional")
+
+
+def identify_valve(request: ValveRequest) -> ValveIdentification:
     """Identify one valve's flow (3.4.1–3.4.2) from a valve experiment: a set of recordings, one
     per voltage (steps (1)–(5) of 3.4.1), each holding the piston at an end stop; any of the four
     valves (1 and 3 charge, 2 and 4 exhaust).
 
-    ``system`` (a SystemProfile, a profile name or path; default: the first run's own profile,
-    else 3sd-t) gives the chamber geometry, the gas constants and the valve's dead zone.
+    ``request.system`` (a SystemProfile, a profile name or path; default: the first run's own
+    profile, else 3sd-t) gives the chamber geometry, the gas constants and the valve's dead zone.
 
     The flow mesh (3.4.2.2) leaves out pressures within ``limit_margin`` of the pressure the valve
     drives the chamber towards (Ps charging, P0 exhausting: there the flow collapses to zero, which
@@ -436,19 +445,21 @@ def identify_valve(
     the measured maximum came back within 2.2 % of the truth at 25 Hz (up to 3.4 % at 22 Hz,
     2.7 % at 28 Hz, 4.4 % at 20 Hz).
     """
+    valve, limit_margin = request.valve, request.limit_margin
     if valve not in CHAMBER_OF_VALVE:
         raise PneumoError(f"--valve: {valve!r}; expected 1, 2, 3 or 4")
-    folders = [Path(f) for f in run_folders]
+    folders = [Path(f) for f in request.runs]
     if not folders:
         raise PneumoError("valve identification: no runs given; expected one recording per voltage (3.4.1)")
-    system = resolve_system(system, folders[0])
+    system = resolve_system(request.system, folders[0])
     constants = PlantConstants(system)
     valve_profile = system.valves.as_list[valve - 1]
     dead_zone = valve_profile.dead_zone_V
+    measurement = FlowMeasurement(valve, request.cutoff_Hz, request.order, dead_zone)
     parts, sources, notes = [], [], []
     for folder in folders:
-        rec = load_recording(folder, system, signals, skip_bad_rows)
-        flows = measure_valve_flow(rec, constants, None, valve, cutoff_Hz, order, dead_zone)
+        rec = load_recording(folder, system, request.signals, request.skip_bad_rows)
+        flows = measure_valve_flow(rec, constants, measurement)
         parts.append(flows)
         sources.append(rec.source)
         notes += [f"{rec.source}: {note}" for note in rec.notes] + flows.notes
@@ -461,7 +472,7 @@ def identify_valve(
         p_min, p_max = -math.inf, constants.supply - limit_margin
     else:
         p_min, p_max = constants.atmosphere + limit_margin, math.inf
-    mesh = flow_mesh(samples, pressure_step, min_flow_fraction * top, p_min, p_max)
+    mesh = flow_mesh(samples, request.pressure_step, request.min_flow_fraction * top, p_min, p_max)
     try:
         coefficients, rmse = fit_bipolynomial(mesh.u, mesh.p, mesh.flow)
     except PneumoError as exc:
@@ -477,15 +488,15 @@ def identify_valve(
         warnings=coverage_warnings(mesh, charging, constants.supply, constants.atmosphere, dead_zone, valve_profile.max_voltage_V),
         notes=notes,
     )
-    cap = f"{measured_max:.4g} kg/s"
+    cap = f"{measured_max:.4g} kg/s"  # profile data (as writing.valve_block writes it), not display
     gas = system.gas
-    if "bipolynomial" in models:
+    if "bipolynomial" in request.models:
         block = {"coefficients": [float(f"{c:.5g}") for c in coefficients], "max_flow": cap}
         result.models["bipolynomial"] = _evaluate("bipolynomial", block, mesh, measured_max, valve_profile, gas, charging)
-    if "sectional" in models:
+    if "sectional" in request.models:
         try:
             block = {**fit_sectional(mesh, samples, charging, constants.supply, constants.atmosphere, limit_margin), "max_flow": cap}
-            complete = block.pop("complete", True)
+            complete = bool(block.pop("complete", True))
             result.models["sectional"] = _evaluate("sectional", block, mesh, measured_max, valve_profile, gas, charging)
             result.models["sectional"].complete = complete
         except (PneumoError, ValueError) as exc:
@@ -511,7 +522,7 @@ def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
         if name in result.models:
             fit = result.models[name]
             ax.plot_wireframe(uu, pp / 1e6, fit.flow(uu, pp).reshape(uu.shape) * 1e4, color="C3", linewidth=0.5, label=name)
-            ax.set_title(f"valve {result.valve}: {name}, RMSE {fit.rmse * 1e5:.2f}e-5 kg/s")
+            ax.set_title(f"valve {result.valve}: {name}, RMSE {format_number(fit.rmse * 1e5, 2, fixed=True)}e-5 kg/s")
         ax.set_xlabel("u [V]")
         ax.set_ylabel("P [MPa]")
         ax.set_zlabel("flow [1e-4 kg/s]")
