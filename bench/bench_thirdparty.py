@@ -130,7 +130,7 @@ def compiled(traj: str, duration: float, third_party: bool) -> tuple[float, floa
     log = np.empty((24, n))
     start, cpu = time.perf_counter(), time.process_time()
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n, twin.controller)
+                     twin.state, twin.held, log, 0, n, twin.controller, False)
     return time.perf_counter() - start, time.process_time() - cpu, float(log[13, n - 1])
 
 
