@@ -104,26 +104,7 @@ def write_mat_from_csv(path: Path, csv_path: Path, compress: bool = True) -> int
             _write_units(out, header, compress)
             for name, column in zip(header, files):
                 column.seek(0)
-                element = _matrix_header(name, rows)
-                if compress:
-                    tag_at = out.tell()
-                    out.write(struct.pack("<II", MI_COMPRESSED, 0))
-                    packer = zlib.compressobj(6)
-                    size = 0
-                    for block in _blocks(column, element):
-                        data = packer.compress(block)
-                        size += len(data)
-                        out.write(data)
-                    data = packer.flush()
-                    size += len(data)
-                    out.write(data)
-                    end = out.tell()
-                    out.seek(tag_at)
-                    out.write(struct.pack("<II", MI_COMPRESSED, size))
-                    out.seek(end)
-                else:
-                    for block in _blocks(column, element):
-                        out.write(block)
+                _put_element(out, _blocks(column, _matrix_header(name, rows)), compress)
             if out is not target:
                 out.seek(0)
                 while block := out.read(BLOCK):
@@ -135,6 +116,55 @@ def write_mat_from_csv(path: Path, csv_path: Path, compress: bool = True) -> int
         for column in files:
             column.close()
     return rows
+
+
+def write_mat_columns(path: Path, columns: dict, compress: bool = True) -> int:
+    """Write ``path`` (.mat) from columns in memory, in :data:`COLUMNS` order, in the same layout
+    as :func:`write_mat_from_csv`; returns the number of rows. A compiled run passes its table
+    as ``log.csv`` holds it (``pneumo_cli.fast.csvformat.as_logged``), so both files agree."""
+    import numpy as np
+
+    names = [name for name in COLUMNS if name in columns] + [name for name in columns if name not in COLUMNS]
+    rows = len(columns[names[0]]) if names else 0
+    try:
+        with open_output(Path(path), "wb") as target:
+            out = target if _seekable(target) else tempfile.TemporaryFile()
+            _write_units(out, names, compress)
+            for name in names:
+                data = np.ascontiguousarray(columns[name], dtype="<f8").tobytes()
+                _put_element(out, (_matrix_header(name, rows), data), compress)
+            if out is not target:
+                out.seek(0)
+                while block := out.read(BLOCK):
+                    target.write(block)
+                out.close()
+    except OSError as exc:
+        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    return rows
+
+
+def _put_element(out, blocks, compress: bool) -> None:
+    """One element from its bytes in blocks, as an miCOMPRESSED element (its size patched in after)
+    or as it is."""
+    if not compress:
+        for block in blocks:
+            out.write(block)
+        return
+    tag_at = out.tell()
+    out.write(struct.pack("<II", MI_COMPRESSED, 0))
+    packer = zlib.compressobj(6)
+    size = 0
+    for block in blocks:
+        data = packer.compress(block)
+        size += len(data)
+        out.write(data)
+    data = packer.flush()
+    size += len(data)
+    out.write(data)
+    end = out.tell()
+    out.seek(tag_at)
+    out.write(struct.pack("<II", MI_COMPRESSED, size))
+    out.seek(end)
 
 
 def _blocks(column, head: bytes):

@@ -335,10 +335,10 @@ def execute(
             if recorder.error is not None:
                 raise runfolder.RunFolderError(
                     f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
-            from pneumo_cli import export, svgplot
+            from pneumo_cli import svgplot
 
             if tick_log:
-                export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
+                _write_mat(folder, recorder, result)
             if plots and result.ticks > 1:
                 if log is None:
                     log = read_decimated(folder / runfolder.LOG)
@@ -348,6 +348,21 @@ def execute(
     finally:
         claimed.release()
     return RunOutcome(folder, metrics, result, prepared)
+
+
+def _write_mat(folder: Path, recorder: Recorder, result: LoopResult) -> None:
+    """``log.mat`` beside ``log.csv``, with the numbers the CSV holds: read back from it, or, after
+    a compiled run whose whole table is in memory, converted as the CSV's text reads back
+    (``csvformat.as_logged``, bit for bit) without parsing the file."""
+    from pneumo_cli import export
+
+    table = getattr(recorder, "table", None) if result.extra.get("path") == "compiled" else None
+    if table is None:
+        export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)
+        return
+    from pneumo_cli.fast.csvformat import as_logged
+
+    export.write_mat_columns(folder / runfolder.MAT, dict(zip(COLUMNS, as_logged(table))))
 
 
 def _limits(system: SystemProfile, backend: Backend) -> Limits:

@@ -234,6 +234,43 @@ def format_rows(table, start, end, out):
     return pos, end
 
 
+_EXACT_TENS = np.array([10.0 ** k for k in range(23)])  # 10^0 .. 10^22: exact doubles
+
+
+@typed_njit
+def _as_logged(table, out, undecided):
+    """``out[j, k] = float('%.12g' % table[j, k])`` where that is decided here, else
+    ``undecided[j, k] = True``. Twelve digits n and a decimal exponent give the value n·10^p with
+    n < 2^53 exact; for |p| <= 22, 10^|p| is exact too, so one IEEE product or quotient is the
+    correctly rounded double that parsing the text gives (the fast path of Clinger's algorithm)."""
+    bits = table.view(np.uint64)
+    for j in range(table.shape[0]):
+        for k in range(table.shape[1]):
+            x = table[j, k]
+            if x == 0.0 or not math.isfinite(x):
+                out[j, k] = x  # "0", "-0", "inf", "-inf", "nan" read back as themselves (a NaN as NaN)
+                continue
+            n, e10 = _decide(x, bits[j, k])
+            p = e10 - (SIGNIFICANT - 1)
+            if e10 == UNDECIDED or p > 22 or p < -22:
+                undecided[j, k] = True
+                continue
+            value = float(n) * _EXACT_TENS[p] if p >= 0 else float(n) / _EXACT_TENS[-p]
+            out[j, k] = -value if x < 0.0 else value
+
+
+def as_logged(table: Any) -> np.ndarray:
+    """Each number of ``table`` as ``log.csv`` holds it: ``float('%.12g' % x)``, bit for bit, so
+    that ``log.mat`` can be written from a compiled run's table without reading its CSV back."""
+    table = np.ascontiguousarray(table, dtype=np.float64)
+    out = np.empty_like(table)
+    undecided = np.zeros(table.shape, dtype=np.bool_)
+    _as_logged(table, out, undecided)
+    for j, k in zip(*np.nonzero(undecided)):
+        out[j, k] = float("%.12g" % table[j, k])
+    return out
+
+
 class RowWriter:
     """Writes blocks of a (columns, ticks) table as CSV rows to a binary file, compiled, with the
     rare undecidable row formatted by Python; :attr:`python_rows` counts those."""

@@ -38,6 +38,11 @@ class ArrayLog:
             return math.nan
         return float(self._table[self._index[name], self.count - 1])
 
+    @property
+    def table(self):
+        """The logged ticks, one row per column of :data:`~pneumo_cli.recorder.COLUMNS` (a view)."""
+        return self._table[:, : self.count]
+
     def as_arrays(self) -> dict:
         table = self._table[:, : self.count]
         return {name: table[i].copy() if self._copy else table[i] for i, name in enumerate(COLUMNS)}
