@@ -141,8 +141,8 @@ def _polylines(x: np.ndarray, y: np.ndarray) -> list[str]:
     out = []
     for a, b in zip(bounds[:-1], bounds[1:]):
         if finite[a] and b - a >= 1:
-            pairs = np.column_stack([x[a:b], y[a:b]]).ravel()
-            out.append(" ".join(f"{p:.1f}" for p in pairs))
+            pairs = np.round(np.column_stack([x[a:b], y[a:b]]).ravel(), 1)  # a tenth of a pixel
+            out.append(" ".join(map(str, pairs.tolist())))
     return out
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from pneumo_cli.cli import options as opt
@@ -42,6 +41,8 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
     show = not as_json and prepared.duration_s > 1.0 and err_console.is_terminal
     if not show:
         return execute(prepared, request.out, realtime=realtime, plots=request.plots, on_warning=_warn, overwrite=request.overwrite)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # a bar only on a terminal
+
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
         TimeRemainingColumn(), console=err_console, transient=True,
