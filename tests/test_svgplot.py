@@ -129,3 +129,18 @@ def test_pneumo_sim_draws_the_svg_without_importing_matplotlib(tmp_path):
     assert done.returncode == 0 and done.stdout.strip().endswith("ok"), done.stderr
     _, panels = parse((out / "overview.svg").read_text(encoding="utf-8"))
     assert len(panels) == 4 and not (out / "overview.png").exists()
+
+
+def test_non_finite_data_never_reaches_the_svg():
+    log = synthetic_log(3000)
+    log["pa"][:] = np.nan  # a sensor that never read
+    log["pb"][100] = np.inf
+    log["y"] = log["y_true"] = log["y"].copy()
+    log["y"][2000:] = -np.inf
+    log["y_true"] = log["y"]
+    text = svgplot.render_overview(log, title='a <title> & "quotes"')
+    root, panels = parse(text)  # still valid XML, the title escaped
+    assert 'a <title> & "quotes"' in "".join(root.itertext())
+    for value in ("nan", "inf"):
+        assert value not in text.lower().replace("data-label", "")
+    assert not [line for line in panels[2].iter(f"{SVG}polyline") if line.get("data-label") == "Pa"]
