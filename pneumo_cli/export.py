@@ -97,21 +97,12 @@ def write_mat_from_csv(path: Path, csv_path: Path, compress: bool = True) -> int
         header, files, rows = _column_files(csv_path, scratch if _writable(scratch) else Path(tempfile.gettempdir()))
     except OSError as exc:
         raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    def blocks_of(i: int, name: str):
+        files[i].seek(0)
+        return _blocks(files[i], _matrix_header(name, rows))
+
     try:
-        with open_output(path, "wb") as target:
-            # A pipe or a terminal cannot seek back to patch sizes: build the file aside, then copy.
-            out = target if _seekable(target) else tempfile.TemporaryFile(dir=scratch if _writable(scratch) else None)
-            _write_units(out, header, compress)
-            for name, column in zip(header, files):
-                column.seek(0)
-                _put_element(out, _blocks(column, _matrix_header(name, rows)), compress)
-            if out is not target:
-                out.seek(0)
-                while block := out.read(BLOCK):
-                    target.write(block)
-                out.close()
-    except OSError as exc:
-        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        _write_elements(path, header, blocks_of, compress, scratch if _writable(scratch) else None)
     finally:
         for column in files:
             column.close()
@@ -126,13 +117,23 @@ def write_mat_columns(path: Path, columns: dict, compress: bool = True) -> int:
 
     names = [name for name in COLUMNS if name in columns] + [name for name in columns if name not in COLUMNS]
     rows = len(columns[names[0]]) if names else 0
+
+    def blocks_of(_i: int, name: str):
+        return _matrix_header(name, rows), np.ascontiguousarray(columns[name], dtype="<f8").tobytes()
+
+    _write_elements(Path(path), names, blocks_of, compress, None)
+    return rows
+
+
+def _write_elements(path: Path, names: list[str], blocks_of, compress: bool, scratch: Path | None) -> None:
+    """The header, ``units`` and one element per name (``blocks_of(i, name)``: its bytes in blocks)."""
     try:
-        with open_output(Path(path), "wb") as target:
-            out = target if _seekable(target) else tempfile.TemporaryFile()
+        with open_output(path, "wb") as target:
+            # A pipe or a terminal cannot seek back to patch sizes: build the file aside, then copy.
+            out = target if _seekable(target) else tempfile.TemporaryFile(dir=scratch)
             _write_units(out, names, compress)
-            for name in names:
-                data = np.ascontiguousarray(columns[name], dtype="<f8").tobytes()
-                _put_element(out, (_matrix_header(name, rows), data), compress)
+            for i, name in enumerate(names):
+                _put_element(out, blocks_of(i, name), compress)
             if out is not target:
                 out.seek(0)
                 while block := out.read(BLOCK):
@@ -140,7 +141,6 @@ def write_mat_columns(path: Path, columns: dict, compress: bool = True) -> int:
                 out.close()
     except OSError as exc:
         raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
-    return rows
 
 
 def _put_element(out, blocks, compress: bool) -> None:
