@@ -63,3 +63,22 @@ def test_the_known_payload_reaches_the_controller_and_the_plant_only_one_does_no
     assert plant_only.metrics["rmse_mm"] != known.metrics["rmse_mm"]
     masses = {key.set: controller.mass for key, (_choice, controller) in cache.controllers.items()}
     assert masses[()] != masses[(("load.moving_mass", "2.3 kg"),)]
+
+
+def test_noisy_sensors_give_every_candidate_the_noise_a_fresh_run_draws(monkeypatch):
+    """--sensors full: the base's noise, drawn once from the profile's seed, is what a fresh
+    prepare of each candidate draws; a seed of its own gives a base of its own."""
+    def spec(key, k1, seed=None):
+        return RunSpec(key=key, ctrl="backstepping", traj="step-20mm", gains="simulation", duration=0.5,
+                       sensors="full", seed=seed, gain=(("k1", k1),))
+
+    cache = PreparedCache()
+    specs = [spec("a", 50.0), spec("b", 80.0), spec("c", 50.0, seed=5)]
+    later = [spec("d", 80.0), spec("e", 65.0)]
+    cached = run_batch(specs, SerialExecutor(), cache=cache) + run_batch(later, SerialExecutor(), cache=cache)
+    assert len(cache.bases) == 2 and all(o.metrics["path"] == "compiled-batch" for o in cached)
+    monkeypatch.setenv("PNEUMO_FAST", "0")
+    for outcome, one in zip(cached, specs + later):
+        plain = run_spec(one)
+        assert outcome.metrics["rmse_mm"] == plain.metrics["rmse_mm"], one.key
+    assert cached[0].metrics["rmse_mm"] != cached[2].metrics["rmse_mm"]  # another seed, other noise
