@@ -1,6 +1,6 @@
-"""A run's overview figure as SVG, written without a plotting library.
+"""Figures as SVG, written without a plotting library: a run's overview and a tuning's two plots.
 
-``pneumo sim`` draws this figure after every run: position (with the desired one), tracking error,
+``pneumo sim`` draws the overview after every run: position (with the desired one), tracking error,
 chamber pressures and valve voltages, stacked on one time axis. Importing matplotlib and rasterising
 one figure costs about as much as a whole 5 s simulation; this writer costs a few milliseconds, and
 the file is vector graphics that any browser or report tool opens. ``pneumo log plot RUN`` still
@@ -26,18 +26,28 @@ REFERENCE_GREY = "#666666"
 FONT = 'font-family="DejaVu Sans, Helvetica, Arial, sans-serif"'
 
 
-class Trace:
-    __slots__ = ("values", "label", "colour", "dashed")
+STYLES = ("line", "step", "dots", "crosses")  # step: each value held until the next x (matplotlib's where="post")
 
-    def __init__(self, values, label: str, colour: str, dashed: bool = False):
-        self.values, self.label, self.colour, self.dashed = values, label, colour, dashed
+
+class Trace:
+    """One series of a panel: ``values`` over the figure's x, or over its own ``x``."""
+
+    __slots__ = ("values", "label", "colour", "dashed", "x", "style")
+
+    def __init__(self, values, label: str, colour: str, dashed: bool = False, x=None, style: str = "line"):
+        if style not in STYLES:
+            raise ValueError(f"trace style {style!r}: expected one of {', '.join(STYLES)}")
+        self.values, self.label, self.colour, self.dashed, self.x, self.style = values, label, colour, dashed, x, style
 
 
 class Panel:
-    __slots__ = ("ylabel", "traces", "limits", "zero_line")
+    """One stacked panel; ``log_y`` draws its values on a decade scale (values ≤ 0 are left out)."""
 
-    def __init__(self, ylabel: str, traces: list[Trace], limits: tuple[float, float] | None = None, zero_line: bool = False):
-        self.ylabel, self.traces, self.limits, self.zero_line = ylabel, traces, limits, zero_line
+    __slots__ = ("ylabel", "traces", "limits", "zero_line", "log_y")
+
+    def __init__(self, ylabel: str, traces: list[Trace], limits: tuple[float, float] | None = None, zero_line: bool = False,
+                 log_y: bool = False):
+        self.ylabel, self.traces, self.limits, self.zero_line, self.log_y = ylabel, traces, limits, zero_line, log_y
 
 
 def _true_or_measured(log: dict, name: str):
@@ -79,10 +89,30 @@ def nice_ticks(low: float, high: float, target: int = 5) -> list[float]:
     return ticks
 
 
+def _decade_ticks(low: float, high: float) -> list[float]:
+    """log10 of round values in [10^low, 10^high]: the decades, with 2 and 5 between them when
+    fewer than three decades show."""
+    decades = range(math.floor(low), math.ceil(high) + 1)
+    inside = [float(k) for k in decades if low - 1e-9 <= k <= high + 1e-9]
+    if len(inside) >= 3:
+        return inside
+    ticks = [k + math.log10(m) for k in decades for m in (1.0, 2.0, 5.0)]
+    return [t for t in ticks if low - 1e-9 <= t <= high + 1e-9]
+
+
 def _tick_text(value: float, ticks: list[float]) -> str:
     step = ticks[1] - ticks[0] if len(ticks) > 1 else abs(value) or 1.0
     decimals = max(0, -int(math.floor(math.log10(step) + 1e-9)))
     return f"{value:.{decimals}f}"
+
+
+def _plotted(panel: Panel, values) -> np.ndarray:
+    """A trace's values as the panel draws them (log10 on a decade scale, NaN where undrawable)."""
+    values = np.asarray(values, dtype=float)
+    if not panel.log_y:
+        return values
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(values > 0.0, np.log10(np.where(values > 0.0, values, 1.0)), np.nan)
 
 
 def _range(panel: Panel) -> tuple[float, float]:
@@ -90,7 +120,8 @@ def _range(panel: Panel) -> tuple[float, float]:
         return panel.limits
     low, high = math.inf, -math.inf
     for trace in panel.traces:
-        finite = trace.values[np.isfinite(trace.values)]
+        values = _plotted(panel, trace.values)
+        finite = values[np.isfinite(values)]
         if finite.size:
             low, high = min(low, float(finite.min())), max(high, float(finite.max()))
     if not math.isfinite(low):
@@ -156,11 +187,53 @@ def write_overview(log: dict, path: Path, title: str = "", reference: bool = Tru
 
 def render_overview(log: dict, title: str = "", reference: bool = True) -> str:
     """The SVG text of the overview figure."""
-    panels = overview_panels(log, reference)
-    t = np.asarray(log["t"], dtype=float)
+    return render_figure(overview_panels(log, reference), log["t"], title, "time [s]")
+
+
+def write_figure(path: Path, panels: list[Panel], x, title: str = "", x_label: str = "") -> Path:
+    """Write a figure of stacked ``panels`` over ``x`` to ``path`` (.svg), all or nothing."""
+    from pneumo_cli import runfolder
+
+    runfolder.write_text(Path(path), render_figure(panels, x, title, x_label))
+    return Path(path)
+
+
+def _step(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The corners of a step line: each value held until the next x."""
+    if len(x) < 2:
+        return x, y
+    return np.repeat(x, 2)[1:], np.repeat(y, 2)[:-1]
+
+
+def _marks(trace: Trace, xs: np.ndarray, ys: np.ndarray) -> list[str]:
+    keep = np.isfinite(xs) & np.isfinite(ys)
+    if trace.style == "dots":
+        return [f'<circle class="trace" data-label="{escape(trace.label)}" cx="{a:.1f}" cy="{b:.1f}" r="1.8" '
+                f'fill="{trace.colour}" stroke="none"/>' for a, b in zip(xs[keep], ys[keep])]
+    return [f'<path class="trace" data-label="{escape(trace.label)}" d="M{a - 2.2:.1f} {b - 2.2:.1f}L{a + 2.2:.1f} {b + 2.2:.1f}'
+            f'M{a - 2.2:.1f} {b + 2.2:.1f}L{a + 2.2:.1f} {b - 2.2:.1f}" stroke="{trace.colour}" stroke-width="1.1"/>'
+            for a, b in zip(xs[keep], ys[keep])]
+
+
+def _legend_mark(trace: Trace, x: float, y: float) -> str:
+    if trace.style == "dots":
+        return f'<circle cx="{x + 15:.1f}" cy="{y:.1f}" r="2.2" fill="{trace.colour}"/>'
+    if trace.style == "crosses":
+        return (f'<path d="M{x + 12.5:.1f} {y - 2.5:.1f}L{x + 17.5:.1f} {y + 2.5:.1f}M{x + 12.5:.1f} {y + 2.5:.1f}'
+                f'L{x + 17.5:.1f} {y - 2.5:.1f}" stroke="{trace.colour}" stroke-width="1.2"/>')
+    dash = ' stroke-dasharray="5 3"' if trace.dashed else ""
+    return f'<line x1="{x + 6:.1f}" y1="{y:.1f}" x2="{x + 24:.1f}" y2="{y:.1f}" stroke="{trace.colour}" stroke-width="1.6"{dash}/>'
+
+
+def render_figure(panels: list[Panel], x, title: str = "", x_label: str = "") -> str:
+    """The SVG text of ``panels`` stacked on one x axis (``x``: the abscissa of every trace that
+    has none of its own)."""
+    x = np.asarray(x, dtype=float)
     plot_w = WIDTH - LEFT - RIGHT
     height = TOP + len(panels) * PANEL_HEIGHT + (len(panels) - 1) * GAP + BOTTOM
-    t0, t1 = (float(t[0]), float(t[-1])) if len(t) > 1 and t[-1] > t[0] else (0.0, 1.0)
+    spans = [np.asarray(tr.x if tr.x is not None else x, dtype=float) for p in panels for tr in p.traces] or [x]
+    finite = np.concatenate([a[np.isfinite(a)] for a in spans])
+    t0, t1 = (float(finite.min()), float(finite.max())) if finite.size > 1 and finite.max() > finite.min() else (0.0, 1.0)
     x_ticks = nice_ticks(t0, t1, 8)
     x_scale = plot_w / (t1 - t0)
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{height}" viewBox="0 0 {WIDTH} {height}" {FONT} font-size="11">',
@@ -178,19 +251,29 @@ def render_overview(log: dict, title: str = "", reference: bool = True) -> str:
         parts.append(f'<g class="panel" data-ylabel="{escape(panel.ylabel)}">')
         parts.append(f'<clipPath id="clip{p}"><rect x="{LEFT}" y="{top}" width="{plot_w}" height="{PANEL_HEIGHT}"/></clipPath>')
         for tick in x_ticks:
-            x = LEFT + (tick - t0) * x_scale
-            parts.append(f'<line x1="{x:.1f}" y1="{top}" x2="{x:.1f}" y2="{top + PANEL_HEIGHT}" stroke="#dddddd" stroke-width="0.6"/>')
-        y_ticks = nice_ticks(low, high, 5)
-        for tick in y_ticks:
-            y = float(px(tick))
-            parts.append(f'<line x1="{LEFT}" y1="{y:.1f}" x2="{LEFT + plot_w}" y2="{y:.1f}" stroke="#dddddd" stroke-width="0.6"/>')
-            parts.append(f'<text x="{LEFT - 5}" y="{y + 4:.1f}" text-anchor="end">{_tick_text(tick, y_ticks)}</text>')
+            gx = LEFT + (tick - t0) * x_scale
+            parts.append(f'<line x1="{gx:.1f}" y1="{top}" x2="{gx:.1f}" y2="{top + PANEL_HEIGHT}" stroke="#dddddd" stroke-width="0.6"/>')
+        if panel.log_y:
+            y_ticks = _decade_ticks(low, high)
+            labels = [f"{10.0 ** k:.3g}" for k in y_ticks]
+        else:
+            y_ticks = nice_ticks(low, high, 5)
+            labels = [_tick_text(tick, y_ticks) for tick in y_ticks]
+        for tick, label in zip(y_ticks, labels):
+            gy = float(px(tick))
+            parts.append(f'<line x1="{LEFT}" y1="{gy:.1f}" x2="{LEFT + plot_w}" y2="{gy:.1f}" stroke="#dddddd" stroke-width="0.6"/>')
+            parts.append(f'<text x="{LEFT - 5}" y="{gy + 4:.1f}" text-anchor="end">{label}</text>')
         if panel.zero_line and low < 0.0 < high:
-            y = float(px(0.0))
-            parts.append(f'<line x1="{LEFT}" y1="{y:.1f}" x2="{LEFT + plot_w}" y2="{y:.1f}" stroke="#999999" stroke-width="0.8"/>')
+            gy = float(px(0.0))
+            parts.append(f'<line x1="{LEFT}" y1="{gy:.1f}" x2="{LEFT + plot_w}" y2="{gy:.1f}" stroke="#999999" stroke-width="0.8"/>')
         parts.append(f'<g clip-path="url(#clip{p})" fill="none" stroke-width="1.2" stroke-linejoin="round">')
         for trace in panel.traces:
-            tt, vv = envelope(t, np.asarray(trace.values, dtype=float), plot_w)
+            tx = np.asarray(trace.x if trace.x is not None else x, dtype=float)
+            values = _plotted(panel, trace.values)
+            if trace.style in ("dots", "crosses"):
+                parts.extend(_marks(trace, LEFT + (tx - t0) * x_scale, px(values)))
+                continue
+            tt, vv = _step(tx, values) if trace.style == "step" else envelope(tx, values, plot_w)
             dash = ' stroke-dasharray="5 3"' if trace.dashed else ""
             for points in _polylines(LEFT + (tt - t0) * x_scale, px(vv)):
                 parts.append(f'<polyline class="trace" data-label="{escape(trace.label)}" stroke="{trace.colour}"{dash} points="{points}"/>')
@@ -201,20 +284,19 @@ def render_overview(log: dict, title: str = "", reference: bool = True) -> str:
         labelled = [tr for tr in panel.traces if tr.label]
         if labelled:
             widths = [30 + 6.5 * len(tr.label) for tr in labelled]
-            x = LEFT + plot_w - 6 - sum(widths)
-            parts.append(f'<rect x="{x:.1f}" y="{top + 4}" width="{sum(widths):.1f}" height="17" fill="white" '
+            lx = LEFT + plot_w - 6 - sum(widths)
+            parts.append(f'<rect x="{lx:.1f}" y="{top + 4}" width="{sum(widths):.1f}" height="17" fill="white" '
                          f'fill-opacity="0.85" stroke="#cccccc" stroke-width="0.6"/>')
             for trace, width in zip(labelled, widths):
-                dash = ' stroke-dasharray="5 3"' if trace.dashed else ""
-                parts.append(f'<line x1="{x + 6:.1f}" y1="{top + 12.5}" x2="{x + 24:.1f}" y2="{top + 12.5}" '
-                             f'stroke="{trace.colour}" stroke-width="1.6"{dash}/>')
-                parts.append(f'<text x="{x + 27:.1f}" y="{top + 16.5}">{escape(trace.label)}</text>')
-                x += width
+                parts.append(_legend_mark(trace, lx, top + 12.5))
+                parts.append(f'<text x="{lx + 27:.1f}" y="{top + 16.5}">{escape(trace.label)}</text>')
+                lx += width
         parts.append("</g>")
     axis_y = TOP + len(panels) * PANEL_HEIGHT + (len(panels) - 1) * GAP
     for tick in x_ticks:
-        x = LEFT + (tick - t0) * x_scale
-        parts.append(f'<text x="{x:.1f}" y="{axis_y + 15}" text-anchor="middle">{_tick_text(tick, x_ticks)}</text>')
-    parts.append(f'<text x="{LEFT + plot_w / 2:.1f}" y="{axis_y + 34}" text-anchor="middle">time [s]</text>')
+        gx = LEFT + (tick - t0) * x_scale
+        parts.append(f'<text x="{gx:.1f}" y="{axis_y + 15}" text-anchor="middle">{_tick_text(tick, x_ticks)}</text>')
+    if x_label:
+        parts.append(f'<text x="{LEFT + plot_w / 2:.1f}" y="{axis_y + 34}" text-anchor="middle">{escape(x_label)}</text>')
     parts.append("</svg>\n")
     return "\n".join(parts)

@@ -144,3 +144,29 @@ def test_non_finite_data_never_reaches_the_svg():
     for value in ("nan", "inf"):
         assert value not in text.lower().replace("data-label", "")
     assert not [line for line in panels[2].iter(f"{SVG}polyline") if line.get("data-label") == "Pa"]
+
+
+def test_a_decade_panel_with_marks_and_a_step_line():
+    costs = np.array([0.05, 0.2, 0.03, 1500.0, 0.025, 0.04, 0.02])
+    penalised = costs > 1000
+    x = np.arange(len(costs), dtype=float)
+    best = np.minimum.accumulate(costs)
+    panel = svgplot.Panel("cost [mm]", [svgplot.Trace(np.where(penalised, np.nan, costs), "candidate", "#1f77b4", style="dots"),
+                                        svgplot.Trace(np.where(penalised, costs, np.nan), "penalised", "#d62728", style="crosses"),
+                                        svgplot.Trace(best, "best so far", "#000000", style="step")], log_y=True)
+    root, (drawn,) = parse(svgplot.render_figure([panel], x, "t", "evaluation"))
+    dots = drawn.findall(f".//{SVG}circle[@data-label='candidate']")
+    crosses = drawn.findall(f".//{SVG}path[@data-label='penalised']")
+    assert len(dots) == 6 and len(crosses) == 1
+    ys = sorted(float(d.get("cy")) for d in dots)
+    assert ys == sorted(ys) and float(crosses[0].get("d").split()[1].split("L")[0]) < ys[0]  # 1500 mm is highest
+    (step,) = drawn.findall(f".//{SVG}polyline[@data-label='best so far']")
+    pts = points_of(step)
+    assert len(pts) == 2 * len(costs) - 1 and np.all(np.diff(pts[:, 1]) >= 0)  # held, then only down the page
+    labels = [t.text for t in root.iter(f"{SVG}text")]
+    assert "0.1" in labels and "1e+03" in labels and "evaluation" in labels
+
+
+def test_decade_ticks_fill_in_two_and_five_over_a_short_range():
+    assert [round(10 ** t, 6) for t in svgplot._decade_ticks(math.log10(0.015), math.log10(0.2))] == [0.02, 0.05, 0.1, 0.2]
+    assert [round(10 ** t, 6) for t in svgplot._decade_ticks(-3.2, 2.1)] == [0.001, 0.01, 0.1, 1.0, 10.0, 100.0]

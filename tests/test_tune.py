@@ -69,9 +69,20 @@ def test_tuning_from_a_poor_start_lowers_the_cost(halved):
     assert [c["case"] for c in cases] == [TRAJ]
     assert float(cases[0]["tuned_rmse_mm"]) == pytest.approx(result.best.cases[0].rmse_mm, rel=1e-5)
     assert float(cases[0]["rmse_change_percent"]) < -20
-    # The convergence plot and the start-vs-tuned overlay of the worst case are PNG files.
-    for name in ("convergence.png", "worst-case.png"):
-        assert (folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The convergence plot and the start-vs-tuned overlay of the worst case, as SVG: one mark a
+    # candidate and the best so far falling to the tuned cost; the two runs over the reference.
+    import xml.etree.ElementTree as ET
+
+    svg = "{http://www.w3.org/2000/svg}"
+    convergence = ET.parse(folder / "convergence.svg").getroot()
+    marks = [e for e in convergence.iter() if e.get("class") == "trace" and e.get("data-label") != "best so far"]
+    assert len(marks) == len(result.history)
+    best = [e for e in convergence.iter(f"{svg}polyline") if e.get("data-label") == "best so far"]
+    heights = [float(v) for v in " ".join(line.get("points") for line in best).split()][1::2]
+    assert heights == sorted(heights)  # SVG y grows downwards: the best so far never rises
+    overlay = ET.parse(folder / "worst-case.svg").getroot()
+    labels = {e.get("data-label") for e in overlay.iter(f"{svg}polyline")}
+    assert {"desired", "start", "tuned"} <= {label.split(" (")[0] for label in labels}
 
 
 def test_the_overlay_profile_extends_the_base_and_reproduces_the_tuned_rmse(halved, tmp_path):

@@ -13,14 +13,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
+
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.metrics import CRITERION
 from pneumo_cli.tune.evaluation import Evaluation
 from pneumo_cli.tune.objective import PENALTY_MM, CaseScore
 from pneumo_cli.tune.plan import TunePlan
+from pneumo_cli.units import format_number
 
-CONVERGENCE_PNG = "convergence.png"
-OVERLAY_PNG = "worst-case.png"
+CONVERGENCE = "convergence.svg"
+OVERLAY = "worst-case.svg"
 CASES_CSV = "cases.csv"
 
 
@@ -157,35 +160,23 @@ def write_cases(result: TuneResult) -> Path:
 
 
 def plot_convergence(result: TuneResult) -> Path:
-    """Cost per evaluation (log scale) and the best so far; penalised candidates marked."""
-    from pneumo_cli.plots import _pyplot
+    """Cost per evaluation (decade scale) and the best so far; penalised candidates marked."""
+    from pneumo_cli import svgplot
 
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    index = [e.index for e in result.history]
-    costs = [e.cost for e in result.history]
-    best, running = [], math.inf
-    for c in costs:
-        running = min(running, c)
-        best.append(running)
-    stable = [(i, c) for i, c, e in zip(index, costs, result.history) if not e.penalised]
-    penalised = [(i, c) for i, c, e in zip(index, costs, result.history) if e.penalised]
-    if stable:
-        ax.plot(*zip(*stable), ".", color="C0", ms=4, label="candidate")
-    if penalised:
-        ax.plot(*zip(*penalised), "x", color="C3", ms=4, label="penalised (an unstable case)")
-    ax.step(index, best, where="post", color="k", lw=1.2, label="best so far")
-    ax.set_yscale("log")
-    ax.set_xlabel("evaluation")
+    index = np.array([e.index for e in result.history], dtype=float)
+    costs = np.array([e.cost for e in result.history], dtype=float)
+    penalised = np.array([e.penalised for e in result.history], dtype=bool)
     unit = "× the start" if result.objective.endswith("-ratio") else "mm"
-    ax.set_ylabel(f"cost ({result.objective} RMSE) [{unit}]")
-    ax.set_title(f"{result.controller} · {result.method.split(' ')[0]} · seed {result.seed}", fontsize=9)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    path = Path(result.folder) / CONVERGENCE_PNG
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    traces = []
+    if not penalised.all():
+        traces.append(svgplot.Trace(np.where(penalised, np.nan, costs), "candidate", svgplot.COLOURS[0], style="dots"))
+    if penalised.any():
+        traces.append(svgplot.Trace(np.where(penalised, costs, np.nan), "penalised (an unstable case)", svgplot.COLOURS[3],
+                                    style="crosses"))
+    traces.append(svgplot.Trace(np.minimum.accumulate(costs) if costs.size else costs, "best so far", "#000000", style="step"))
+    panel = svgplot.Panel(f"cost ({result.objective} RMSE) [{unit}]", traces, log_y=True)
+    title = f"{result.controller} · {result.method.split(' ')[0]} · seed {result.seed}"
+    return svgplot.write_figure(Path(result.folder) / CONVERGENCE, [panel], index, title, "evaluation")
 
 
 def worst_case(result: TuneResult) -> int:
@@ -196,7 +187,7 @@ def worst_case(result: TuneResult) -> int:
 
 def plot_overlay(result: TuneResult) -> Path | None:
     """Reference, start and tuned positions and errors of the worst case."""
-    from pneumo_cli.plots import _pyplot
+    from pneumo_cli import svgplot
     from pneumo_cli.recorder import read_csv
 
     if not result.tuned_runs:
@@ -206,25 +197,16 @@ def plot_overlay(result: TuneResult) -> Path | None:
     if not (a.folder and b.folder and (Path(a.folder) / "log.csv").is_file() and (Path(b.folder) / "log.csv").is_file()):
         return None
     logs = [read_csv(Path(f) / "log.csv") for f in (a.folder, b.folder)]
-    plt = _pyplot()
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    top.plot(logs[0]["t"], logs[0]["y_ref"] * 1e3, "--", color="0.4", label="desired")
-    for log, label, color in ((logs[0], "start", "C1"), (logs[1], "tuned", "C0")):
-        y = log["y_true"] if "y_true" in log and all(map(math.isfinite, log["y_true"][:1])) else log["y"]
-        rmse = (a if label == "start" else b).rmse_mm
-        top.plot(log["t"], y * 1e3, color=color, label=f"{label} (RMSE {'—' if rmse is None else f'{rmse:.4g}'} mm)")
-        bottom.plot(log["t"], (log["y_ref"] - y) * 1e3, color=color, label=label)
-    top.set_ylabel("position [mm]")
-    top.legend(loc="best", fontsize=8)
-    bottom.axhline(0.0, color="0.6", lw=0.8)
-    bottom.set_ylabel("tracking error [mm]")
-    bottom.set_xlabel("time [s]")
-    top.set_title(f"worst case {a.key}: start vs tuned gains", fontsize=9)
-    fig.tight_layout()
-    path = Path(result.folder) / OVERLAY_PNG
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    positions = [svgplot.Trace(logs[0]["y_ref"] * 1e3, "desired", svgplot.REFERENCE_GREY, dashed=True, x=logs[0]["t"])]
+    errors = []
+    for log, label, colour, score in ((logs[0], "start", svgplot.COLOURS[1], a), (logs[1], "tuned", svgplot.COLOURS[0], b)):
+        y = log["y_true"] if "y_true" in log and np.all(np.isfinite(log["y_true"][:1])) else log["y"]
+        rmse = "—" if score.rmse_mm is None else format_number(score.rmse_mm, 4)
+        positions.append(svgplot.Trace(y * 1e3, f"{label} (RMSE {rmse} mm)", colour, x=log["t"]))
+        errors.append(svgplot.Trace((log["y_ref"] - y) * 1e3, label, colour, x=log["t"]))
+    panels = [svgplot.Panel("position [mm]", positions), svgplot.Panel("tracking error [mm]", errors, zero_line=True)]
+    return svgplot.write_figure(Path(result.folder) / OVERLAY, panels, logs[0]["t"],
+                                f"worst case {a.key}: start vs tuned gains", "time [s]")
 
 
 # --------------------------------------------------------------------------------------------
