@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 TRAJECTORIES = ("sine-1hz", "step-20mm", "ramp-5mms")
 PAYLOADS = ("1.2 kg", "1.532 kg", "2.3 kg")
@@ -65,24 +66,38 @@ def plain_loop(ctrl: str, traj: str, duration: float) -> float:
     return wall, time.process_time() - cpu
 
 
-def compiled_loop(ctrl: str, traj: str, duration: float) -> float:
-    """Wall seconds of the compiled kernel alone on the same run, on one core."""
-    import numpy as np
-
+def planned_run(ctrl: str, traj: str, duration: float):
+    """(prepared, twin, ticks, budget, limits) of one run, its backend opened and its twin planned."""
     from pneumo_cli import fast
     from pneumo_cli.session import RunRequest, loop_setup, prepare
 
-    kernel = fast.load_kernel()
     prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
     n, budget, limits = loop_setup(prepared)
     prepared.backend.open()
     twin, why = fast.plan(prepared, n, limits)
     assert twin is not None, why
+    return prepared, twin, n, budget, limits
+
+
+def kernel_alone(ctrl: str, traj: str, duration: float, timed: bool, *clocks: Callable[[], float]) -> tuple[float, ...]:
+    """Seconds of each of ``clocks`` taken by the compiled kernel alone on one run (this thread runs it)."""
+    import numpy as np
+
+    from pneumo_cli import fast
+
+    kernel = fast.load_kernel()
+    _, twin, n, _, _ = planned_run(ctrl, traj, duration)
     log = np.empty((24, n))
-    start, cpu = time.perf_counter(), time.process_time()
+    starts = [clock() for clock in clocks]
     kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n, twin.controller, False)
-    return time.perf_counter() - start, time.process_time() - cpu
+                     twin.state, twin.held, log, 0, n, twin.controller, timed)
+    return tuple(clock() - start for clock, start in zip(clocks, starts))
+
+
+def compiled_loop(ctrl: str, traj: str, duration: float) -> tuple[float, float]:
+    """(wall, CPU) seconds of the compiled kernel alone on the same run, on one core."""
+    wall, cpu = kernel_alone(ctrl, traj, duration, False, time.perf_counter, time.process_time)
+    return wall, cpu
 
 
 class PercentCsvWriter:
@@ -111,13 +126,8 @@ def compiled_run(ctrl: str, traj: str, duration: float, log_path: Path | None, w
     """(wall, CPU) seconds of ``fast.run``: the kernel in its thread, the log written as it goes."""
     from pneumo_cli import fast
     from pneumo_cli.fast import logfile
-    from pneumo_cli.session import RunRequest, loop_setup, prepare
 
-    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
-    n, budget, limits = loop_setup(prepared)
-    prepared.backend.open()
-    twin, why = fast.plan(prepared, n, limits)
-    assert twin is not None, why
+    prepared, twin, _, budget, limits = planned_run(ctrl, traj, duration)
     default = logfile.CsvWriter
     logfile.CsvWriter = writer or default
     try:
@@ -126,26 +136,6 @@ def compiled_run(ctrl: str, traj: str, duration: float, log_path: Path | None, w
         return time.perf_counter() - start, time.process_time() - cpu
     finally:
         logfile.CsvWriter = default
-
-
-def timed_kernel(ctrl: str, traj: str, duration: float, timed: bool) -> float:
-    """CPU seconds of the kernel alone (this thread runs it), timing each tick or not."""
-    import numpy as np
-
-    from pneumo_cli import fast
-    from pneumo_cli.session import RunRequest, loop_setup, prepare
-
-    kernel = fast.load_kernel()
-    prepared = prepare(RunRequest(ctrl=ctrl, traj=traj, duration=duration))
-    n, budget, limits = loop_setup(prepared)
-    prepared.backend.open()
-    twin, why = fast.plan(prepared, n, limits)
-    assert twin is not None, why
-    log = np.empty((24, n))
-    start = time.thread_time()
-    kernel.run_ticks(twin.config, twin.kinds, twin.valves, twin.sos, twin.zi, twin.filter_state, twin.noise,
-                     twin.state, twin.held, log, 0, n, twin.controller, timed)
-    return time.thread_time() - start
 
 
 def log_section(ctrl: str, traj: str, duration: float, repeat: int) -> None:
@@ -165,8 +155,8 @@ def log_section(ctrl: str, traj: str, duration: float, repeat: int) -> None:
 
         same = compiled_text[:width] == percent_text[:width] and without_timing(compiled_text) == without_timing(percent_text)
         size = len(compiled_text) / 1e6
-    untimed = min(timed_kernel(ctrl, traj, duration, False) for _ in range(repeat))
-    timed = min(timed_kernel(ctrl, traj, duration, True) for _ in range(repeat))
+    untimed = min(kernel_alone(ctrl, traj, duration, False, time.thread_time)[0] for _ in range(repeat))
+    timed = min(kernel_alone(ctrl, traj, duration, True, time.thread_time)[0] for _ in range(repeat))
     n = duration / 1e-3
     print(f"  tick log   {duration:g} s compiled run (fast.run), best of {repeat}; log.csv {size:.0f} MB, "
           f"the two writers' rows {'identical' if same else 'DIFFERENT'} but for the timing")

@@ -68,9 +68,9 @@ def _char_matrix(name: str, rows: list[str]) -> bytes:
     return struct.pack("<II", MI_MATRIX, len(body)) + body
 
 
-def _write_units(handle, names, compress: bool) -> None:
-    """The file header and the ``units`` char matrix ("t [s]", ...), uncompressed: it is small."""
-    del compress  # a few hundred bytes: compressing them would save nothing
+def _write_units(handle, names) -> None:
+    """The file header and the ``units`` char matrix ("t [s]", ...), uncompressed: a few hundred
+    bytes, which compressing would not shrink."""
     handle.write(_mat_header())
     handle.write(_char_matrix("units", _units_for(names)))
 
@@ -131,7 +131,7 @@ def _write_elements(path: Path, names: list[str], blocks_of, compress: bool, scr
         with open_output(path, "wb") as target:
             # A pipe or a terminal cannot seek back to patch sizes: build the file aside, then copy.
             out = target if _seekable(target) else tempfile.TemporaryFile(dir=scratch)
-            _write_units(out, names, compress)
+            _write_units(out, names)
             for i, name in enumerate(names):
                 _put_element(out, blocks_of(i, name), compress)
             if out is not target:

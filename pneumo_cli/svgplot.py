@@ -179,10 +179,7 @@ def _polylines(x: np.ndarray, y: np.ndarray) -> list[str]:
 
 def write_overview(log: dict, path: Path, title: str = "", reference: bool = True) -> Path:
     """Write the overview figure of ``log`` to ``path`` (.svg), all or nothing; returns the path."""
-    from pneumo_cli import runfolder
-
-    runfolder.write_text(Path(path), render_overview(log, title, reference))
-    return Path(path)
+    return write_figure(path, overview_panels(log, reference), log["t"], title, "time [s]")
 
 
 def render_overview(log: dict, title: str = "", reference: bool = True) -> str:

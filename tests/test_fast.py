@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 import os
 
-import numpy as np
 import pytest
 
 pytest.importorskip("numba")
@@ -20,8 +19,7 @@ from pneumo_cli import fast  # noqa: E402
 from pneumo_cli.executor import Budget, Limits, run_loop  # noqa: E402
 from pneumo_cli.recorder import COLUMNS, Recorder  # noqa: E402
 from pneumo_cli.session import RunRequest, execute, prepare  # noqa: E402
-
-TIMING = ("read_us", "compute_us", "write_us", "late_us")
+from fast_compare import TIMING, assert_same_log  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -44,18 +42,6 @@ def _run(tmp_path, name, compiled, **request):
             os.environ["PNEUMO_FAST"] = previous
     assert outcome.metrics["path"] == ("compiled" if compiled else "python"), outcome.metrics.get("plain_reason")
     return outcome
-
-
-def _assert_same_log(plain: dict, compiled: dict) -> None:
-    assert len(plain["t"]) == len(compiled["t"])
-    for name in COLUMNS:
-        if name in TIMING:
-            continue
-        a, b = plain[name], compiled[name]
-        same = (a == b) | (np.isnan(a) & np.isnan(b))
-        if not same.all():
-            i = int(np.flatnonzero(~same)[0])
-            pytest.fail(f"{name} differs first at tick {i}: plain {a[i]!r}, compiled {b[i]!r}")
 
 
 CASES = {
@@ -114,7 +100,7 @@ def test_compiled_run_equals_plain_run_tick_by_tick(tmp_path, case):
     compiled = _run(tmp_path, case, True, **request)
     assert plain.result.stop_reason == compiled.result.stop_reason
     assert plain.result.ticks == compiled.result.ticks
-    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
     for key in ("rmse_mm", "max_error_mm", "sse_mm", "ticks", "stop_reason", "safe_state"):
         assert plain.metrics[key] == compiled.metrics[key], key
 
@@ -144,7 +130,7 @@ def test_safe_stops_happen_at_the_same_tick_for_the_same_reason(tmp_path, sets, 
     assert reason in plain.result.stop_reason
     assert compiled.result.stop_reason == plain.result.stop_reason
     assert compiled.result.safe_at_tick == plain.result.safe_at_tick < 3000
-    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
     held = compiled.prepared.backend.command
     assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)  # vented, as the plain path leaves it
 
@@ -170,7 +156,7 @@ def test_a_non_finite_state_stops_both_paths_alike():
     assert plain.stop_reason is not None and "non-finite" in plain.stop_reason
     assert compiled.stop_reason == plain.stop_reason
     assert compiled.ticks == plain.ticks
-    _assert_same_log(plain.recorder.as_arrays(), compiled.recorder.as_arrays())
+    assert_same_log(plain.recorder.as_arrays(), compiled.recorder.as_arrays())
 
 
 def test_ctrl_c_keeps_every_tick_and_vents(tmp_path):
@@ -399,7 +385,7 @@ def test_random_runs_agree_bit_for_bit(tmp_path_factory, run):
     plain = _run(tmp, "r", False, **request)
     compiled = _run(tmp, "r", True, **request)
     assert compiled.result.stop_reason == plain.result.stop_reason
-    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
 
 
 def test_a_third_party_friction_and_trajectory_can_offer_twins(tmp_path, monkeypatch):
@@ -428,7 +414,7 @@ def test_a_third_party_friction_and_trajectory_can_offer_twins(tmp_path, monkeyp
 
     plain, compiled = run(False), run(True)
     assert compiled.metrics["path"] == "compiled", compiled.metrics.get("plain_reason")
-    _assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
+    assert_same_log(plain.result.recorder.as_arrays(), compiled.result.recorder.as_arrays())
 
 
 def test_ctrl_c_during_a_compiled_batch_reaches_the_caller_after_the_finished_runs():

@@ -21,8 +21,8 @@ pytest.importorskip("numba")
 from pneumo_cli import fast, registry  # noqa: E402
 from pneumo_cli.recorder import COLUMNS  # noqa: E402
 from pneumo_cli.session import RunRequest, execute, prepare  # noqa: E402
+from fast_compare import TIMING, assert_same_log  # noqa: E402
 
-TIMING = ("read_us", "compute_us", "write_us", "late_us")
 
 PLUGIN_MODULE = '''
 """Controllers with compiled twins, written from pneumo_cli.interfaces and docs/fast-path.md."""
@@ -286,15 +286,8 @@ def _run(tmp_path, monkeypatch, name, compiled, **request):
 
 
 def _assert_same_log(plain: dict, compiled: dict) -> None:
-    assert len(plain["t"]) == len(compiled["t"]) > 0
-    for name in COLUMNS:
-        if name in TIMING:
-            continue
-        a, b = plain[name], compiled[name]
-        same = (a == b) | (np.isnan(a) & np.isnan(b))
-        if not same.all():
-            i = int(np.flatnonzero(~same)[0])
-            pytest.fail(f"{name} differs first at tick {i}: plain {a[i]!r}, compiled {b[i]!r}")
+    assert len(plain["t"]) > 0
+    assert_same_log(plain, compiled)
 
 
 @pytest.mark.parametrize("ctrl, traj, sets", [

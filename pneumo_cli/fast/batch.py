@@ -87,7 +87,9 @@ def _from_base(spec, cache: PreparedCache):
     from pneumo_cli.session import prepare
 
     try:
-        key = dataclasses.replace(spec, key="", gain=(), gains=None)
+        # Where a run's folder goes, and whether it draws, change nothing that is prepared: a kept
+        # run (a tuning's start and tuned folders) finds the base its candidates made.
+        key = dataclasses.replace(spec, key="", gain=(), gains=None, out=None, plots=False)
         hash(key)
     except TypeError:
         return None
@@ -118,7 +120,7 @@ def _controller(spec, base, cache: PreparedCache):
     from pneumo_cli.batch import _request
     from pneumo_cli.session import OPEN_LOOP
 
-    key = dataclasses.replace(spec, key="", traj=None, plant=(), duration=None, seed=None)
+    key = dataclasses.replace(spec, key="", traj=None, plant=(), duration=None, seed=None, out=None, plots=False)
     built = cache.controllers.get(key)
     if built is None:
         request = _request(spec, None)
