@@ -200,24 +200,34 @@ def test_an_export_never_replaces_what_is_not_its_own(capsys, tmp_path, good_run
     ("a: " + "{b: " * 5000 + "1" + "}" * 5000 + "\n", "nested more than 32 levels deep"),
     ("name: x\n" + "".join(f"k{i}: [{','.join(['1'] * 50)}]\n" for i in range(2000)), "larger than the 100 kB a profile may be"),
 ])
-def test_oversized_or_deep_yaml_is_refused_quickly(capsys, here, content, needle):
+def test_oversized_or_deep_yaml_is_refused_quickly(capsys, here, content, needle, monkeypatch):
+    from pneumo_cli.profiles import loader
+
+    def composed(*_args, **_kwargs):  # composing such a document is the slow part (19 s for the first)
+        raise AssertionError("the document was composed before it was refused")
+
+    monkeypatch.setattr(loader.yaml, "load", composed)
     (here / "p.yaml").write_text(content)
-    start = time.perf_counter()
     code, _, err = pneumo(capsys, "sim", "--profile", "p.yaml", "--out", "r")
     assert code == BAD and needle in one_line(err)
     assert not (here / "r").exists()
-    assert time.perf_counter() - start < 30  # not the 19 s of a parse; a loose bound on a shared machine
 
 
-def test_tune_and_identify_check_their_outputs_before_any_work(capsys, here):
+def test_tune_and_identify_check_their_outputs_before_any_work(capsys, here, monkeypatch):
+    from pneumo_cli import session
+    from pneumo_cli.tune import evaluation
+
+    def ran(*_args, **_kwargs):
+        raise AssertionError("a simulation ran before the output was checked")
+
+    monkeypatch.setattr(evaluation, "run_batch", ran)  # every tuning candidate goes through it
+    monkeypatch.setattr(session, "execute", ran)  # every identification experiment goes through it
     (here / "used").mkdir()
     (here / "used" / "x").write_text("x")
-    start = time.perf_counter()
     code, _, err = pneumo(capsys, "tune", "gains", "--ctrl", "backstepping", "--out", "used", "--budget", "2")
     assert code == BAD and "--out used: exists and is not empty" in one_line(err)
     code, _, err = pneumo(capsys, "identify", "valve", "--simulate", "--write", "used")
     assert code == BAD and "--write used: is a folder" in one_line(err)
-    assert time.perf_counter() - start < 20  # refused up front, not after a tuning run
     assert sorted(os.listdir(here)) == ["used"]
 
 
