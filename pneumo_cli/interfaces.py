@@ -360,6 +360,9 @@ class BackendBase(_Defaults):
     fallback_reason: str | None = None
     #: A dict for ``metrics.json`` ``backend`` (the timing that ran, and why); None: just the name.
     run_info: dict | None = None
+    #: True when ``read`` may be called before t = 0 with the plant at rest and no time passing (a
+    #: simulator): the session then settles the sensor chain on it (``sensors.settle``).
+    settles_at_rest: bool = False
 
     def skip(self, ticks: int) -> None:
         """The real-time loop missed ``ticks`` ticks: a simulator advances its plant through them

@@ -16,11 +16,25 @@ DIVERGED_FRACTION = 0.25
 #: reference stays further inside, means it hit the stop.
 END_STOP_MARGIN_M = 0.05e-3
 
+#: Stability criterion: a limit cycle is the position error's fast part (the error minus its
+#: moving average over this window, i.e. what is faster than about 20 Hz) swinging beyond
+#: ±LIMIT_CYCLE_AMPLITUDE_M (or LIMIT_CYCLE_FRACTION of the amplitude, if larger) on alternate sides
+#: LIMIT_CYCLE_SWINGS times in a row, each swing within LIMIT_CYCLE_MAX_HALF_PERIOD_S of the last:
+#: a sustained oscillation (what a rig's operator calls unstable), not the one or two swings of a
+#: velocity reversal.
+LIMIT_CYCLE_WINDOW_S = 0.051
+LIMIT_CYCLE_AMPLITUDE_M = 0.1e-3
+LIMIT_CYCLE_FRACTION = 0.005
+LIMIT_CYCLE_SWINGS = 8
+LIMIT_CYCLE_MAX_HALF_PERIOD_S = 0.1
+
 CRITERION = (
     f"'oscillating/diverged' when the run ended in a safe stop, or after the initial rise the "
     f"maximum |error| exceeds {DIVERGED_FRACTION:.0%} of the reference's amplitude (half its "
     f"peak-to-peak range), or the piston reached an end stop (within {END_STOP_MARGIN_M * 1e3:g} mm) "
-    f"that the reference stays clear of; else 'ok'"
+    f"that the reference stays clear of, or the error's part faster than about 20 Hz swings beyond "
+    f"±{LIMIT_CYCLE_AMPLITUDE_M * 1e3:g} mm (or {LIMIT_CYCLE_FRACTION:.1%} of the amplitude) "
+    f"{LIMIT_CYCLE_SWINGS} times in a row (a limit cycle); else 'ok'"
 )
 
 
@@ -108,7 +122,41 @@ def classify(log: dict, rise_end_s: float, stroke_m: float, stop_reason: str | N
     high = (ya >= stroke_m - END_STOP_MARGIN_M) & (ra < stroke_m - 2 * END_STOP_MARGIN_M)
     if low.any() or high.any():
         return RunStatus.UNSTABLE, "the piston hit an end stop the reference stays clear of"
+    cycle = limit_cycle(t, y_ref - y, amplitude)
+    if cycle is not None:
+        frequency, size = cycle
+        return RunStatus.UNSTABLE, f"limit cycle: ±{size * 1e3:.3g} mm at {frequency:.3g} Hz"
     return RunStatus.OK, f"max |e| after the rise {worst * 1e3:.3g} mm"
+
+
+def limit_cycle(t: np.ndarray, error: np.ndarray, amplitude: float) -> tuple[float, float] | None:
+    """(frequency Hz, swing m) of the first sustained oscillation of the error's fast part by
+    :data:`CRITERION`, or None."""
+    if t.size < 3:
+        return None
+    dt = float(t[1] - t[0])
+    width = max(3, int(round(LIMIT_CYCLE_WINDOW_S / dt)) | 1)
+    if error.size <= 2 * width:
+        return None
+    fast = (error - np.convolve(error, np.ones(width) / width, mode="same"))[width:-width]
+    threshold = max(LIMIT_CYCLE_AMPLITUDE_M, LIMIT_CYCLE_FRACTION * amplitude)
+    beyond = np.flatnonzero(np.abs(fast) > threshold)
+    if beyond.size < LIMIT_CYCLE_SWINGS:
+        return None
+    sides = np.sign(fast[beyond])
+    # one swing per run of samples beyond the threshold on one side
+    starts = np.concatenate(([0], np.flatnonzero(sides[1:] != sides[:-1]) + 1))
+    at = beyond[starts]
+    max_gap = LIMIT_CYCLE_MAX_HALF_PERIOD_S / dt
+    run = 1
+    for i in range(1, at.size):
+        run = run + 1 if at[i] - at[i - 1] <= max_gap else 1
+        if run >= LIMIT_CYCLE_SWINGS:
+            swings = at[i - run + 1:i + 1]
+            half_period = float(np.mean(np.diff(swings))) * dt
+            size = float(np.max(np.abs(fast[swings[0]:swings[-1] + 1])))
+            return 0.5 / half_period, size
+    return None
 
 
 class RunningMetrics:

@@ -230,6 +230,16 @@ def loop_setup(prepared: Prepared) -> tuple[int, Budget, Limits]:
     return n_ticks, budget, _limits(prepared.system, prepared.backend)
 
 
+def settle(prepared: Prepared) -> None:
+    """After the backend has opened: the sensor chain's pre-roll of ``sensors.settle`` on a backend
+    whose plant rests before t = 0 (a simulator: the valves shut and the piston stuck keep its
+    state exactly, so the plant is not integrated; the pre-roll's samples are not logged)."""
+    system = prepared.system
+    ticks = int(round(system.sensors.settle_s / system.loop.period_s))
+    if ticks > 0 and BackendBase.member(prepared.backend, "settles_at_rest"):
+        prepared.chain.settle(prepared.backend.read, ticks)
+
+
 def execute(
     prepared: Prepared,
     out: Path | None = None,
@@ -283,6 +293,7 @@ def execute(
                 with contextlib.suppress(OSError):
                     folder.rmdir()
             raise
+        settle(prepared)
         from pneumo_cli import fast  # the compiled twin when every plugin has one (pneumo_cli/fast)
 
         recorder = None

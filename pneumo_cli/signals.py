@@ -151,6 +151,18 @@ class SensorChain:
     def reset(self) -> None:
         self._started = False
 
+    @property
+    def started(self) -> bool:
+        """Whether a sample has set the filters and observers (else the next one does)."""
+        return self._started
+
+    def settle(self, read, ticks: int) -> None:
+        """Run the chain on ``ticks`` samples of ``read()`` before t = 0, as a loop that has been
+        running with the plant at rest does: the filters and observers then start from the
+        measurement's settled state, not from one noisy sample."""
+        for _ in range(ticks):
+            self.update(read())
+
     def _start(self, y: float, pa: float, pb: float) -> None:
         self.velocity.reset(y)
         self.acceleration.reset(0.0)

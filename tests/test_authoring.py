@@ -135,7 +135,7 @@ def test_the_cli_lists_and_runs_a_lab_profile(lab, tmp_path):
 
 
 def test_an_unknown_name_says_where_it_was_looked_up(lab):
-    with pytest.raises(ProfileError, match=r"unknown system profile; known: 3sd-t, bench-7, .*PNEUMO_PROFILE_PATH"):
+    with pytest.raises(ProfileError, match=r"unknown system profile; known: 3sd-t, 3sd-t-rig, bench-7, .*PNEUMO_PROFILE_PATH"):
         loader.load_system("bench-8")
 
 

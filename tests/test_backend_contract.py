@@ -90,6 +90,7 @@ class Tally(Bare):
     fallback_reason = "the stand-in board refused hardware timing"
     run_info = {"name": "tally", "timing": "stand-in sample clock"}
     input_range_V = 10.0
+    settles_at_rest = True
 
     def __init__(self, system, settings, start_position=None):
         super().__init__(system, settings, start_position)
@@ -155,7 +156,7 @@ def test_the_two_backends_are_what_they_claim(backends):
     assert set(OPTIONAL) <= own(backends.Tally)  # every optional member set
     assert not issubclass(backends.Tally, interfaces.BackendBase)
     assert OPTIONAL == {"provides_truth", "drives_hardware", "wait_for_sample_clock", "input_range_V",
-                        "fallback_reason", "run_info", "skip"}
+                        "fallback_reason", "run_info", "skip", "settles_at_rest"}
 
 
 def _sim(site: Path, tmp_path: Path, *args: str) -> subprocess.CompletedProcess:

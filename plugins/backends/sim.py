@@ -6,14 +6,68 @@ import math
 import random
 from typing import Annotated, Any, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
+from pneumo_cli import rig as laws
 from pneumo_cli.interfaces import Estimate, RawSample, ValveCommand
 from pneumo_cli.physics import PlantConstants
 from pneumo_cli.plant import INTEGRATORS, Plant
-from pneumo_cli.profiles.quantities import Time
+from pneumo_cli.profiles.quantities import Frequency, LeakConductance, Number, Time, Voltage, VoltPerSecond
 from pneumo_cli.profiles.schema import Strict, SystemProfile, plausible
+from pneumo_cli.rig import RigParameters
 from pneumo_cli.signals import Calibration
+
+
+class ValveDynamics(Strict):
+    """Each valve's effective opening follows its voltage (order 0: at once, as the model has it)."""
+
+    order: int = Field(0, alias="order", ge=0, le=2, description="0 none, 1 first-order lag, 2 second-order")
+    time_constant_s: Annotated[Time, plausible(0.0, 1.0, "s", "a valve time constant")] = Field(
+        0.0, alias="time_constant", ge=0, description="first order: tau of tau*du_e/dt = u - u_e")
+    bandwidth_Hz: Annotated[Frequency, plausible(0.0, 1e5, "Hz", "a valve bandwidth")] = Field(
+        0.0, alias="bandwidth", ge=0, description="second order: natural frequency")
+    damping: Number = Field(0.7, alias="damping", gt=0, le=10, description="second order: damping ratio")
+    rate_limit_V_per_s: VoltPerSecond | None = Field(None, alias="rate_limit", gt=0, description="slew rate limit")
+
+    @model_validator(mode="after")
+    def _complete(self):
+        if self.order == 1 and self.time_constant_s <= 0:
+            raise ValueError("order 1 needs time_constant > 0")
+        if self.order == 2 and self.bandwidth_Hz <= 0:
+            raise ValueError("order 2 needs bandwidth > 0")
+        return self
+
+
+class Dac(Strict):
+    bits: int = Field(0, alias="bits", ge=0, le=24, description="0: no output quantisation")
+    range_V: Voltage = Field(10.0, alias="range", gt=0, description="the output span the levels cover")
+
+
+class Leak(Strict):
+    """Laminar leak conductances (mass flow per pressure difference)."""
+
+    a_kg_per_s_Pa: LeakConductance = Field(0.0, alias="a", ge=0, description="chamber A to the atmosphere")
+    b_kg_per_s_Pa: LeakConductance = Field(0.0, alias="b", ge=0, description="chamber B to the atmosphere")
+    across_kg_per_s_Pa: LeakConductance = Field(0.0, alias="across", ge=0, description="across the piston seal")
+
+
+class RigFriction(Strict):
+    scale: Number = Field(1.0, alias="scale", gt=0, le=10, description="the plant's Coulomb, static and viscous "
+                          "friction over the profile's")
+    spread: Number = Field(0.0, alias="spread", ge=0, le=1, description="run-to-run relative standard deviation of "
+                           "that factor, drawn from sensors.noise.seed")
+
+
+class RigEffects(Strict):
+    """Plant-only effects of a real bench that the controllers' model does not know (docs/rig-twin.md);
+    every one off by default."""
+
+    valve_dynamics: ValveDynamics = Field(default_factory=ValveDynamics, alias="valve_dynamics")
+    latency_ticks: int = Field(0, alias="latency_ticks", ge=0, le=laws.MAX_LATENCY_TICKS,
+                               description="a command computed at tick k acts from tick k + latency_ticks")
+    dac: Dac = Field(default_factory=Dac, alias="dac")
+    leak: Leak = Field(default_factory=Leak, alias="leak")
+    friction: RigFriction = Field(default_factory=RigFriction, alias="friction")
 
 
 class SimBackend:
@@ -27,6 +81,7 @@ class SimBackend:
     api_version = 1
     realtime_clock = False
     provides_truth = True
+    settles_at_rest = True
 
     class Settings(Strict):
         substep_s: Annotated[Time, plausible(1e-6, 1e-3, "s", "a plant sub-step")] = Field(1e-4, alias="substep", gt=0, le=1e-3)
@@ -37,13 +92,20 @@ class SimBackend:
             description="a partial profile merged into the plant's copy only (model mismatch: the controllers keep the "
                         "profile's values), e.g. {load: {moving_mass: 2.326 kg}}",
         )
+        rig: RigEffects = Field(default_factory=RigEffects, alias="rig",
+                                description="plant-only effects of a real bench: valve dynamics, I/O latency, DAC, leaks, "
+                                            "friction scale and spread")
 
     def __init__(self, system: SystemProfile, settings: Settings, start_position: float | None = None):
         from pneumo_cli.build import build_friction, build_valves
 
         assert settings.integrator in INTEGRATORS
         self.system = system
+        self.rig = settings.rig
         plant_system = _plant_profile(system, settings.plant) if settings.plant else system
+        self.friction_factor = _friction_factor(system, settings.rig.friction)
+        if self.friction_factor != 1.0:
+            plant_system = _scaled_friction(plant_system, self.friction_factor)
         self.plant_system = plant_system
         self.constants = PlantConstants(plant_system)
         self.period = system.loop.period_s
@@ -63,6 +125,8 @@ class SimBackend:
         self._raw = RawSample(truth=self._truth)
         self.command = ValveCommand()
         self.opened = False
+        self.rig_parameters = _rig_parameters(settings.rig, self.period, settings.substep_s)
+        self.rig_state = laws.RigState.fresh()
 
     def open(self) -> None:
         c = self.constants
@@ -72,6 +136,8 @@ class SimBackend:
         pa = init.pressure_a_Pa if init.pressure_a_Pa is not None else pa
         pb = init.pressure_b_Pa if init.pressure_b_Pa is not None else pb
         self.plant.reset(y, pa, pb)
+        held = self.command
+        self.rig_state = laws.RigState.fresh((held.u1, held.u2, held.u3, held.u4))
         self.opened = True
 
     def read(self) -> RawSample:
@@ -90,13 +156,51 @@ class SimBackend:
     def write(self, command: ValveCommand) -> None:
         held = self.command
         held.u1, held.u2, held.u3, held.u4 = command.u1, command.u2, command.u3, command.u4
-        self.plant.advance(held.u1, held.u2, held.u3, held.u4, self.period)
+        if self.rig_parameters is None:
+            self.plant.advance(held.u1, held.u2, held.u3, held.u4, self.period)
+        else:
+            self._rig_tick(held.u1, held.u2, held.u3, held.u4)
 
     def skip(self, ticks: int) -> None:
         """Ticks the real-time loop missed: the plant runs on through them with the last command
         held, as a real cylinder would (optional backend method, called by the executor)."""
         held = self.command
-        self.plant.advance(held.u1, held.u2, held.u3, held.u4, ticks * self.period)
+        if self.rig_parameters is None:
+            self.plant.advance(held.u1, held.u2, held.u3, held.u4, ticks * self.period)
+        else:
+            for _ in range(ticks):
+                self._rig_tick(held.u1, held.u2, held.u3, held.u4)
+
+    def _rig_tick(self, u1: float, u2: float, u3: float, u4: float) -> None:
+        """One loop period of the rig-grade plant: the command through the latency queue and the
+        DAC, then, sub-step by sub-step, the valves' opening dynamics, the chambers and the leaks
+        (pneumo_cli/rig.py; the compiled kernel composes the same functions in the same order)."""
+        p, state, plant = self.rig_parameters, self.rig_state, self.plant
+        assert p is not None
+        u1, u2, u3, u4 = laws.delay(state.queue, p.latency_ticks, u1, u2, u3, u4)
+        lsb = p.dac_lsb
+        u1, u2, u3, u4 = laws.quantise(u1, lsb), laws.quantise(u2, lsb), laws.quantise(u3, lsb), laws.quantise(u4, lsb)
+        if not p.per_substep:
+            plant.advance(u1, u2, u3, u4, self.period)
+            return
+        ue, ued = state.ue, state.ued
+        order, k, rate_step, h = p.lag_order, p.lag, p.rate_step, p.substep_s
+        leaky = p.leak_a > 0.0 or p.leak_b > 0.0 or p.leak_ab > 0.0
+        c = self.constants
+        for _ in range(p.substeps):
+            if order:
+                ue[0], ued[0] = laws.lag_step(order, k, rate_step, u1, ue[0], ued[0])
+                ue[1], ued[1] = laws.lag_step(order, k, rate_step, u2, ue[1], ued[1])
+                ue[2], ued[2] = laws.lag_step(order, k, rate_step, u3, ue[2], ued[2])
+                ue[3], ued[3] = laws.lag_step(order, k, rate_step, u4, ue[3], ued[3])
+            else:
+                ue[0], ue[1], ue[2], ue[3] = u1, u2, u3, u4
+            plant.advance(ue[0], ue[1], ue[2], ue[3], h)
+            if leaky:
+                y = plant.y
+                plant.pa, plant.pb = laws.leak_step(plant.pa, plant.pb, c.area_a * y + c.dead_a,
+                                                    c.area_b * (c.stroke - y) + c.dead_b, c.atmosphere, c.krt,
+                                                    p.leak_a, p.leak_b, p.leak_ab, h)
 
     def safe(self) -> None:
         held = self.command
@@ -104,6 +208,43 @@ class SimBackend:
 
     def close(self) -> None:
         self.opened = False
+
+
+def _rig_parameters(rig: RigEffects, period: float, substep: float) -> RigParameters | None:
+    """The rig block as the numbers both paths use; None when every effect is off (the model's plant)."""
+    dyn, leak = rig.valve_dynamics, rig.leak
+    if (dyn.order == 0 and rig.latency_ticks == 0 and rig.dac.bits == 0 and leak.a_kg_per_s_Pa == 0
+            and leak.b_kg_per_s_Pa == 0 and leak.across_kg_per_s_Pa == 0):
+        return None
+    steps = max(1, int(round(period / substep)))
+    h = period / steps
+    lag = laws.lag_constants(dyn.order, dyn.time_constant_s, dyn.bandwidth_Hz, dyn.damping, h) if dyn.order else (0.0,) * 6
+    rate = dyn.rate_limit_V_per_s
+    return RigParameters(
+        latency_ticks=rig.latency_ticks,
+        dac_lsb=rig.dac.range_V / 2**rig.dac.bits if rig.dac.bits else 0.0,
+        lag_order=dyn.order, lag=lag, rate_step=rate * h if rate is not None else 0.0,
+        leak_a=leak.a_kg_per_s_Pa, leak_b=leak.b_kg_per_s_Pa, leak_ab=leak.across_kg_per_s_Pa,
+        substeps=steps, substep_s=h,
+    )
+
+
+def _friction_factor(system: SystemProfile, friction: RigFriction) -> float:
+    """The rig's factor on the plant's Coulomb, static and viscous friction: ``scale`` times, for a
+    ``spread`` > 0, 1 + spread·N(0, 1) drawn once per run from its own stream of
+    ``sensors.noise.seed`` (repeats with other seeds spread as a rig's repeats do; a seed repeats
+    its run)."""
+    factor = friction.scale
+    if friction.spread > 0:
+        draw = random.Random(f"rig-friction:{system.sensors.noise.seed}").gauss(0.0, 1.0)
+        factor *= max(0.2, 1.0 + friction.spread * draw)
+    return factor
+
+
+def _scaled_friction(system: SystemProfile, factor: float) -> SystemProfile:
+    f = system.friction
+    return _plant_profile(system, {"friction": {"coulomb": f.coulomb_N * factor, "static": f.static_N * factor,
+                                                "viscous": f.viscous_N_s_per_m * factor}})
 
 
 def _merge(base: dict, extra: dict) -> dict:

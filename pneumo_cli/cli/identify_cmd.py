@@ -422,3 +422,96 @@ def friction(
         raise PneumoError(f"friction fit is degenerate: {'; '.join(result.problems)} (--force accepts it)")
     _write(write, _base(profile, folders), identify.friction_block(result),
            f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json, folders)
+
+
+#: The rig facts `identify twin` sets on every cell unless told otherwise (the I/O, not fitted):
+#: a first-order valve lag whose time constant is fitted, one tick of I/O latency, a 12-bit DAC.
+TWIN_FIXED = ("backend.sim.rig.valve_dynamics.order=1", "backend.sim.rig.latency_ticks=1",
+              "backend.sim.rig.dac.bits=12", "backend.sim.rig.dac.range=10 V")
+
+
+@app.command("twin")
+@handled
+def twin(
+    experiments: Annotated[str, typer.Argument(help="Experiment statistics: a YAML path, or a shipped name (thesis).", show_default=False)],
+    fit_on: Annotated[list[str], typer.Option("--fit-on", help="Fit on these tables (or experiment ids); every other experiment is predicted, never fitted.")],
+    profile: Annotated[Optional[str], typer.Option("--profile", "-p", help="Run every experiment on this profile instead of each one's `system:`.")] = None,
+    param: Annotated[Optional[list[str]], typer.Option("--param", help="A fitted value KEY=LOW:HIGH[:START] (KEY under backend.sim.rig. may omit that prefix); default: valve_dynamics.time_constant, friction.scale, friction.spread.")] = None,
+    fixed: Annotated[Optional[list[str]], typer.Option("--set", help="A rig value set on every experiment, not fitted (KEY=VALUE); default: " + ", ".join(TWIN_FIXED) + ".")] = None,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, max=50, help="Repeats of each experiment (noise and friction seeds 0..N-1; the same for every candidate).")] = 5,
+    budget: Annotated[int, typer.Option("--budget", min=1, max=10000, help="Most evaluations of the fit's search.")] = 40,
+    executor: Annotated[Optional[str], typer.Option("--executor", "-e", help="Where the runs go: local (every core, the default), local:N, serial, or dask://HOST:PORT.")] = None,
+    write: WriteOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Fit the rig-grade twin's plant-only effects to a rig's closed-loop experiment statistics, and predict the rest."""
+    import sys
+
+    from pneumo_cli.batch import make_executor, run_batch
+    from pneumo_cli.identify import twin as twins
+    from pneumo_cli.profiles.loader import parse_assignment
+
+    table, source = twins.load_experiments(experiments)
+    parameters = tuple(twins.parse_parameter(p) for p in param) if param else twins.DEFAULT_PARAMETERS
+    fixed_values = dict(parse_assignment(text) for text in (fixed if fixed is not None else TWIN_FIXED))
+    runfolder.check_file_option(write, "--write", create_parents=True)
+    systems = sorted({c.system or table.system or "" for c in table.experiments
+                      if c.table in fit_on or c.id in fit_on})
+    base = profile or (systems[0] if len(systems) == 1 else None)
+    if profile and len(systems) != 1:
+        raise PneumoError(f"--profile {profile}: the fitted experiments span several systems ({', '.join(systems)})")
+    profiles = {systems[0]: profile} if profile else {}
+    pool = make_executor(executor)
+
+    def run(specs):
+        fixed_specs = [_with_fixed(s, fixed_values) for s in specs]
+        return run_batch(fixed_specs, pool)
+
+    def progress(n, values, cost):
+        if not as_json:
+            shown = ", ".join(f"{key.rsplit('.', 2)[-2] + '.' + key.rsplit('.', 1)[-1]} {value:.4g}" for key, value in values.items())
+            info(f"evaluation {n}: cost {cost:.4g} ({shown})")
+
+    try:
+        result = twins.fit(table, fit_on, profiles, parameters, range(seeds), budget, run, progress)
+    finally:
+        pool.close()
+    result.base = base or ""
+    payload = result.to_dict()
+    payload["fixed"] = fixed_values
+    if as_json:
+        print(runfolder.strict_json(payload, indent=None))
+    else:
+        console.print(_twin_table(result, source))
+    if write is not None:
+        if base is None:
+            raise PneumoError("--write: the fitted experiments span several systems; give --profile for the overlay to extend")
+        command = "pneumo identify twin " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "pneumo identify twin"
+        path = twins.write_overlay(write, result, Path(write).stem, source, command, fixed_values, table.sensors)
+        if not as_json:
+            info(f"wrote {path} (extends {base})")
+
+
+def _with_fixed(spec, fixed: dict):
+    import dataclasses
+
+    return dataclasses.replace(spec, set=tuple(fixed.items()) + tuple(spec.set))
+
+
+def _twin_table(result, source: str) -> Table:
+    table = Table(title=f"identify twin · fitted on {', '.join(result.fit_on)} of {source} · {len(result.seeds)} seeds a cell")
+    table.add_column("experiment", no_wrap=True)
+    for column in ("", "rig RMSE mm", "ours mm", "ratio", "rig / ours", "flag"):
+        table.add_column(column, no_wrap=True)
+    for cell in result.cells:
+        c = cell.cell
+        rig = f"{format_number(c.mean_mm)} ± {format_number(c.sd_mm)}" if c.status == "ok" else "unstable"
+        ours = f"{format_number(cell.mean_mm)} ± {format_number(cell.sd_mm)}" if cell.mean_mm is not None else "—"
+        flag = ("STATUS" if cell.status != c.status else "!" if cell.flag else "") + (" ±2sd" if cell.within_2sd else "")
+        table.add_row(c.id, "fit" if cell.fitted else "predicted", rig, ours, format_number(cell.ratio, 3),
+                      f"{c.status} / {cell.status}", flag)
+    for p in result.parameters:
+        se = result.standard_errors[p.key]
+        table.caption = (table.caption + "\n" if table.caption else "") + (
+            f"{p.name} = {result.values[p.key]:.4g}" + (f" ± {se:.2g}" if se is not None else " (no standard error)"))
+    return table

@@ -50,12 +50,13 @@ class _Base:
 def _planned(prepared):
     """(prepared, twin, n_ticks, limits, budget), or None when a plugin has no compiled twin."""
     from pneumo_cli import fast
-    from pneumo_cli.session import loop_setup
+    from pneumo_cli.session import loop_setup, settle
 
     n_ticks, budget, limits = loop_setup(prepared)
     prepared.controller.reset()
     prepared.chain.reset()
     prepared.backend.open()
+    settle(prepared)
     twin, _ = fast.plan(prepared, n_ticks, limits)
     if twin is None:
         return None
@@ -142,12 +143,14 @@ def _stack(twins):
     sos = np.zeros((n, nsec, 6))
     zi = np.zeros((n, nsec, 2))
     noise = np.zeros((n, noise_rows, 3))
+    filter_state = np.zeros((n, 3, nsec, 2))  # a settled chain's filters (sensors.settle)
     for i, t in enumerate(twins):
         sos[i, : t.sos.shape[0]] = t.sos
         zi[i, : t.zi.shape[0]] = t.zi
         noise[i, : t.noise.shape[0]] = t.noise
+        filter_state[i, :, : t.filter_state.shape[1]] = t.filter_state
     return (np.stack([t.config for t in twins]), np.stack([t.kinds for t in twins]), np.stack([t.valves for t in twins]),
-            sos, zi, np.zeros((n, 3, nsec, 2)), noise, np.stack([t.state for t in twins]),
+            sos, zi, filter_state, noise, np.stack([t.state for t in twins]),
             np.stack([t.held for t in twins]), np.empty((n, 24, longest)), np.array([t.n_ticks for t in twins]))
 
 

@@ -29,8 +29,16 @@ JIT: dict[str, Any] = dict(cache=True, error_model="numpy", nogil=True)
 #: user space on Linux) the kernel reads 0 and the run is not timed per tick.
 CYCLE_COUNTER = platform.machine().lower() in ("x86_64", "amd64")
 
+from pneumo_cli import rig as _rig  # noqa: E402  (the rig effects' laws: compiled here from their one source)
 from pneumo_cli.fast import steps as _steps  # noqa: E402,F401  (silences numba's note on first-class functions)
-from pneumo_cli.fast.layout import *  # noqa: F401,F403  (module globals are compile-time constants)
+from pneumo_cli.fast.layout import *  # noqa: F401,F403,E402  (module globals are compile-time constants)
+
+# The rig-grade effects are not twins: numba compiles the very functions the simulator backend calls.
+# (numba's cache keys on this file: after editing pneumo_cli/rig.py, touch this one too.)
+rig_delay = njit(**JIT)(_rig.delay)
+rig_quantise = njit(**JIT)(_rig.quantise)
+rig_lag_step = njit(**JIT)(_rig.lag_step)
+rig_leak_step = njit(**JIT)(_rig.leak_step)
 
 
 @njit(**JIT)
@@ -381,16 +389,56 @@ def end_stops_and_sticking(pc, y, v, pa, pb, mode, dynamic, offset):
 @njit(**JIT)
 def advance(c, kinds, valves, held, s):
     """Plant.advance over one loop period with the held voltages s[S_U1..S_U4]."""
-    for j in range(4):
-        hold_valve(kinds[j], valves[j], s[S_U1 + j], held[j])
+    advance_held(c, kinds, valves, held, s, s[S_U1], s[S_U2], s[S_U3], s[S_U4], int(c[C_STEPS]), c[C_H])
+
+
+@njit(**JIT)
+def rig_tick(c, kinds, valves, held, s):
+    """SimBackend._rig_tick: one loop period of the rig-grade plant with the command s[S_U1..S_U4]."""
+    queue = s[S_RIG_QUEUE:S_RIG_QUEUE + RIG_QUEUE_WIDTH]
+    u1, u2, u3, u4 = rig_delay(queue, int(c[C_RIG_LATENCY]), s[S_U1], s[S_U2], s[S_U3], s[S_U4])
+    lsb = c[C_RIG_LSB]
+    u1, u2, u3, u4 = rig_quantise(u1, lsb), rig_quantise(u2, lsb), rig_quantise(u3, lsb), rig_quantise(u4, lsb)
+    steps = int(c[C_STEPS])
+    h = c[C_H]
+    if c[C_RIG_PER_SUBSTEP] == 0.0:
+        advance_held(c, kinds, valves, held, s, u1, u2, u3, u4, steps, h)
+        return
+    order = int(c[C_RIG_ORDER])
+    lag = (c[C_RIG_LAG], c[C_RIG_LAG + 1], c[C_RIG_LAG + 2], c[C_RIG_LAG + 3], c[C_RIG_LAG + 4], c[C_RIG_LAG + 5])
+    rate_step = c[C_RIG_RATE]
+    leak_a, leak_b, leak_ab = c[C_RIG_LEAK_A], c[C_RIG_LEAK_B], c[C_RIG_LEAK_AB]
+    leaky = leak_a > 0.0 or leak_b > 0.0 or leak_ab > 0.0
+    ue, ued = S_RIG_UE, S_RIG_UED
+    for _ in range(steps):
+        if order:
+            s[ue], s[ued] = rig_lag_step(order, lag, rate_step, u1, s[ue], s[ued])
+            s[ue + 1], s[ued + 1] = rig_lag_step(order, lag, rate_step, u2, s[ue + 1], s[ued + 1])
+            s[ue + 2], s[ued + 2] = rig_lag_step(order, lag, rate_step, u3, s[ue + 2], s[ued + 2])
+            s[ue + 3], s[ued + 3] = rig_lag_step(order, lag, rate_step, u4, s[ue + 3], s[ued + 3])
+        else:
+            s[ue], s[ue + 1], s[ue + 2], s[ue + 3] = u1, u2, u3, u4
+        advance_held(c, kinds, valves, held, s, s[ue], s[ue + 1], s[ue + 2], s[ue + 3], 1, h)
+        if leaky:
+            y = s[S_Y]
+            s[S_PA], s[S_PB] = rig_leak_step(s[S_PA], s[S_PB], c[C_AREA_A] * y + c[C_DEAD_A],
+                                             c[C_AREA_B] * (c[C_STROKE] - y) + c[C_DEAD_B], c[C_RIG_P0], c[C_KRT],
+                                             leak_a, leak_b, leak_ab, h)
+
+
+@njit(**JIT)
+def advance_held(c, kinds, valves, held, s, u1, u2, u3, u4, steps, h):
+    """Plant.advance over ``steps`` sub-steps of ``h`` with the voltages u1..u4 held."""
+    hold_valve(kinds[0], valves[0], u1, held[0])
+    hold_valve(kinds[1], valves[1], u2, held[1])
+    hold_valve(kinds[2], valves[2], u3, held[2])
+    hold_valve(kinds[3], valves[3], u4, held[3])
     pc = plant_constants(c)
     k0, k1, k2, k3 = kinds[0], kinds[1], kinds[2], kinds[3]
     t0 = pack_valve(valves[0], held[0])
     t1 = pack_valve(valves[1], held[1])
     t2 = pack_valve(valves[2], held[2])
     t3 = pack_valve(valves[3], held[3])
-    steps = int(c[C_STEPS])
-    h = c[C_H]
     stroke = pc[P_STROKE]
     area_a = pc[P_AREA_A]
     area_b = pc[P_AREA_B]
@@ -894,7 +942,10 @@ def run_ticks(c, kinds, valves, sos, zi, fstate, noise, s, held, log, k_start, k
         s[S_U4] = 0.0 if u4 < 0.0 else u4max if u4 > u4max else u4
         if timed:
             c2 = cycles()
-        advance(c, kinds, valves, held, s)
+        if c[C_RIG] != 0.0:
+            rig_tick(c, kinds, valves, held, s)
+        else:
+            advance(c, kinds, valves, held, s)
         if timed:
             c3 = cycles()
             log[20, k], log[21, k], log[22, k] = float(c1 - c0), float(c2 - c1), float(c3 - c2)

@@ -30,7 +30,11 @@ BISECTION_STEPS = 48
 C_K = 58
 # the executor's per-valve clamps and plausibility bounds (after the controller's block)
 (C_UMAX1, C_UMAX2, C_UMAX3, C_UMAX4, C_PY_LOW, C_PY_HIGH, C_PP_LOW, C_PP_HIGH, C_RAIL, C_RAIL_TICKS) = range(C_K + 40, C_K + 50)
-CONFIG_WIDTH = C_K + 50
+# the simulator's rig effects (pneumo_cli/rig.py RigParameters; C_RIG 0: none, the model's plant)
+(C_RIG, C_RIG_LATENCY, C_RIG_LSB, C_RIG_ORDER, C_RIG_LAG, C_RIG_RATE, C_RIG_LEAK_A, C_RIG_LEAK_B, C_RIG_LEAK_AB,
+ C_RIG_PER_SUBSTEP, C_RIG_P0) = (C_K + 50, C_K + 51, C_K + 52, C_K + 53, C_K + 54, C_K + 60, C_K + 61, C_K + 62,
+                                  C_K + 63, C_K + 64, C_K + 65)  # C_RIG_LAG: six slots
+CONFIG_WIDTH = C_K + 66
 
 INTEGRATOR_RK4, INTEGRATOR_RK2, INTEGRATOR_EULER, INTEGRATOR_RK2_GENERIC = 0, 1, 2, 3  # the last: Plant.generic_only
 SENSORS_IDEAL, SENSORS_OBSERVER, SENSORS_FULL = 0, 1, 2
@@ -54,7 +58,10 @@ RATE_NUMERIC, RATE_SLIDING, RATE_OFF = 0, 1, 2
  S_PHASE0, S_PHASE1, S_PHASE2, S_READS,
  S_FF_BRANCH, S_FF_DERIV, S_RATE_PREV, S_RATE_RATE, S_RATE_PRIMED, S_PINNED,
  S_STEP_RAISED) = range(26)  # the last: a third-party compiled step raised (pneumo_cli/fast/steps.py)
-STATE_WIDTH = 26
+# the rig effects' state (pneumo_cli/rig.py RigState): effective voltages, their rates, the command queue
+S_RIG_UE, S_RIG_UED, S_RIG_QUEUE = 26, 30, 34
+RIG_QUEUE_WIDTH = 32  # 4 voltages × rig.MAX_LATENCY_TICKS
+STATE_WIDTH = 66
 HELD_WIDTH = 8  # per plant valve: u, active, m0, m1, m2, s0, s1, s2
 
 # --- stop codes --------------------------------------------------------------------------------

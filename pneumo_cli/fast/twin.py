@@ -412,11 +412,49 @@ def build(prepared, n_ticks: int, limits) -> Twin:
     state[L.S_U1], state[L.S_U2], state[L.S_U3], state[L.S_U4] = held.u1, held.u2, held.u3, held.u4
     if backend._noise is not None:
         state[L.S_PHASE0], state[L.S_PHASE1], state[L.S_PHASE2] = backend._noise.phase
+    rig_twin(backend, c, state)
+    filter_state = np.zeros((3, sos.shape[0], 2))
+    chain_state(chain, state, filter_state)
     controller_state(prepared.controller, c, state)
     if not all(math.isfinite(x) or x in (math.inf, -math.inf) for x in c):
         raise NoTwin("a plugin parameter is not a number")
-    return Twin(c, kinds, valves, sos, zi, np.zeros((3, sos.shape[0], 2)), noise, state,
+    return Twin(c, kinds, valves, sos, zi, filter_state, noise, state,
                 np.zeros((4, L.HELD_WIDTH)), n_ticks, custom)
+
+
+def chain_state(chain, state, filter_state) -> None:
+    """A settled sensor chain's observers and filters (``sensors.settle``) into the kernel's state;
+    nothing for a chain that the first sample will start."""
+    if chain.mode == "ideal" or not chain.started:
+        return
+    state[L.S_STARTED] = 1.0
+    state[L.S_VEL_PREV], state[L.S_VEL_VALUE] = chain.velocity.previous, chain.velocity.value
+    state[L.S_ACC_PREV], state[L.S_ACC_VALUE] = chain.acceleration.previous, chain.acceleration.value
+    if chain.filters is not None:
+        for rows, f in zip(filter_state, chain.filters):
+            rows[:, :] = np.array(f.state, dtype=float)
+
+
+def rig_twin(backend, c, state) -> None:
+    """The simulator's rig effects (its public ``rig_parameters`` and ``rig_state``, see
+    pneumo_cli/rig.py) into the configuration and the state; nothing when it has none."""
+    p = backend.rig_parameters
+    if p is None:
+        return
+    rig_state = backend.rig_state
+    if len(rig_state.queue) != L.RIG_QUEUE_WIDTH:
+        raise NoTwin(f"the rig's command queue holds {len(rig_state.queue)} voltages, the kernel {L.RIG_QUEUE_WIDTH}")
+    c[L.C_RIG] = 1.0
+    c[L.C_RIG_LATENCY], c[L.C_RIG_LSB], c[L.C_RIG_ORDER] = p.latency_ticks, p.dac_lsb, p.lag_order
+    c[L.C_RIG_LAG:L.C_RIG_LAG + 6] = p.lag
+    c[L.C_RIG_RATE], c[L.C_RIG_LEAK_A], c[L.C_RIG_LEAK_B], c[L.C_RIG_LEAK_AB] = p.rate_step, p.leak_a, p.leak_b, p.leak_ab
+    c[L.C_RIG_PER_SUBSTEP] = 1.0 if p.per_substep else 0.0
+    c[L.C_RIG_P0] = backend.constants.atmosphere
+    if (int(c[L.C_STEPS]), c[L.C_H]) != (p.substeps, p.substep_s):
+        raise NoTwin("the rig's sub-step is not the plant's")
+    state[L.S_RIG_UE:L.S_RIG_UE + 4] = rig_state.ue
+    state[L.S_RIG_UED:L.S_RIG_UED + 4] = rig_state.ued
+    state[L.S_RIG_QUEUE:L.S_RIG_QUEUE + L.RIG_QUEUE_WIDTH] = rig_state.queue
 
 
 def _model_based(c) -> bool:
@@ -433,6 +471,11 @@ def write_back(prepared, twin: Twin) -> None:
     plant.mode = int(s[L.S_MODE])
     held = prepared.backend.command
     held.u1, held.u2, held.u3, held.u4 = s[L.S_U1], s[L.S_U2], s[L.S_U3], s[L.S_U4]
+    if twin.config[L.C_RIG] != 0.0:
+        rig_state = prepared.backend.rig_state
+        rig_state.ue[:] = [float(x) for x in s[L.S_RIG_UE:L.S_RIG_UE + 4]]
+        rig_state.ued[:] = [float(x) for x in s[L.S_RIG_UED:L.S_RIG_UED + 4]]
+        rig_state.queue[:] = [float(x) for x in s[L.S_RIG_QUEUE:L.S_RIG_QUEUE + L.RIG_QUEUE_WIDTH]]
     noise = prepared.backend._noise
     if noise is not None:
         noise.phase[:] = [s[L.S_PHASE0], s[L.S_PHASE1], s[L.S_PHASE2]]

@@ -19,6 +19,7 @@ M = TypeVar("M", bound=BaseModel)
 
 SYSTEMS = "systems"
 TRAJECTORIES = "trajectories"
+EXPERIMENTS = "experiments"  # a rig's tabulated closed-loop experiments (pneumo identify twin)
 
 
 def shipped_dir(kind: str):
@@ -94,7 +95,7 @@ def read_yaml(ref: str, kind: str) -> tuple[dict[str, Any], str]:
         source = f"{ref}.yaml"
         if not resource.is_file():
             known = ", ".join(available(kind))
-            noun = {SYSTEMS: "system", TRAJECTORIES: "trajectory"}[kind]
+            noun = {SYSTEMS: "system", TRAJECTORIES: "trajectory", EXPERIMENTS: "experiments"}[kind]
             raise ProfileError(
                 ref, "", f"unknown {noun} profile; known: {known}; or give a path to a .yaml file "
                 f"(names are looked up in ${PROFILE_PATH_VARIABLE}, {user_dir()}, then the shipped profiles)",

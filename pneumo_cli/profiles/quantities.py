@@ -53,3 +53,5 @@ VoltPerMetre = Annotated[float, _parser((-1, 0, 0, 0, 1))]  # V/m
 VoltSecondPerMetre = Annotated[float, _parser((-1, 0, 1, 0, 1))]  # V·s/m, i.e. V/(m/s)
 VoltSecond2PerMetre = Annotated[float, _parser((-1, 0, 2, 0, 1))]  # V·s²/m, i.e. V/(m/s²)
 Number = Annotated[float, _parser(units.DIMENSIONLESS)]
+VoltPerSecond = Annotated[float, _parser((0, 0, -1, 0, 1))]  # V/s, a valve's slew rate
+LeakConductance = Annotated[float, _parser((1, 0, 1, 0, 0))]  # kg/(s*Pa), a laminar leak

@@ -246,6 +246,10 @@ class SensorsProfile(Strict):
     lowpass: LowPassProfile = Field(default_factory=LowPassProfile)
     observer_gain_per_s: Frequency = Field(200.0, alias="observer_gain", gt=0)
     noise: NoiseProfile = Field(default_factory=NoiseProfile)
+    settle_s: Annotated[Time, plausible(0.0, 60.0, "s", "a settling time")] = Field(
+        0.2, alias="settle", ge=0,
+        description="the sensor chain runs this long on the resting plant before t = 0 (a loop that has been "
+                    "running with the valves shut), so filters and observers start settled")
 
 
 class OverrunProfile(Strict):
