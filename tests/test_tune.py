@@ -21,7 +21,8 @@ CTRL, TRAJ, DURATION = "backstepping", "step-20mm", 1.5
 SIMULATION = {"k1": 60.0, "k2": 70.0, "k3": 500.0, "k4": 500.0}      # 4.4.2
 HALVED = {k: v / 2 for k, v in SIMULATION.items()}                   # a deliberately poor start
 OSCILLATING = {"k1": 300.0, "k2": 300.0, "k3": 500.0, "k4": 500.0}  # position loop far too fast
-COMMON = dict(profile="3sd-t", ctrl=CTRL, trajectories=[TRAJ], start_gain_set="simulation", sensors="observer", duration=DURATION)
+COMMON = dict(profile="3sd-t", ctrl=CTRL, trajectories=[TRAJ], start_gain_set="simulation", sensors="observer", duration=DURATION,
+              plant="model")  # the machinery on the model; the twin default: test_tune_twin.py
 
 
 def request(**kw) -> tune.TuneRequest:
@@ -297,7 +298,7 @@ def test_other_bad_input_is_a_one_line_error(args, message, tmp_path):
 def test_cli_tunes_over_plant_payloads_and_writes_json(tmp_path):
     written = tmp_path / "robust.yaml"
     result = CliRunner().invoke(app, [
-        "gains", "--ctrl", CTRL, "-t", TRAJ, "--gains", "simulation", "--duration", "1.5", "--sensors", "observer",
+        "gains", "--plant", "model", "--ctrl", CTRL, "-t", TRAJ, "--gains", "simulation", "--duration", "1.5", "--sensors", "observer",
         "--payload", "1.106", "--payload", "1532 g", "--objective", "max", "--budget", "6", "--seed", "1",
         "--workers", "2", "--out", str(tmp_path / "out"), "--no-plots", "--json", "--save", "robust", "--write", str(written),
     ])
@@ -315,7 +316,7 @@ def test_cli_tunes_over_plant_payloads_and_writes_json(tmp_path):
 
 def test_cli_prints_the_before_after_table_with_units(tmp_path):
     result = CliRunner().invoke(app, [
-        "gains", "--ctrl", CTRL, "-t", TRAJ, "--gains", "simulation", "--duration", "1.5", "--sensors", "observer",
+        "gains", "--plant", "model", "--ctrl", CTRL, "-t", TRAJ, "--gains", "simulation", "--duration", "1.5", "--sensors", "observer",
         "--budget", "4", "--executor", "serial", "--out", str(tmp_path / "out"), "--no-plots",
     ], env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-ARGS = ["tune", "gains", "--ctrl", "backstepping", "-t", "step-20mm", "--gains", "simulation", "--sensors", "observer",
+ARGS = ["tune", "gains", "--plant", "model", "--ctrl", "backstepping", "-t", "step-20mm", "--gains", "simulation", "--sensors", "observer",
         "--duration", "1.5", "--workers", "2", "--no-plots", "--save", "best"]
 
 

@@ -79,6 +79,16 @@ def _short(status: str) -> str:
     return "unstable" if status == "oscillating/diverged" else status
 
 
+def _margin(text: str) -> tuple[int, float]:
+    from pneumo_cli.errors import PneumoError
+
+    ticks, sep, factor = text.partition(",")
+    try:
+        return int(ticks), float(factor) if sep else 1.5
+    except ValueError:
+        raise PneumoError(f"--margin {text}: expected TICKS,FACTOR, e.g. 1,1.5 (0,0: no margin cases)") from None
+
+
 def _cost_unit(objective: str) -> str:
     return "× the start" if objective.endswith("-ratio") else "mm"
 
@@ -121,6 +131,7 @@ def _print(result: tuning.TuneResult) -> None:
     )
     console.print(f"unstable: oscillating/diverged by the criterion in tune.json; each unstable or failed case adds "
                   f"{result.penalty_mm:g}–{1.5 * result.penalty_mm:g} to the cost, graded by its distance from the criterion", markup=False)
+    console.print(f"tuned for plant {result.plant}, sensors {result.sensors}", markup=False)
     for note in result.notes:
         console.print(f"note: {note}", markup=False)
     folders = f"; run folders: {result.folder}/start, {result.folder}/tuned" if result.tuned_runs else ""
@@ -207,6 +218,8 @@ def gains(
     save: SaveOpt = None,
     write: WriteOpt = None,
     plots: PlotsOpt = True,
+    plant: Annotated[str, typer.Option("--plant", help="twin: run the candidates on the profile's rig-grade twin (PROFILE-rig, or PROFILE itself when it has rig effects; docs/rig-twin.md), the default; model: on the profile as it stands.")] = "twin",
+    margin: Annotated[str, typer.Option("--margin", help="On a twin, every case also runs with this many more ticks of latency and the valves this many times slower, TICKS,FACTOR; a candidate unstable there is penalised. 0,0: none.")] = "1,1.5",
 ) -> None:
     """Optimise a controller's gains in simulation: the lowest tracking RMSE that stays stable on every plant variant.
 
@@ -232,13 +245,15 @@ def gains(
 
             raise PneumoError(f"--workers {workers}: must be a whole number ≥ 1")
         executor = f"local:{workers}"
+    margin_ticks, margin_factor = _margin(margin)
     request = tuning.TuneRequest(
         profile=profile, ctrl=ctrl, trajectories=list(traj or []), start_gain_set=gains_set,
         start_gains=dict(opt.assignments(gain, "--gain")), bounds=list(bound or []), payloads=list(payload or []),
         known_payloads=list(known_payload or []), vary=list(vary or []), objective=objective,
         max_error_weight=max_error_weight, method=method, budget=budget, seed=seed, executor=executor,
         sensors=sensors, valve_model=valve_model, sets=opt.assignments(set_, "--set"), duration=duration,
-        save_name=save, write_path=write, out=out, plots=plots, resume=resume,
+        save_name=save, write_path=write, out=out, plots=plots, resume=resume, plant=plant,
+        margin_latency_ticks=margin_ticks, margin_lag_factor=margin_factor,
     )
     with sigterm_raises():
         try:

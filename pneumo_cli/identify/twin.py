@@ -134,7 +134,8 @@ DEFAULT_PARAMETERS = (
 
 
 def parse_parameter(text: str) -> Parameter:
-    """``KEY=LOW:HIGH[:START]`` (a key under backend.sim.rig may be given without that prefix)."""
+    """``KEY=LOW:HIGH[:START]``: KEY under backend.sim.rig (without that prefix), or a whole key that
+    starts with ``backend.`` (a plant-only profile value: ``backend.sim.plant.friction.coulomb``)."""
     import re
 
     from pneumo_cli import units
@@ -151,7 +152,7 @@ def parse_parameter(text: str) -> Parameter:
         raise PneumoError(f"--param {text}: expected KEY=LOW:HIGH or KEY=LOW:HIGH:START, e.g. "
                           f"valve_dynamics.time_constant=0.5ms:10ms:2ms")
     key = key.strip()
-    if not key.startswith(("backend.", "friction.", "valves.", "cylinder.", "load.", "gas.", "sensors.")):
+    if not key.startswith("backend."):  # a plant value is backend.sim.plant.KEY
         key = RIG + key
     try:
         values = [number(p) for p in parts]

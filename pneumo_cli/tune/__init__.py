@@ -177,7 +177,7 @@ def _finish(plan, ev, folder, start, stopped, signal_name, start_runs, tuned_run
     result = TuneResult(
         folder=str(folder), profile=plan.profile_source, controller=plan.controller, start_set=plan.start_set,
         objective=request.objective, method=METHOD_TEXT[request.method], seed=request.seed, budget=request.budget,
-        workers=workers, sensors=request.sensors, valve_model=request.valve_model, duration_s=request.duration,
+        workers=workers, sensors=request.sensors or plan.sensors, valve_model=request.valve_model, plant=plan.plant, duration_s=request.duration,
         cases=[c.key for c in plan.cases], ranges={r.name: r.as_dict() for r in plan.ranges},
         start=start, best=best, evaluations=len(ev.history), simulations=ev.simulations, stopped=stopped,
         seconds=seconds, history_path=str(folder / HISTORY), history=list(ev.history),

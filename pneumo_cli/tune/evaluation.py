@@ -57,7 +57,7 @@ def spec_for(plan: TunePlan, case: TuneCase, gains: Mapping[str, Any], key: str,
         key=key, profile=request.profile, ctrl=plan.controller, traj=case.trajectory, gains=plan.start_set,
         gain=tuple((k, v) for k, v in gains.items()), set=tuple(request.sets) + case.variant.known,
         plant=case.variant.plant, sensors=request.sensors, valve_model=request.valve_model,
-        duration=request.duration, out=out, plots=plots,
+        duration=request.duration, out=out, plots=plots, seed=case.seed,
     )
 
 
@@ -122,6 +122,7 @@ class Evaluator:
         self.resumed_runs = 0
         self.runs_done = 0
         self.excluded: list[str] = []
+        self._margins = {c.key for c in plan.cases if c.margin}
         self.decided = False
         self.epoch = 0
         self._names = [r.name for r in plan.ranges]
@@ -225,7 +226,8 @@ class Evaluator:
         r = self.plan.request
         if self._scales is None:  # the first evaluation is the start set: the ratio objectives' reference
             self._scales = [self._scale(c, bound) for c, bound in zip(cases, self._bounds)]
-        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded, self._scales)
+        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded, self._scales,
+                          self._margins)
 
     def _scale(self, score: CaseScore, bound_mm: float) -> float:
         """A case's reference value for the ratio objectives: the start's, or (unstable start) the

@@ -88,7 +88,7 @@ def case_cost(score: CaseScore, bound_mm: float, max_error_weight: float = 0.0) 
 
 def total_cost(scores: Sequence[CaseScore], bounds_mm: Sequence[float], objective: str = "mean",
                max_error_weight: float = 0.0, excluded: Iterable[str] = (),
-               scales: Sequence[float] | None = None) -> tuple[float, bool]:
+               scales: Sequence[float] | None = None, penalty_only: Iterable[str] = ()) -> tuple[float, bool]:
     """(cost, penalised) of one candidate over its active cases (see the module docstring).
 
     ``mean-ratio`` and ``max-ratio`` divide each stable case's value by ``scales`` (the start set's
@@ -104,6 +104,8 @@ def total_cost(scores: Sequence[CaseScore], bounds_mm: Sequence[float], objectiv
         if score.key in excluded:
             continue
         value = case_cost(score, bound, max_error_weight)
+        if score.ok and score.key in penalty_only:
+            continue
         if score.ok:
             if ratio:
                 scale = scales[i] if scales is not None else 1.0

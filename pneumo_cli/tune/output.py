@@ -60,6 +60,7 @@ class TuneResult:
     resumed_runs: int = 0
     signal: str | None = None     # "SIGINT" / "SIGTERM" when the run was stopped by one
     notes: list[str] = field(default_factory=list)
+    plant: str = ""               # the plant the candidates ran on (a rig-grade twin, or the model)
     penalty_mm: float = PENALTY_MM
     criterion: str = CRITERION
 
@@ -83,7 +84,8 @@ class TuneResult:
         data = {
             "folder": self.folder, "profile": self.profile, "controller": self.controller,
             "start_set": self.start_set, "objective": self.objective, "method": self.method, "seed": self.seed,
-            "budget": self.budget, "workers": self.workers, "sensors": self.sensors, "valve_model": self.valve_model,
+            "budget": self.budget, "workers": self.workers, "sensors": self.sensors, "plant": self.plant,
+            "valve_model": self.valve_model,
             "duration_s": self.duration_s, "cases": list(self.cases), "bounds": self.ranges,
             "start_gains": dict(self.start.gains), "tuned_gains": self.tuned_gains,
             "start_cost_mm": self.start_cost, "tuned_cost_mm": self.tuned_cost, "improved": self.improved,

@@ -9,6 +9,7 @@ lighter payload than the controller assumes destabilised both controllers. A kno
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import re
@@ -95,6 +96,8 @@ class TuneCase:
     duration_s: float = 0.0
     planned_ticks: int = 0
     bound_mm: float = math.inf   # the stability criterion's bound on max |e| after the rise
+    seed: int | None = None      # its noise and friction draw (the same for every candidate)
+    margin: bool = False         # a stability-margin copy: it only counts when unstable
 
     @property
     def key(self) -> str:
@@ -134,6 +137,13 @@ class TuneRequest:
     out: Path | str | None = None
     plots: bool = False
     resume: bool = False
+    #: "twin": tune on the profile's rig-grade twin (``<profile>-rig``, or the profile itself when it
+    #: has rig effects), "model": on the model profile, as it stands.
+    plant: str = "twin"
+    #: The stability margin a candidate must keep on a twin: this many more ticks of I/O latency...
+    margin_latency_ticks: int = 1
+    #: ...and the valves this many times slower (0 for no margin cases).
+    margin_lag_factor: float = 1.5
 
 
 @dataclass
@@ -153,6 +163,8 @@ class TunePlan:
     save_name: str | None = None
     write_path: Path | None = None
     notes: list[str] = field(default_factory=list)
+    plant: str = ""      # which plant the candidates run on (twin or model), for the summary
+    sensors: str = ""    # and with which sensor chain
 
     @property
     def profile(self) -> str:
@@ -430,12 +442,86 @@ def _check_outputs(request: TuneRequest, save_name: str | None, write: Path | No
             raise PneumoError(f"--write {write}: would overwrite the source profile; write to a new file")
 
 
+def rig_effects(system) -> dict[str, Any]:
+    """The profile's plant-only rig block (``backend.sim.rig``) with every effect that is on."""
+    from pneumo_cli.profiles import loader
+
+    backend = loader.dump(system).get("backend", {})
+    rig = (backend.get("sim") or {}).get("rig") or {} if backend.get("name", "sim") == "sim" else {}
+    on = {}
+    dynamics = rig.get("valve_dynamics") or {}
+    if dynamics.get("order"):
+        on["valve_dynamics"] = dynamics
+    if rig.get("latency_ticks"):
+        on["latency_ticks"] = int(rig["latency_ticks"])
+    if (rig.get("dac") or {}).get("bits"):
+        on["dac"] = rig["dac"]
+    if any((rig.get("leak") or {}).values()):
+        on["leak"] = rig["leak"]
+    friction = rig.get("friction") or {}
+    if friction.get("spread") or friction.get("scale", 1.0) != 1.0:
+        on["friction"] = friction
+    return on
+
+
+def twin_profile(request: TuneRequest) -> tuple[str, str | None]:
+    """(the profile the candidates run on, a note) for ``request.plant``: the profile's rig-grade
+    twin by default — the profile itself if it has rig effects, else ``<profile>-rig`` when such a
+    profile exists — or, with plant "model", the profile as it stands."""
+    from pneumo_cli.profiles import loader
+
+    if request.plant not in ("twin", "model"):
+        raise PneumoError(f"--plant {request.plant}: expected twin (the rig-grade twin, the default) or model")
+    if request.plant == "model" or loader.run_settings(request.profile):
+        return request.profile, None
+    system, _ = loader.load_system(request.profile)
+    if rig_effects(system):
+        return request.profile, None
+    candidate = f"{request.profile}-rig"
+    if not loader._looks_like_path(request.profile) and candidate in loader.available(loader.SYSTEMS):
+        return candidate, None
+    return request.profile, (f"{request.profile} has no rig-grade twin ({candidate} is not a profile): tuned on the model; "
+                             f"fit one with `pneumo identify twin` (docs/rig-twin.md)")
+
+
+def _plant_text(system) -> str:
+    on = rig_effects(system)
+    return f"{system.name} (rig-grade twin: {', '.join(on)})" if on else f"{system.name} (the model: no rig effects)"
+
+
+def _margin_sets(system, request: TuneRequest) -> tuple[tuple[str, Any], ...]:
+    """The overrides of the stability-margin cases on a twin: more latency, slower valves."""
+    on = rig_effects(system)
+    if not on or (request.margin_latency_ticks == 0 and request.margin_lag_factor in (0.0, 1.0)):
+        return ()
+    sets: list[tuple[str, Any]] = []
+    if request.margin_latency_ticks:
+        sets.append(("backend.sim.rig.latency_ticks", int(on.get("latency_ticks", 0)) + request.margin_latency_ticks))
+    dynamics = on.get("valve_dynamics")
+    factor = request.margin_lag_factor
+    if dynamics and factor and factor != 1.0:
+        from pneumo_cli import units
+
+        if int(dynamics["order"]) == 1:
+            tau = units.parse_quantity(dynamics["time_constant"], units.TIME)
+            sets.append(("backend.sim.rig.valve_dynamics.time_constant", tau * factor))
+        else:
+            bandwidth = units.parse_quantity(dynamics["bandwidth"], units.FREQUENCY)
+            sets.append(("backend.sim.rig.valve_dynamics.bandwidth", bandwidth / factor))
+    return tuple(sets)
+
+
 def plan_tuning(request: TuneRequest) -> TunePlan:
     """Resolve and validate a tuning request (profiles, plugins, gains, bounds, variants, outputs); no file is made."""
     from pneumo_cli import build
     from pneumo_cli.profiles import loader
 
     _check_scalars(request)
+    if request.margin_latency_ticks < 0 or not (request.margin_lag_factor == 0 or 1.0 <= request.margin_lag_factor <= 10):
+        raise PneumoError("--margin: expected extra latency ticks ≥ 0 and a lag factor of 0 (none) or 1 to 10")
+    profile, twin_note = twin_profile(request)
+    if profile != request.profile:
+        request = dataclasses.replace(request, profile=profile)
     bound_map, bound_text = _bound_map(request.bounds)
     variant_list = variants(request)
     _check_executor(request.executor)
@@ -477,14 +563,27 @@ def plan_tuning(request: TuneRequest) -> TunePlan:
         request=request, profile_source=source, system_name=system.name, controller=controller,
         start_set=choice.gain_set, start_gains=start, ranges=ranges, cases=[], stroke_m=system.cylinder.stroke_m,
         existing_sets=existing, save_name=save_name, write_path=write, notes=notes,
+        plant=_plant_text(system), sensors=system.sensors.mode,
     )
-    plan.cases = [_prepare_case(plan, traj, variant, text) for traj in traj_list for variant, text in variant_list]
+    cases = [_prepare_case(plan, traj, variant, text) for traj in traj_list for variant, text in variant_list]
+    margin = _margin_sets(system, request)
+    if margin:
+        cases += [dataclasses.replace(c, variant=Variant(f"{c.variant.label + ',' if c.variant.label else ''}margin",
+                                                         c.variant.plant, c.variant.known + margin), margin=True)
+                  for c in cases]
+    plan.cases = [dataclasses.replace(c, seed=request.seed + i % len(traj_list * len(variant_list)))
+                  for i, c in enumerate(cases)]
     keys = [c.key for c in plan.cases]
     dupes = sorted({k for k in keys if keys.count(k) > 1})
     if dupes:
         raise PneumoError(f"--traj: two trajectories are both named {dupes[0]!r}")
     if any(v.known for v, _ in variant_list):
         plan.notes.append("--known-payload changes load.moving_mass for the model-based controllers too (a known payload)")
+    if twin_note:
+        plan.notes.append(twin_note)
+    if margin:
+        plan.notes.append("stability margin: every case also runs with " + ", ".join(f"{k.rsplit('.', 2)[-2]}.{k.rsplit('.', 1)[-1]}={v:g}"
+                          for k, v in margin) + "; a candidate unstable there is penalised (its RMSE there does not count)")
     return plan
 
 
