@@ -317,6 +317,22 @@ class Evaluator:
             self.on_evaluation(ev, self.best)
         if not self.decided and len(self.history) >= probe_size(self.plan.budget, len(self.plan.free)):
             self.decide_infeasible()
+        elif self.excluded:
+            self._readmit(ev)
+
+    def _readmit(self, ev: Evaluation) -> None:
+        """A case set aside as infeasible that this candidate made stable is feasible after all: it
+        rejoins the cost (every evaluation rescored), so the best must hold it too."""
+        keys = [c.key for c in self.plan.cases]
+        stable = {keys[i] for i, score in enumerate(ev.cases) if score.status == OK}
+        if not stable & set(self.excluded):
+            return
+        self.excluded = [k for k in self.excluded if k not in stable]
+        for old in self.history:
+            old.cost, old.penalised = self.cost_of(old.cases)
+        self.best = min(self.history, key=lambda e: (e.cost, e.index))
+        self.epoch += 1
+        self._rewrite_history()
 
     def never_stable(self) -> list[str]:
         """The cases that no evaluated candidate made stable."""
