@@ -97,10 +97,29 @@ class Outcome:
     def ok(self) -> bool:
         return self.status == RunStatus.OK
 
+    def metric(self, key: str) -> float | None:
+        """A number of ``metrics`` (``rmse_measured_mm``, ...), None where missing or not finite."""
+        value = self.metrics.get(key)
+        return None if value is None or not math.isfinite(value) else float(value)
+
     @property
     def rmse_mm(self) -> float | None:
-        value = self.metrics.get("rmse_mm")
-        return None if value is None or not math.isfinite(value) else float(value)
+        """RMSE against the true position (the measured one where the backend knows no truth)."""
+        return self.metric("rmse_mm")
+
+    @property
+    def rmse_measured_mm(self) -> float | None:
+        """RMSE against the logged measurement, as a rig's RMSE is taken."""
+        return self.metric("rmse_measured_mm")
+
+    @property
+    def sse_mm(self) -> float | None:
+        return self.metric("sse_mm")
+
+    @property
+    def sse_measured_mm(self) -> float | None:
+        """Steady-state error against the logged measurement."""
+        return self.metric("sse_measured_mm")
 
     @property
     def stop_reason(self) -> str | None:

@@ -53,14 +53,28 @@ def position_error(log: dict) -> np.ndarray:
     return log["y_ref"] - y
 
 
-def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_window_s: float = SSE_WINDOW_S) -> dict:
-    """RMSE over every sample (the rise included), max |e| after the rise, and the steady-state
-    error (max |e| over the last ``sse_window_s`` of a trajectory that ends at rest), in mm."""
-    t = log["t"]
-    e = position_error(log)
+def measured_error(log: dict) -> np.ndarray:
+    """Reference minus the *measured* position: the sensor chain's estimate ``y`` that the loop fed
+    to the controller and logged, which is all a rig records (noise and filter lag included)."""
+    return log["y_ref"] - log["y"]
+
+
+#: The tracking metrics' keys, in mm: against the truth where the backend knows it (a simulator;
+#: else the measurement), and against the measurement (what a rig's RMSE is taken against).
+TRACKING_KEYS = ("rmse_mm", "max_error_mm", "sse_mm", "rmse_measured_mm", "max_error_measured_mm", "sse_measured_mm")
+
+
+def no_tracking() -> dict:
+    """Every tracking metric, none defined (an open-loop run, an empty log)."""
+    return dict.fromkeys(TRACKING_KEYS)
+
+
+def _error_metrics(t: np.ndarray, e: np.ndarray, rise_end_s: float, ends_at_rest: bool,
+                   sse_window_s: float) -> tuple[float | None, float | None, float | None]:
+    """(RMSE, max |e| after the rise, steady-state error) of one error signal, in m."""
     finite = np.isfinite(e)
     if not finite.any():
-        return {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+        return None, None, None
     rmse = float(np.sqrt(np.mean(e[finite] ** 2)))
     after = finite & (t >= rise_end_s)
     max_error = float(np.max(np.abs(e[after]))) if after.any() else None
@@ -69,8 +83,21 @@ def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_windo
         window = finite & (t >= max(rise_end_s, t[-1] - sse_window_s))
         if window.any():
             sse = float(np.max(np.abs(e[window])))
-    mm = lambda x: None if x is None else x * 1e3  # noqa: E731
-    return {"rmse_mm": mm(rmse), "max_error_mm": mm(max_error), "sse_mm": mm(sse)}
+    return rmse, max_error, sse
+
+
+def _mm(values) -> list[float | None]:
+    return [None if x is None else x * 1e3 for x in values]
+
+
+def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_window_s: float = SSE_WINDOW_S) -> dict:
+    """RMSE over every sample (the rise included), max |e| after the rise, and the steady-state
+    error (max |e| over the last ``sse_window_s`` of a trajectory that ends at rest), in mm; each
+    against the truth (:func:`position_error`) and against the measurement (:func:`measured_error`)."""
+    t = log["t"]
+    truth = _error_metrics(t, position_error(log), rise_end_s, ends_at_rest, sse_window_s)
+    measured = _error_metrics(t, measured_error(log), rise_end_s, ends_at_rest, sse_window_s)
+    return dict(zip(TRACKING_KEYS, _mm(truth) + _mm(measured)))
 
 
 def timing_metrics(log: dict) -> dict:
@@ -191,10 +218,10 @@ class RunningMetrics:
         index = int(np.searchsorted(np.cumsum(counts), math.floor(rank) + 1))
         return min(self._value(index), self._max[key])
 
-    def tracking(self, ends_at_rest: bool) -> dict:
-        i = 0 if (self.true_all_finite and self.rows) else 1
+    def _variant(self, i: int, ends_at_rest: bool) -> tuple[float | None, float | None, float | None]:
+        """(RMSE, max |e| after the rise, steady-state error) in m of error variant ``i``."""
         if not self._n[i]:
-            return {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+            return None, None, None
         rmse = math.sqrt(self._sq[i] / self._n[i])
         max_error = self._max_after[i] if self._max_after[i] > -math.inf else None
         sse = None
@@ -207,8 +234,11 @@ class RunningMetrics:
                 if sel.any():
                     worst = max(worst, float(np.max(np.abs(e[sel]))))
             sse = worst if worst > -math.inf else None
-        mm = lambda x: None if x is None else x * 1e3  # noqa: E731
-        return {"rmse_mm": mm(rmse), "max_error_mm": mm(max_error), "sse_mm": mm(sse)}
+        return rmse, max_error, sse
+
+    def tracking(self, ends_at_rest: bool) -> dict:
+        truth = 0 if (self.true_all_finite and self.rows) else 1
+        return dict(zip(TRACKING_KEYS, _mm(self._variant(truth, ends_at_rest)) + _mm(self._variant(1, ends_at_rest))))
 
     def timing(self) -> dict:
         out = {}

@@ -22,7 +22,7 @@ from pneumo_cli.errors import ProfileError
 from pneumo_cli.executor import (BackendClock, Budget, Clock, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock,
                                  Terminated, VirtualClock, run_loop, sigterm_raises)
 from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory
-from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics
+from pneumo_cli.metrics import RunningMetrics, no_tracking, timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 from pneumo_cli.realtime import realtime_policy
@@ -391,7 +391,7 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
     """The run's metrics, from the whole log in memory or from the metrics streamed with it."""
     trajectory = prepared.trajectory
     if prepared.choice.name == OPEN_LOOP:
-        tracking = {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+        tracking = no_tracking()
     elif running is not None:
         tracking = running.tracking(trajectory.ends_at_rest)
     elif log is not None:

@@ -36,20 +36,26 @@ def expected_ticks(duration: str, rate_Hz: int = 1000) -> int:
     return int((Decimal(duration) * rate_Hz).quantize(Decimal(1), rounding=ROUND_HALF_EVEN))
 
 
-def recompute(log: dict[str, list[float]], rise_end_s: float, ends_at_rest: bool) -> dict:
-    """RMSE over every tick, max |e| from the end of the rise on, steady-state error = max |e| over the
-    last second of a trajectory that ends at rest; e = reference − true position (a simulator), mm."""
-    t = log["t"]
-    errors = [ref - y for ref, y in zip(log["y_ref"], log["y_true"])]
+def _three(t: list[float], errors: list[float], rise_end_s: float, ends_at_rest: bool, suffix: str) -> dict:
     rmse = math.sqrt(math.fsum(e * e for e in errors) / len(errors))
     after = [abs(e) for ti, e in zip(t, errors) if ti >= rise_end_s]
     window_start = max(rise_end_s, t[-1] - SSE_WINDOW_S)
     window = [abs(e) for ti, e in zip(t, errors) if ti >= window_start]
     return {
-        "rmse_mm": rmse * 1e3,
-        "max_error_mm": max(after) * 1e3 if after else None,
-        "sse_mm": max(window) * 1e3 if ends_at_rest and window else None,
+        f"rmse{suffix}_mm": rmse * 1e3,
+        f"max_error{suffix}_mm": max(after) * 1e3 if after else None,
+        f"sse{suffix}_mm": max(window) * 1e3 if ends_at_rest and window else None,
     }
+
+
+def recompute(log: dict[str, list[float]], rise_end_s: float, ends_at_rest: bool) -> dict:
+    """RMSE over every tick, max |e| from the end of the rise on, steady-state error = max |e| over the
+    last second of a trajectory that ends at rest, in mm; e = reference − true position (a simulator),
+    and the same three against the measurement: e = reference − the logged estimate ``y``."""
+    t = log["t"]
+    truth = [ref - y for ref, y in zip(log["y_ref"], log["y_true"])]
+    measured = [ref - y for ref, y in zip(log["y_ref"], log["y"])]
+    return {**_three(t, truth, rise_end_s, ends_at_rest, ""), **_three(t, measured, rise_end_s, ends_at_rest, "_measured")}
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -194,3 +200,28 @@ def test_sim_json_through_the_cli_is_the_log_recomputed(tmp_path):
     written = json.loads((out / "metrics.json").read_text())
     assert {key: printed[key] for key in written} == written  # --json may add keys (e.g. the run folder)
     check_against_log(out, 1.0, True, "1.7")
+
+
+@pytest.mark.parametrize("sensors", ["ideal", "full"])
+def test_metrics_against_the_measurement_are_the_truths_with_ideal_sensors_and_differ_by_the_noise_with_full(
+        tmp_path, sensors, loop_path):
+    """The measured position is the logged estimate ``y``. With ideal sensors it is the truth, so
+    each measured metric equals its truth twin exactly; with the full chain (noise, ADC, low-pass)
+    the steady-state errors differ by the estimate's own error over the hold: by the triangle
+    inequality |sse_measured − max|y − y_true|| ≤ sse over the last second, and that estimate error
+    is of the order of the profile's position noise (0.02 mm)."""
+    request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=3.0, plots=False,
+                         out=tmp_path / "run", gains="experiment", sensors=sensors)
+    outcome = execute(prepare(request), request.out, plots=False)
+    metrics = check_against_log(outcome.folder, 1.0, True, "3")
+    if sensors == "ideal":
+        for key in ("rmse", "max_error", "sse"):
+            assert metrics[f"{key}_measured_mm"] == metrics[f"{key}_mm"], key
+        return
+    log = read_log(outcome.folder / "log.csv")
+    hold = [abs(y - yt) for ti, y, yt in zip(log["t"], log["y"], log["y_true"]) if ti >= log["t"][-1] - SSE_WINDOW_S]
+    estimate_error_mm = max(hold) * 1e3
+    assert 0.005 < estimate_error_mm < 0.1, "the estimate's error over the hold is the noise's order"
+    assert abs(metrics["sse_measured_mm"] - estimate_error_mm) <= metrics["sse_mm"] + 1e-9
+    assert metrics["sse_measured_mm"] > 2 * metrics["sse_mm"], "the rig's steady-state error is mostly noise here"
+    assert metrics["rmse_measured_mm"] != pytest.approx(metrics["rmse_mm"], rel=0.05)

@@ -60,6 +60,9 @@ def print_summary(outcome: RunOutcome) -> None:
     table.add_row("RMSE", format_number(m["rmse_mm"], 4, "mm"))
     table.add_row("max error after rise", format_number(m["max_error_mm"], 4, "mm"))
     table.add_row("steady-state error", format_number(m["sse_mm"], 4, "mm"))
+    # Against the logged measurement (the sensor chain's estimate), as a rig's RMSE is taken.
+    table.add_row("RMSE, measured", format_number(m.get("rmse_measured_mm"), 4, "mm"))
+    table.add_row("steady-state error, measured", format_number(m.get("sse_measured_mm"), 4, "mm"))
     table.add_row("ticks", str(m["ticks"]))
     t = m["timing_us"]
     table.add_row("compute median / p99 / max", f"{format_number(t['median'], 3)} / {format_number(t['p99'], 3)} / {format_number(t['max'], 3)} µs")

@@ -14,8 +14,8 @@ from pneumo_cli.study.model import RandomParameter, StudyDefinition, TrajectoryE
 #: The keys of a row, in the order of rows.csv (varied parameters follow as ``param:KEY``).
 ROW_KEYS = (
     "scenario", "controller", "gain_set", "trajectory", "trajectory_index", "sensors", "seed", "repetition",
-    "rmse_mm", "max_error_mm", "sse_mm", "status", "reason", "mean_force_N", "profile", "valve_model",
-    "stroke_mm", "seconds", "key", "folder",
+    "rmse_mm", "max_error_mm", "sse_mm", "rmse_measured_mm", "max_error_measured_mm", "sse_measured_mm",
+    "status", "reason", "mean_force_N", "profile", "valve_model", "stroke_mm", "seconds", "key", "folder",
 )
 
 
