@@ -457,9 +457,9 @@ def test_the_other_cylinders_table_runs_each_case_on_its_own_system():
     from pneumo_cli import report
 
     rows = report.cases(["5.3"])
-    assert len(rows) == 16 and {c.profile for c in rows} == {"sm-6", "rm59104"}
-    assert all(c.trajectory.startswith(c.profile) for c in rows)
+    assert len(rows) == 16 and {c.system for c in rows} == {"sm-6", "rm59104"}
+    assert all(c.trajectory.startswith(c.system) for c in rows)
     unstable = [c for c in rows if c.thesis_rmse_mm is None]
-    assert [(c.profile, c.controller, c.trajectory) for c in unstable] == [("sm-6", "inverse-dynamics", "sm-6-sine-2hz")]
+    assert [(c.system, c.controller, c.trajectory) for c in unstable] == [("sm-6", "inverse-dynamics", "sm-6-sine-2hz")]
     assert report.thesis_text(unstable[0]) == "unstable" and report.ratio(0.1, None) is None
     assert len({c.key for c in rows}) == 16
