@@ -182,7 +182,7 @@ class Experiment:
 
     @property
     def label(self) -> str:
-        where = {"5.2": self.scenario, "5.3": self.system}.get(self.table)
+        where = self.scenario if self.table == "5.2" else None  # 5.3: the trajectories name their system
         return f"{where} · {self.trajectory_index} {self.trajectory}" if where else f"{self.trajectory_index} {self.trajectory}"
 
     @property

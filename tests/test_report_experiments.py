@@ -66,18 +66,36 @@ def test_the_stated_changes_come_out_of_the_tables_means():
 
 
 def test_the_report_and_the_shipped_studies_print_the_data_files_numbers():
+    """The shipped studies carry the rig's numbers in their own thesis: blocks (a user's study has
+    its own); they must be the data file's, means, sds and stated changes."""
     from pneumo_cli.study import builtin
 
     assert report.TABLE_4_5_3[("pva", "sine-1hz")] == 0.9226 and report.TABLE_4_5_3[(BS, "ramp-5mms")] == 0.0971
     assert report.TABLE_5_3[("sm-6", ID, 4)] is None and report.TABLE_5_3[("rm59104", BS, 4)] == 0.4974
-    for name, scenario_of in (("payload", {"1.532 kg": "nominal", "2.326 kg": "payload 2.326 kg", "1.106 kg": "payload 1.106 kg"}),
-                              ("orientation", {"horizontal": "nominal", "vertical": "vertical"})):
-        study = builtin.load(name)
-        for scenario, per_controller in study.thesis.rmse_mm.items():
+    studies = {  # study -> (its scenario -> (system, data file scenario), trajectory positions)
+        "payload": ({"1.532 kg": ("3sd-t", "nominal"), "2.326 kg": ("3sd-t", "payload 2.326 kg"),
+                     "1.106 kg": ("3sd-t", "payload 1.106 kg")}, (1, 3)),
+        "orientation": ({"horizontal": ("3sd-t", "nominal"), "vertical": ("3sd-t", "vertical")}, (1, 3)),
+        "generality": ({"3sd-t": ("3sd-t", "nominal"), "sm-6": ("sm-6", "nominal"), "rm59104": ("rm59104", "nominal"),
+                        "rm59104 tuned": ("rm59104", "nominal")}, (1, 2, 3, 4)),
+    }
+    checked = 0
+    for name, (scenario_of, positions) in studies.items():
+        thesis = builtin.load(name).thesis
+        assert set(thesis.rmse_mm) == set(scenario_of), name
+        for scenario, per_controller in thesis.rmse_mm.items():
+            system, data_scenario = scenario_of[scenario]
             for controller, values in per_controller.items():
-                for index, value in zip((1, 3), values):
-                    cell = DATA.rmse("3sd-t", scenario_of[scenario], controller, index)
-                    assert value == ("unstable" if cell.status == "unstable" else cell.mean), (name, scenario, controller, index)
+                sds = thesis.sd_mm.get(scenario, {}).get(controller, [None] * len(values))
+                for index, value, sd in zip(positions, values, sds, strict=True):
+                    cell = DATA.rmse(system, data_scenario, controller, index)
+                    expected = ("unstable", None) if cell.status == "unstable" else (cell.mean, cell.sd)
+                    assert (value, sd) == expected, (name, scenario, controller, index)
+                    checked += 1
+        for scenario, per_controller in thesis.change_pct.items():
+            for controller, percent in per_controller.items():
+                assert DATA.stated_change(scenario_of[scenario][1], controller).percent == percent
+    assert checked == 12 + 8 + 32
 
 
 # --------------------------------------------------------------------------------------- the cases

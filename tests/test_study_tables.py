@@ -109,3 +109,42 @@ def test_the_spread_over_a_grid_correlates_the_rmse_with_each_value():
     assert (spread["runs"], spread["unstable"]) == (5, 1)
     assert spread["correlation"]["load.moving_mass"] == pytest.approx(1.0)
     assert (spread["min_mm"], spread["max_mm"]) == (pytest.approx(0.01), pytest.approx(0.04))
+
+
+def test_a_status_that_differs_from_the_thesiss_is_flagged_both_ways():
+    """The thesis's 1.106 kg cells are unstable: ours tracking there is a disagreement; a cell the rig
+    tracked with one of ours unstable is one too; and both are listed on their own."""
+    definition = _definition("1.532 kg", ["1.532 kg", "1.106 kg"], thesis={
+        "source": "t", "rmse_mm": {"1.532 kg": {ID: [0.0611]}, "1.106 kg": {ID: ["unstable"], BS: ["unstable"]}},
+        "sd_mm": {"1.532 kg": {ID: [0.0138]}}, "change_pct": {"1.106 kg": {ID: 12}}})
+    rows = _rows({("1.532 kg", ID, 1): [0.05, "unstable", 0.05], ("1.106 kg", ID, 1): [0.04, 0.05, 0.06],
+                  ("1.106 kg", BS, 1): ["unstable"] * 3})
+    result = tables.build(definition, rows)
+    cells = {(c["scenario"], c["controller"]): c for c in result["rmse"]}
+    assert cells[("1.106 kg", ID)]["status_disagreement"] == "the thesis: unstable; ours: ok (3 of 3 runs)"
+    assert cells[("1.532 kg", ID)]["status_disagreement"] == "the thesis: ok (0.0611 mm); ours: 1 of 3 runs unstable"
+    assert cells[("1.106 kg", BS)]["status_disagreement"] is None  # both unstable: they agree
+    assert cells[("1.532 kg", ID)]["thesis_sd_mm"] == 0.0138
+    assert [(d["scenario"], d["controller"]) for d in result["status_disagreements"]] == [("1.532 kg", ID), ("1.106 kg", ID)]
+    text = tables.format_text(result)
+    assert "STATUS DIFFERS FROM THE THESIS in 2 cell(s)" in text and "0.0611 ± 0.0138" in text
+    average = {(m["scenario"], m["controller"]): m for m in result["mean_change"]}
+    assert average[("1.106 kg", ID)]["stated_change_pct"] == 12 and average[("1.106 kg", ID)]["thesis_change_pct"] is None
+
+
+def test_the_thesiss_changes_print_beside_ours():
+    definition = _definition("horizontal", ["horizontal", "vertical"], thesis={
+        "source": "t", "rmse_mm": {"horizontal": {ID: [0.0611, 0.1241]}, "vertical": {ID: [0.1636, 0.2971]}},
+        "change_pct": {"vertical": {ID: 149}}})
+    rows = _rows({("horizontal", ID, 1): [0.05], ("horizontal", ID, 2): [0.10],  # positions in the study's list
+                  ("vertical", ID, 1): [0.10], ("vertical", ID, 2): [0.20]})
+    result = tables.build(definition, rows)
+    average = result["mean_change"][0]
+    assert average["change_pct"] == pytest.approx(100.0)
+    assert average["thesis_change_pct"] == pytest.approx(100 * ((0.1636 + 0.2971) / (0.0611 + 0.1241) - 1))
+    assert average["stated_change_pct"] == 149
+    per_trajectory = {c["trajectory_index"]: c["thesis_change_pct"] for c in result["change"]}
+    assert per_trajectory[1] == pytest.approx(100 * (0.1636 / 0.0611 - 1))
+    change_block = next(b for b in tables.blocks(result) if b[0].startswith("Change"))
+    assert change_block[1][-2:] == ["thesis change", "thesis states"]
+    assert change_block[2][-1][-2:] == ["+149 %", "+149 %"]

@@ -22,7 +22,9 @@ was expected. The keys, with their meaning:
 ``nominal``
     The scenario other scenarios are compared against (change in %).
 ``thesis``
-    ``{source, rmse_mm: {SCENARIO: {CONTROLLER: [per trajectory]}}}``: the published numbers.
+    ``{source, rmse_mm: {SCENARIO: {CONTROLLER: [per trajectory]}}, sd_mm: (the same shape),
+    change_pct: {SCENARIO: {CONTROLLER: percent}}}``: the published numbers (``sd_mm`` and
+    ``change_pct`` optional).
 ``average_trajectories``
     Which trajectories (1-based positions in each scenario's list) enter the normalised average.
 """
@@ -119,10 +121,14 @@ class RandomSample(_Strict):
 
 class ThesisNumbers(_Strict):
     """The thesis's mean RMSE [mm] per scenario and controller, one value per trajectory position
-    ("unstable" where the thesis says so, null where it gives none), printed beside ours."""
+    ("unstable" where the thesis says so, null where it gives none), printed beside ours; optionally
+    the standard deviations of its tests in the same shape, and the changes against the nominal
+    scenario its text states (% per scenario and controller)."""
 
     source: str
     rmse_mm: dict[str, dict[str, list[float | Literal["unstable"] | None]]]
+    sd_mm: dict[str, dict[str, list[float | None]]] = Field(default_factory=dict)
+    change_pct: dict[str, dict[str, float]] = Field(default_factory=dict)
 
 
 SensorMode = Literal["ideal", "observer", "full"]

@@ -43,13 +43,27 @@ def _cell_key(row: dict) -> tuple:
     return (row["scenario"], row["controller"], row.get("gain_set"), row["sensors"], row["trajectory_index"])
 
 
-def _thesis_value(definition: StudyDefinition, scenario: str, controller: str, index: int):
+def _thesis_value(definition: StudyDefinition, scenario: str, controller: str, index: int, key: str = "rmse_mm"):
     if definition.thesis is None:
         return None
-    values = definition.thesis.rmse_mm.get(scenario, {}).get(controller)
+    values = getattr(definition.thesis, key).get(scenario, {}).get(controller)
     if values is None or index > len(values):
         return None
     return values[index - 1]
+
+
+def status_disagreement(cell: dict) -> str | None:
+    """Where the thesis's status and ours differ, why (the rig tracked and a run of ours went
+    unstable, or the rig went unstable and ours tracked); None where they agree or the thesis is silent."""
+    thesis = cell["thesis_mm"]
+    if thesis is None or cell["runs"] == cell["errors"]:
+        return None
+    ours_unstable = cell["unstable"] > 0
+    if thesis == "unstable" and not ours_unstable:
+        return f"the thesis: unstable; ours: ok ({cell['stable']} of {cell['runs']} runs)"
+    if thesis != "unstable" and ours_unstable:
+        return f"the thesis: ok ({thesis:.4f} mm); ours: {cell['unstable']} of {cell['runs']} runs unstable"
+    return None
 
 
 def rmse_cells(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
@@ -60,19 +74,25 @@ def rmse_cells(definition: StudyDefinition, rows: list[dict]) -> list[dict]:
     for key, members in cells.items():
         scenario, controller, gain_set, sensors, index = key
         stable = [r["rmse_mm"] for r in members if r["status"] == OK and r["rmse_mm"] is not None]
+        measured = [float(r["rmse_measured_mm"]) for r in members if r["status"] == OK and r.get("rmse_measured_mm") is not None]
         unstable_rmse = [r["rmse_mm"] for r in members if r["status"] not in (OK, "error") and r["rmse_mm"] is not None]
         unstable = sum(1 for r in members if r["status"] not in (OK, "error"))
         errors = sum(1 for r in members if r["status"] == "error")
         mean = statistics.fmean(stable) if stable else None
         sd = statistics.stdev(stable) if len(stable) > 1 else None
-        out.append({
+        cell = {
             "scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
             "trajectory": members[0]["trajectory"], "trajectory_index": index,
             "runs": len(members), "stable": len(stable), "unstable": unstable, "errors": errors,
             "mean_mm": mean, "sd_mm": sd, "unstable_mean_mm": _mean(unstable_rmse), "stroke_mm": members[0].get("stroke_mm"),
+            "measured_mean_mm": statistics.fmean(measured) if measured else None,
+            "measured_sd_mm": statistics.stdev(measured) if len(measured) > 1 else None,
             "mean_force_N": _mean([r.get("mean_force_N") for r in members]),
             "thesis_mm": _thesis_value(definition, scenario, controller, index),
-        })
+            "thesis_sd_mm": _thesis_value(definition, scenario, controller, index, "sd_mm"),
+        }
+        cell["status_disagreement"] = status_disagreement(cell)
+        out.append(cell)
     return out
 
 
@@ -112,32 +132,47 @@ def changes(definition: StudyDefinition, cells: list[dict]) -> list[dict]:
         change = None
         if c["mean_mm"] is not None and ref["mean_mm"]:
             change = 100.0 * (c["mean_mm"] / ref["mean_mm"] - 1.0)
+        thesis, thesis_nominal = _number_or_none(c["thesis_mm"]), _number_or_none(ref["thesis_mm"])
         out.append({
             "scenario": c["scenario"], "nominal": nominal, "controller": c["controller"], "gain_set": c["gain_set"],
             "nominal_gain_set": ref["gain_set"],
             "sensors": c["sensors"], "trajectory": c["trajectory"], "trajectory_index": c["trajectory_index"],
             "nominal_mm": ref["mean_mm"], "mean_mm": c["mean_mm"], "change_pct": change,
             "unstable": c["mean_mm"] is None,
+            "thesis_nominal_mm": thesis_nominal, "thesis_mm": thesis,
+            "thesis_change_pct": 100.0 * (thesis / thesis_nominal - 1.0) if thesis is not None and thesis_nominal else None,
+            "thesis_unstable": c["thesis_mm"] == "unstable",
         })
     return out
 
 
-def mean_changes(change_rows: list[dict], positions: list[int] | None = None) -> list[dict]:
+def _number_or_none(value) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def _average_change(values: list, nominal: list) -> float | None:
+    if all(v is not None for v in values + nominal) and sum(nominal) > 0:
+        return 100.0 * (sum(values) / sum(nominal) - 1.0)
+    return None
+
+
+def mean_changes(change_rows: list[dict], positions: list[int] | None = None,
+                 definition: StudyDefinition | None = None) -> list[dict]:
     """The average change per scenario and controller: of the RMSE averaged over the trajectories,
-    the thesis's reading ("increased by 19% on average": (0.0595 + 0.1612) / (0.0611 + 0.1241) − 1)."""
+    the thesis's reading ("increased by 19% on average": (0.0595 + 0.1612) / (0.0611 + 0.1241) − 1);
+    beside ours the same of the thesis's means, and the change its text states."""
     groups: dict[tuple, list] = {}
     for c in change_rows:
         if positions is None or c["trajectory_index"] in positions:
             groups.setdefault((c["scenario"], c["controller"], c["gain_set"], c["sensors"]), []).append(c)
+    stated = definition.thesis.change_pct if definition is not None and definition.thesis is not None else {}
     out = []
     for (scenario, controller, gain_set, sensors), members in groups.items():
-        ours = [c["mean_mm"] for c in members]
-        nominal = [c["nominal_mm"] for c in members]
-        change = None
-        if all(v is not None for v in ours + nominal) and sum(nominal) > 0:
-            change = 100.0 * (sum(ours) / sum(nominal) - 1.0)
         out.append({"scenario": scenario, "controller": controller, "gain_set": gain_set, "sensors": sensors,
-                    "change_pct": change})
+                    "change_pct": _average_change([c["mean_mm"] for c in members], [c["nominal_mm"] for c in members]),
+                    "thesis_change_pct": _average_change([c.get("thesis_mm") for c in members],
+                                                         [c.get("thesis_nominal_mm") for c in members]),
+                    "stated_change_pct": stated.get(scenario, {}).get(controller)})
     return out
 
 
@@ -221,13 +256,18 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
         "runs": len(rows),
         "rmse": cells,
         "change": change_rows,
-        "mean_change": mean_changes(change_rows, definition.average_trajectories),
+        "mean_change": mean_changes(change_rows, definition.average_trajectories, definition),
         "normalised": normalised(definition, cells),
         "average_positions": definition.average_trajectories,
         "spread": spread(definition, rows),
         "unstable": [
             {k: r.get(k) for k in ("scenario", "controller", "trajectory", "seed", "status", "reason", "folder")}
             for r in rows if r["status"] != OK
+        ],
+        "status_disagreements": [
+            {k: c[k] for k in ("scenario", "controller", "gain_set", "sensors", "trajectory", "trajectory_index",
+                               "status_disagreement")}
+            for c in cells if c["status_disagreement"]
         ],
     }
 
@@ -236,8 +276,8 @@ def build(definition: StudyDefinition, rows: list[dict]) -> dict[str, Any]:
 # Text: (title, header, rows) blocks shared by tables.txt and the CLI's rich tables.
 
 
-def _pct(x) -> str:
-    return "unstable" if x is None else f"{x:+.0f} %"
+def _pct(x, missing: str = "unstable") -> str:
+    return missing if x is None else f"{x:+.0f} %"
 
 
 def _rmse_text(c: dict) -> str:
@@ -251,10 +291,12 @@ def _rmse_text(c: dict) -> str:
     return text
 
 
-def _thesis_text(v) -> str:
+def _thesis_text(v, sd=None) -> str:
     if v is None:
         return "—"
-    return v if isinstance(v, str) else f"{v:.4f}"
+    if isinstance(v, str):
+        return v
+    return f"{v:.4f}" + (f" ± {sd:.4f}" if sd is not None else "")
 
 
 def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str], list[list[str]]]]:
@@ -265,14 +307,20 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
     if cells:
         multi = len({(c["gain_set"], c["sensors"]) for c in cells}) > 1
         has_thesis = any(c["thesis_mm"] is not None for c in cells)
+        has_measured = any(c.get("measured_mean_mm") is not None and c["measured_mean_mm"] != c["mean_mm"] for c in cells)
         header = ["scenario", "ctrl"] + (["gains · sensors"] if multi else []) + ["trajectory", "runs", "RMSE mm"]
-        header += ["thesis mm"] if has_thesis else []
+        header += ["measured mm"] if has_measured else []
+        header += ["thesis mm", "vs thesis"] if has_thesis else []
         header += ["mean force N"] if any(c["mean_force_N"] is not None for c in cells) else []
         body = []
         for c in cells:
             line = [c["scenario"], short(c["controller"])] + ([f"{c['gain_set']} · {c['sensors']}"] if multi else [])
             line += [c["trajectory"], str(c["runs"]), _rmse_text(c)]
-            line += [_thesis_text(c["thesis_mm"])] if has_thesis else []
+            if has_measured:
+                line.append(format_number(c.get("measured_mean_mm"), 4, fixed=True)
+                            + (f" ± {c['measured_sd_mm']:.4f}" if c.get("measured_sd_mm") is not None else ""))
+            if has_thesis:
+                line += [_thesis_text(c["thesis_mm"], c.get("thesis_sd_mm")), "STATUS DIFFERS" if c.get("status_disagreement") else ""]
             if "mean force N" in header:
                 line.append(format_number(c["mean_force_N"], 2, fixed=True))
             body.append(line)
@@ -280,12 +328,20 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
         out.append((f"RMSE per scenario and trajectory, mean ± sd over the stable repetitions{source}", header, body))
     if tables["change"]:
         nominal = tables["change"][0]["nominal"]
+        has_thesis = any(c.get("thesis_mm") is not None or c.get("thesis_unstable") for c in tables["change"])
         header = ["scenario", "ctrl", "trajectory", f"{nominal} mm", "mm", "change"]
+        header += ["thesis change", "thesis states"] if has_thesis else []
+
+        def thesis_cells(change: float | None, unstable: bool = False, stated: float | None = None) -> list[str]:
+            return [("unstable" if unstable else _pct(change, "—")), _pct(stated, "")] if has_thesis else []
+
         body = [[c["scenario"], short(c["controller"]), c["trajectory"], format_number(c["nominal_mm"], 4, fixed=True), format_number(c["mean_mm"], 4, fixed=True),
-                 _pct(c["change_pct"])] for c in tables["change"]]
+                 _pct(c["change_pct"])] + thesis_cells(c.get("thesis_change_pct"), c.get("thesis_unstable", False))
+                for c in tables["change"]]
         positions = tables.get("average_positions")
         average = "average" + (f" {','.join(map(str, positions))}" if positions else "")
-        body += [[m["scenario"], short(m["controller"]), average, "", "", _pct(m["change_pct"])] for m in tables["mean_change"]]
+        body += [[m["scenario"], short(m["controller"]), average, "", "", _pct(m["change_pct"])]
+                 + thesis_cells(m.get("thesis_change_pct"), False, m.get("stated_change_pct")) for m in tables["mean_change"]]
         out.append((f"Change against the nominal scenario ({nominal})", header, body))
     norm = tables["normalised"]
     if norm and len({n["stroke_mm"] for n in norm}) > 1:
@@ -306,6 +362,11 @@ def blocks(tables: dict, limit: int | None = None) -> list[tuple[str, list[str],
                 + [("—" if n not in sp["correlation"] else f"{sp['correlation'][n]:+.2f}") for n in names]
                 for sp in tables["spread"]]
         out.append(("Spread over the varied values (r: correlation of the RMSE with each value)", header, body))
+    if tables.get("status_disagreements"):
+        header = ["scenario", "ctrl", "trajectory", "why"]
+        body = [[d["scenario"], short(d["controller"]), str(d["trajectory"]), d["status_disagreement"]]
+                for d in tables["status_disagreements"]]
+        out.append((f"STATUS DIFFERS FROM THE THESIS in {len(body)} cell(s)", header, body))
     if tables["unstable"]:
         header = ["scenario", "ctrl", "trajectory", "seed", "reason"]
         body = [[u["scenario"], short(u["controller"]), str(u["trajectory"]), str(u["seed"]), u["reason"] or u["status"]]

@@ -28,9 +28,14 @@ scenarios:
     gain_sets: [tuned]
     trajectories: [rm59104-step-15mm, rm59104-ramp-3mms, rm59104-sine-1hz, rm59104-sine-2hz]
 thesis:
-  source: Tables 4.5.3, 5.3.4, 5.3.5 (rig experiments, mean of five; the 3SD-T has no trajectory 4 there)
+  source: Tables 4.5.2, 5.3.4, 5.3.5 (rig experiments, mean ± sd of five tests)
   rmse_mm:
-    3sd-t: {inverse-dynamics: [0.0611, 0.0716, 0.1241, null], backstepping: [0.0737, 0.0971, 0.1359, null]}
+    3sd-t: {inverse-dynamics: [0.0611, 0.0716, 0.1241, 0.2283], backstepping: [0.0737, 0.0971, 0.1359, 0.2510]}
     sm-6: {inverse-dynamics: [0.0449, 0.0822, 0.1411, unstable], backstepping: [0.0554, 0.0678, 0.1090, 0.2755]}
     rm59104: {inverse-dynamics: [0.1236, 0.0561, 0.5662, 0.5707], backstepping: [0.1155, 0.0974, 0.4505, 0.4974]}
     rm59104 tuned: {inverse-dynamics: [0.1236, 0.0561, 0.5662, 0.5707], backstepping: [0.1155, 0.0974, 0.4505, 0.4974]}
+  sd_mm:
+    3sd-t: {inverse-dynamics: [0.0138, 0.0085, 0.0118, 0.0195], backstepping: [0.0258, 0.0238, 0.0171, 0.0108]}
+    sm-6: {inverse-dynamics: [0.0023, 0.0209, 0.0061, null], backstepping: [0.0053, 0.0164, 0.0085, 0.0092]}
+    rm59104: {inverse-dynamics: [0.0144, 0.0031, 0.0391, 0.0241], backstepping: [0.0053, 0.0099, 0.0252, 0.0402]}
+    rm59104 tuned: {inverse-dynamics: [0.0144, 0.0031, 0.0391, 0.0241], backstepping: [0.0053, 0.0099, 0.0252, 0.0402]}

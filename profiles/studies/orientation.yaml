@@ -17,7 +17,12 @@ scenarios:
   - name: vertical
     set: {load.orientation: vertical}
 thesis:
-  source: Table 5.2.4 (rig experiments, mean of five)
+  source: Tables 4.5.2, 5.2.3, 5.2.4 (rig experiments, mean ± sd of five tests; the text of 5.2.2)
   rmse_mm:
     horizontal: {inverse-dynamics: [0.0611, 0.1241], backstepping: [0.0737, 0.1359]}
     vertical: {inverse-dynamics: [0.1636, 0.2971], backstepping: [0.0970, 0.3547]}
+  sd_mm:
+    horizontal: {inverse-dynamics: [0.0138, 0.0118], backstepping: [0.0258, 0.0171]}
+    vertical: {inverse-dynamics: [0.0218, 0.0685], backstepping: [0.0055, 0.1418]}
+  change_pct:
+    vertical: {inverse-dynamics: 149, backstepping: 116}

@@ -20,8 +20,13 @@ scenarios:
   - name: 1.106 kg
     plant: {load.moving_mass: 1.106 kg}
 thesis:
-  source: Table 5.2.2 (rig experiments, mean of five)
+  source: Tables 4.5.2, 5.2.1, 5.2.2 (rig experiments, mean ± sd of five tests; the text of 5.2.1)
   rmse_mm:
     1.532 kg: {inverse-dynamics: [0.0611, 0.1241], backstepping: [0.0737, 0.1359]}
     2.326 kg: {inverse-dynamics: [0.0595, 0.1612], backstepping: [0.0656, 0.1549]}
     1.106 kg: {inverse-dynamics: [unstable, unstable], backstepping: [unstable, unstable]}
+  sd_mm:
+    1.532 kg: {inverse-dynamics: [0.0138, 0.0118], backstepping: [0.0258, 0.0171]}
+    2.326 kg: {inverse-dynamics: [0.0157, 0.0297], backstepping: [0.0231, 0.0057]}
+  change_pct:
+    2.326 kg: {inverse-dynamics: 19, backstepping: 5}
