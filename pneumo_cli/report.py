@@ -15,6 +15,12 @@ folder.
 Each case gets a ratio ours/thesis and is *flagged* when the two differ by more than a factor
 :data:`FLAG_FACTOR`. Each run also gets a *status* by a stated criterion (:func:`classify`), so that
 an unstable run reads "oscillating/diverged" and not just as a big number.
+
+The rig's experiments (Tables 4.5.1, 4.5.2, 4.5.3, 5.2.1-5.2.4, 5.3.4, 5.3.5; the shipped data of
+:mod:`pneumo_cli.experiments`) are :class:`Experiment` cases: every cell the rig ran, the unstable
+ones included, :data:`REPEATS` seeds each on the system's rig-grade twin, compared against the
+measured position as the rig's numbers are (``rmse_measured_mm``), with both statuses; see
+docs/thesis-tables.md for the JSON they give.
 """
 
 from __future__ import annotations
