@@ -287,6 +287,21 @@ def check_case_schema(entry: dict) -> None:
     assert entry["flagged"] == (entry["flag"] is not None)
 
 
+def test_the_printed_experiment_table_says_what_it_compared(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "pneumo_cli", "report", "thesis", "--table", "4.5.1", "--repeats", "1",
+                           "--profile", "3sd-t", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=ENV,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert data["profiles"] == {"3sd-t": "3sd-t"} and data["notes"] == []  # chosen, so no fallback note
+    out = done.stdout
+    assert "Table 4.5.1" in out and "0.06 0.05 0.06 0.07 0.08" in out and "±0.08" in out
+    ours = [f"{c['runs'][0]['sse_measured_mm']:.3f}" for c in data["cases"]]
+    assert all(value in out for value in ours), "each seed's measured steady-state error is printed"
+    s = data["summary"]
+    assert f"steady-state error within x1.5 of the rig's range: {s['sse_within_factor']} of 2" in out
+
+
 def test_a_bad_profile_is_one_line_before_anything_runs(tmp_path):
     done = subprocess.run([sys.executable, "-m", "pneumo_cli", "report", "thesis", "--table", "5.3", "--profile", "sm-6=no-such",
                            "--out", str(tmp_path / "r")], capture_output=True, text=True, env=ENV, timeout=120)
