@@ -619,6 +619,9 @@ def thesis_report(
         used[system], note = experiment_profile(system, chosen)
         if note:
             notes.append(note)
+    if profile is not None and not simulation and "3sd-t" not in used:
+        raise PneumoError(f"--profile {profile}: a bare profile is the 3SD-T's and the simulation tables', and these "
+                          f"tables have neither; give SYSTEM=NAME ({', '.join(f'{k}=...' for k in used)})")
     unknown = sorted(set(chosen) - set(used) - {"3sd-t"})
     if unknown:
         raise PneumoError(f"--profile {unknown[0]}=...: no table asked for runs the {unknown[0]} system; "

@@ -307,6 +307,11 @@ def test_a_bad_profile_is_one_line_before_anything_runs(tmp_path):
                            "--out", str(tmp_path / "r")], capture_output=True, text=True, env=ENV, timeout=120)
     assert done.returncode == 1 and "no-such" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "r").exists()
+    with pytest.raises(report.PneumoError, match="give SYSTEM=NAME"):  # a bare name is the 3SD-T's: none in 5.3
+        report.thesis_report(tmp_path / "r", ["5.3"], profile="sm-6")
+    with pytest.raises(report.PneumoError, match="no table asked for runs the sm-6 system"):
+        report.thesis_report(tmp_path / "r", ["4.5.2"], profiles={"sm-6": "sm-6"})
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.slow
