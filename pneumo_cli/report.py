@@ -316,13 +316,12 @@ def cases(tables: Iterable[str] = DEFAULT_TABLES) -> list[Case | Experiment]:
 
 
 def _experiment(table: str, cell: experiments.RmseCell, source: str | None = None) -> Experiment:
-    scenario = EXPERIMENTS.scenarios[cell.scenario]
     return Experiment(
         table=table, source=source or cell.table, system=cell.system, scenario=cell.scenario,
-        controller=cell.controller, trajectory=EXPERIMENTS.trajectory(cell.system, cell.trajectory),
+        controller=cell.controller, trajectory=cell.trajectory_name,
         trajectory_index=cell.trajectory, quantity="rmse", thesis_status=cell.status, thesis_rmse_mm=cell.mean,
-        thesis_sd_mm=cell.sd, thesis_tests_mm=list(cell.tests) if cell.tests else None, gains=EXPERIMENTS.gains,
-        plant=tuple(scenario.plant.items()), set=tuple(scenario.set.items()),
+        thesis_sd_mm=cell.sd, thesis_tests_mm=list(cell.tests) if cell.tests else None, gains=cell.gains,
+        sensors=EXPERIMENTS.sensors, plant=cell.plant, set=cell.set,
     )
 
 
@@ -336,13 +335,14 @@ def experiment_cases(tables: Iterable[str]) -> list[Experiment]:
     out: list[Experiment] = []
     if "4.5.1" in tables:
         for sse in data.sse_mm:
-            scenario = data.scenarios[sse.scenario]
+            # the runs are those of the same step in Table 4.5.2 (its gains and changes)
+            step = data.rmse(sse.system, sse.scenario, sse.controller, sse.trajectory)
             out.append(Experiment(
                 table="4.5.1", source=sse.table, system=sse.system, scenario=sse.scenario, controller=sse.controller,
-                trajectory=data.trajectory(sse.system, sse.trajectory), trajectory_index=sse.trajectory,
+                trajectory=sse.trajectory_name, trajectory_index=sse.trajectory,
                 quantity="sse", thesis_status="ok", thesis_rmse_mm=None, thesis_sd_mm=None, thesis_tests_mm=None,
-                thesis_sse_mm=sse.range, thesis_sse_tests_mm=list(sse.tests), gains=data.gains,
-                plant=tuple(scenario.plant.items()), set=tuple(scenario.set.items()),
+                thesis_sse_mm=sse.range, thesis_sse_tests_mm=list(sse.tests), gains=step.gains if step else "experiment",
+                sensors=data.sensors, plant=step.plant if step else (), set=step.set if step else (),
             ))
     if "4.5.2" in tables:
         out += [_experiment("4.5.2", c) for c in data.rmse_mm if c.table == "4.5.2"]

@@ -45,8 +45,8 @@ def test_every_published_cell_is_there_once_and_the_unstable_ones_are_the_thesis
     assert by_table == {"4.5.2": 8, "4.5.3": 3, "5.2.1": 4, "5.2.2": 4, "5.2.3": 4, "5.3.4": 8, "5.3.5": 8}
     unstable = sorted((c.system, c.scenario, c.controller, c.trajectory) for c in DATA.rmse_mm if c.status == "unstable")
     assert unstable == [
-        ("3sd-t", "payload 1.106 kg", BS, 1), ("3sd-t", "payload 1.106 kg", BS, 3),
-        ("3sd-t", "payload 1.106 kg", ID, 1), ("3sd-t", "payload 1.106 kg", ID, 3),
+        ("3sd-t", "payload-1.106kg", BS, 1), ("3sd-t", "payload-1.106kg", BS, 3),
+        ("3sd-t", "payload-1.106kg", ID, 1), ("3sd-t", "payload-1.106kg", ID, 3),
         ("sm-6", "nominal", ID, 4),
     ]
 
@@ -73,8 +73,8 @@ def test_the_report_and_the_shipped_studies_print_the_data_files_numbers():
     assert report.TABLE_4_5_3[("pva", "sine-1hz")] == 0.9226 and report.TABLE_4_5_3[(BS, "ramp-5mms")] == 0.0971
     assert report.TABLE_5_3[("sm-6", ID, 4)] is None and report.TABLE_5_3[("rm59104", BS, 4)] == 0.4974
     studies = {  # study -> (its scenario -> (system, data file scenario), trajectory positions)
-        "payload": ({"1.532 kg": ("3sd-t", "nominal"), "2.326 kg": ("3sd-t", "payload 2.326 kg"),
-                     "1.106 kg": ("3sd-t", "payload 1.106 kg")}, (1, 3)),
+        "payload": ({"1.532 kg": ("3sd-t", "nominal"), "2.326 kg": ("3sd-t", "payload-2.326kg"),
+                     "1.106 kg": ("3sd-t", "payload-1.106kg")}, (1, 3)),
         "orientation": ({"horizontal": ("3sd-t", "nominal"), "vertical": ("3sd-t", "vertical")}, (1, 3)),
         "generality": ({"3sd-t": ("3sd-t", "nominal"), "sm-6": ("sm-6", "nominal"), "rm59104": ("rm59104", "nominal"),
                         "rm59104 tuned": ("rm59104", "nominal")}, (1, 2, 3, 4)),
@@ -106,7 +106,7 @@ def test_the_experiment_tables_cases():
     count = {t: sum(1 for c in cases if c.table == t) for t in report.EXPERIMENT_TABLES}
     assert count == {"4.5.1": 2, "4.5.2": 8, "4.5.3": 9, "5.2": 16, "5.3": 16}
     assert {c.gains for c in cases} == {"experiment"} and {c.sensors for c in cases} == {"full"}
-    heavy = [c for c in cases if c.scenario == "payload 2.326 kg"]
+    heavy = [c for c in cases if c.scenario == "payload-2.326kg"]
     assert heavy and all(c.plant == (("load.moving_mass", "2.326 kg"),) and c.set == () for c in heavy)
     vertical = [c for c in cases if c.scenario == "vertical"]
     assert vertical and all(c.set == (("load.orientation", "vertical"),) and c.plant == () for c in vertical)
@@ -123,7 +123,7 @@ def test_the_experiment_tables_cases():
 
 
 def test_a_run_is_repeated_by_its_printed_command():
-    case = next(c for c in report.experiment_cases(["5.2"]) if c.scenario == "payload 2.326 kg")
+    case = next(c for c in report.experiment_cases(["5.2"]) if c.scenario == "payload-2.326kg")
     spec = report.experiment_spec(case, "3sd-t-rig", 4)
     assert report.command_of(spec) == (
         f"pneumo sim --profile 3sd-t-rig --ctrl {case.controller} --traj {case.trajectory} --gains experiment "
@@ -169,7 +169,7 @@ def _case(table, scenario, controller, index, system="3sd-t"):
 
 
 def test_a_thesis_unstable_cell_that_we_track_is_a_status_disagreement_flagged_loudly():
-    case = _case("5.2", "payload 1.106 kg", ID, 1)
+    case = _case("5.2", "payload-1.106kg", ID, 1)
     assert case.thesis_status == "unstable" and case.thesis_rmse_mm is None
     res = _result(case, [OK] * 5, [0.05, 0.06, 0.05, 0.04, 0.05])
     assert res.status == "ok" and not res.status_agrees and res.flagged
@@ -215,20 +215,20 @@ def test_table_4_5_1_compares_the_worst_seeds_steady_state_error_with_the_rigs_r
 
 def test_the_changes_against_nominal_beside_the_thesiss():
     cases = {(c.scenario, c.controller, c.trajectory_index): c for c in report.experiment_cases(["5.2"])}
-    measured = {("nominal", 1): 0.05, ("nominal", 3): 0.10, ("payload 2.326 kg", 1): 0.06, ("payload 2.326 kg", 3): 0.12,
+    measured = {("nominal", 1): 0.05, ("nominal", 3): 0.10, ("payload-2.326kg", 1): 0.06, ("payload-2.326kg", 3): 0.12,
                 ("vertical", 1): 0.10, ("vertical", 3): 0.20}
     results = []
     for (scenario, _ctrl, index), case in cases.items():
-        if scenario == "payload 1.106 kg":
+        if scenario == "payload-1.106kg":
             results.append(_result(case, [UNSTABLE] * 2, [4.0, 4.0]))
         else:
             results.append(_result(case, [OK] * 2, [measured[(scenario, index)]] * 2))
     changes = {(c["scenario"], c["controller"]): c for c in report.experiment_changes(results)}
-    heavy = changes[("payload 2.326 kg", ID)]
+    heavy = changes[("payload-2.326kg", ID)]
     assert heavy["ours_pct"] == pytest.approx(20.0) and heavy["stated_pct"] == 19
     assert heavy["thesis_pct"] == pytest.approx(100 * ((0.0595 + 0.1612) / (0.0611 + 0.1241) - 1))
     assert changes[("vertical", BS)]["stated_pct"] == 116 and changes[("vertical", BS)]["ours_pct"] == pytest.approx(100.0)
-    light = changes[("payload 1.106 kg", BS)]
+    light = changes[("payload-1.106kg", BS)]
     assert light["ours_pct"] is None and light["thesis_pct"] is None and light["status"] == light["thesis_status"] != "ok"
 
 
