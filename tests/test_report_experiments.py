@@ -248,6 +248,23 @@ def test_one_experimental_cell_through_the_batch_engine_gives_both_errors_per_se
     assert res.status_agrees == (res.status != "ok") and res.flagged == (not res.status_agrees)
 
 
+def test_a_runs_printed_command_repeats_it(tmp_path):
+    """The command in a run's record, run as typed, gives that run's numbers (plant-only payload, seed)."""
+    import shlex
+
+    case = _case("5.2", "payload-2.326kg", BS, 1)
+    spec = report.experiment_spec(case, "3sd-t", 2)
+    outcome = run_batch([spec, report.experiment_spec(case, "3sd-t", 3)])[0]
+    res = report.experiment_result(case, "3sd-t", [(spec, outcome)])
+    argv = shlex.split(res.runs[0].command)
+    assert argv[:2] == ["pneumo", "sim"]
+    done = subprocess.run([sys.executable, "-m", "pneumo_cli", *argv[1:], "--json", "--no-plots", "--out", str(tmp_path / "r")],
+                          capture_output=True, text=True, env=ENV, timeout=300)
+    assert done.returncode == 0, done.stderr
+    again = json.loads(done.stdout)
+    assert again["rmse_measured_mm"] == res.runs[0].rmse_measured_mm and again["rmse_mm"] == res.runs[0].rmse_mm
+
+
 def test_the_json_schema_through_the_cli(tmp_path):
     done = subprocess.run([sys.executable, "-m", "pneumo_cli", "report", "thesis", "--table", "4.5.1", "--repeats", "2",
                            "--json", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=ENV, timeout=600)
