@@ -97,15 +97,26 @@ def write_mat_from_csv(path: Path, csv_path: Path, compress: bool = True) -> int
         header, files, rows = _column_files(csv_path, scratch if _writable(scratch) else Path(tempfile.gettempdir()))
     except OSError as exc:
         raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
-    def blocks_of(i: int, name: str):
-        files[i].seek(0)
-        return _blocks(files[i], _matrix_header(name, rows))
-
     try:
-        _write_elements(path, header, blocks_of, compress, scratch if _writable(scratch) else None)
+        return write_mat_from_column_files(path, header, files, rows, compress)
     finally:
         for column in files:
             column.close()
+
+
+def write_mat_from_column_files(path: Path, names: list[str], files: list, rows: int, compress: bool = True) -> int:
+    """Write ``path`` (.mat) from one binary file of little-endian doubles per column (``rows``
+    each), as :func:`write_mat_from_csv` does from the scratch files it fills; returns ``rows``.
+    A streamed compiled run gathers its columns so (``pneumo_cli.fast.logfile.StreamedRun``)."""
+    path = Path(path)
+    scratch = path.parent if path.parent.is_dir() else Path(tempfile.gettempdir())
+
+    def blocks_of(i: int, name: str):
+        files[i].flush()
+        files[i].seek(0)
+        return _blocks(files[i], _matrix_header(name, rows))
+
+    _write_elements(path, names, blocks_of, compress, scratch if _writable(scratch) else None)
     return rows
 
 

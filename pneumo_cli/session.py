@@ -325,6 +325,7 @@ def execute(
             # A short run is still whole in memory: its metrics are exact. A long one's come from the
             # streaming accumulators (timing quantiles then to within 0.23 %, see RunningMetrics).
             log = recorder.as_arrays() if recorder.in_memory else None
+            running = getattr(recorder, "running", running)  # a streamed compiled run gathered its own
             metrics = summarize(prepared, result, log, None if log is not None else running)
             metrics["clock"] = "virtual" if not realtime else ("hardware" if isinstance(clock, BackendClock) else "software")
             metrics["backend"] = BackendBase.member(backend, "run_info") or {"name": system.backend.name}
@@ -356,6 +357,10 @@ def _write_mat(folder: Path, recorder: Recorder, result: LoopResult) -> None:
     (``csvformat.as_logged``, bit for bit) without parsing the file."""
     from pneumo_cli import export
 
+    streamed = getattr(recorder, "write_mat", None)
+    if streamed is not None:  # a long compiled run gathered log.mat's columns as it went
+        streamed(folder / runfolder.MAT)
+        return
     table = getattr(recorder, "table", None) if result.extra.get("path") == "compiled" else None
     if table is None:
         export.write_mat_from_csv(folder / runfolder.MAT, folder / runfolder.LOG)

@@ -227,21 +227,28 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
     Each tick is timed in the kernel with the CPU's cycle counter (see :class:`TickClock`), its
     compute time checked against the budget as the plain loop does on a virtual clock: reported,
     never acted on. Without a cycle counter the timing rows stay NaN and the budget is judged
-    per chunk from its mean time per tick."""
-    import concurrent.futures
+    per chunk from its mean time per tick.
 
-    import numpy as np
+    A run longer than :data:`~pneumo_cli.recorder.KEEP_TICKS` with a log file streams: memory
+    stays at the chunks under way (see :mod:`pneumo_cli.fast.logfile`); its recorder is then a
+    :class:`~pneumo_cli.fast.logfile.StreamedLog`, with the metrics gathered and ``log.mat``'s
+    columns ready."""
+    import concurrent.futures
 
     from pneumo_cli.executor import LoopResult, Terminated
     from pneumo_cli.fast import layout as L
-    from pneumo_cli.fast.logfile import ArrayLog, CsvWriter
+    from pneumo_cli.fast.logfile import ArrayLog, CsvWriter, LogTable, StreamedLog, StreamedRun, streams
     from pneumo_cli.fast.twin import write_back
 
     writer = CsvWriter(log_path) if log_path is not None else None  # before the kernel loads, which may take seconds
     k = load_kernel(notice)
     clock = _tick_clock if kernel_times_ticks() else None
     n = twin.n_ticks
-    log = np.empty((24, n))  # one row per column of the tick log
+    # One row per column of the tick log. A long run with a log file streams: the pages of the
+    # ticks written go back to the system, and the metrics and log.mat are gathered as it goes.
+    table = LogTable(n, streams(log_path, n))
+    log = table.array
+    gathered = StreamedRun(log_path.parent, prepared.trajectory.rise_end_s) if table.streamed and log_path else None
     done = 0  # ticks the kernel has computed
     settled = 0  # ... whose timing is in microseconds and checked against the budget
     code = 0
@@ -275,6 +282,15 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
                 budget.consecutive = 0
         settled = end
 
+    def consume(start: int, end: int) -> None:
+        """Ticks ``start`` to ``end``, settled, to log.csv (and, streaming, to what the end of
+        the run needs of them); then their memory goes."""
+        if writer is not None:
+            writer.write(log, start, end)
+        if gathered is not None:
+            gathered.add(log, start, end)
+        table.release(end)
+
     wall_start = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="pneumo-kernel") as pool:
         running = pool.submit(chunk, 0) if n else None
@@ -292,8 +308,7 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
                 with signals_held():
                     if code == 0 and done < n:
                         running = pool.submit(chunk, done)
-                    if writer is not None:
-                        writer.write(log, previous, done)
+                    consume(previous, done)
         except (KeyboardInterrupt, Terminated) as exc:
             with signals_held(reraise=False):  # a second Ctrl-C: the stop is already under way
                 interrupted = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "SIGTERM"
@@ -304,10 +319,11 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
                     settle(done, seconds, code != 0)
     with signals_held(reraise=interrupted is None):
         if writer is not None and writer.written < done:
-            writer.write(log, writer.written, done)
+            consume(writer.written, done)
     wall_s = time.perf_counter() - wall_start
+    last_row = (gathered.last if gathered is not None else log[:, done - 1]) if done else None
     if stop_reason is None:
-        stop_reason = stop_message(code, log[:, done - 1] if done else None, limits, int(twin.state[L.S_PINNED]))
+        stop_reason = stop_message(code, last_row, limits, int(twin.state[L.S_PINNED]))
     write_back(prepared, twin)
     safe_at_tick = None
     if stop_reason is not None:
@@ -318,7 +334,9 @@ def run(prepared, twin, log_path: Path | None, budget, limits, on_progress=None,
         safe_at_tick = done
     if writer is not None:
         writer.close()
-    recorder = cast("Recorder", ArrayLog(log, done))  # what callers use of a Recorder after a run
+    # what callers use of a Recorder after a run
+    recorder = cast("Recorder", StreamedLog(log_path, done, gathered) if gathered is not None and log_path
+                    else ArrayLog(log, done))
     result = LoopResult(done, stop_reason, budget.overruns, 0, budget.limit_s, recorder, budget.worst_streak,
                         interrupted, safe_at_tick, wall_s)
     result.extra["path"] = "compiled"
