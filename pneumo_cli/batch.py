@@ -134,8 +134,9 @@ def judge(prepared, metrics: dict, log: dict) -> tuple[RunStatus, str]:
     return status, reason
 
 
-def run_spec(spec: RunSpec) -> Outcome:
+def run_spec(spec: RunSpec, measure: Callable[[Any, dict], dict] | None = None) -> Outcome:
     """Simulate one spec and classify it (a top-level function, so a worker process can run it).
+    ``measure(prepared, columns) -> dict``: more metrics from the run's log (a study's).
 
     A run that raises gives an ``error`` outcome: one bad case does not sink a batch. A run stopped
     by Ctrl-C or SIGTERM re-raises the signal: it is the batch that was interrupted, not the run.
@@ -153,7 +154,10 @@ def run_spec(spec: RunSpec) -> Outcome:
             if result.interrupted == "SIGTERM":
                 raise Terminated()
             metrics = outcome.metrics
-            status, reason = judge(outcome.prepared, metrics, result.recorder.as_arrays())
+            columns = result.recorder.as_arrays()
+            status, reason = judge(outcome.prepared, metrics, columns)
+            if measure is not None:
+                metrics.update(measure(outcome.prepared, columns))
             return Outcome(spec.key, status, reason, metrics, str(out) if spec.out else None,
                            time.perf_counter() - start)
     except (KeyboardInterrupt, Terminated):

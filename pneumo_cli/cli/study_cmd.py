@@ -41,6 +41,9 @@ SamplesOpt = Annotated[Optional[int], typer.Option("--samples", min=1, help="Wit
 UniformOpt = Annotated[Optional[list[str]], typer.Option("--uniform", help="A random value for plant and controller: KEY=LOW,HIGH[,UNIT]; repeatable.")]
 UniformPlantOpt = Annotated[Optional[list[str]], typer.Option("--uniform-plant", help="A random plant-only value: KEY=LOW,HIGH[,UNIT]; repeatable.")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="First noise seed (and the random draws' seed).")]
+RunFoldersOpt = Annotated[Optional[str], typer.Option(
+    "--run-folders", help="A folder per run (all), none (the rows only, each with the command that repeats its run), "
+                          "or auto: all for a study of at most 100 runs (default: the study's, auto).")]
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write the overlay plots into the study folder.")]
 
 
@@ -181,6 +184,7 @@ def study(
     uniform: UniformOpt = None,
     uniform_plant: UniformPlantOpt = None,
     seed: SeedOpt = None,
+    run_folders: RunFoldersOpt = None,
 ) -> None:
     """Run a study (chapter 5): many runs, tabled like the thesis; `pneumo study list` names them.
 
@@ -214,6 +218,7 @@ def study(
             result = runner.run_study(
                 definition, out=folder, executor=executor, workers=workers, resume=resume, duration=duration,
                 repetitions=repetitions, plots=plots, on_planned=progress.planned, on_row=progress.row, source=source,
+                run_folders=run_folders,
             )
     except (KeyboardInterrupt, Terminated) as exc:
         signal_code = ExitCode.SIGTERM if isinstance(exc, Terminated) else ExitCode.SIGINT

@@ -33,9 +33,15 @@ class PreparedCache:
     that differ in their trajectory, their plant-only overrides or their duration share one: that is
     what a plant-only variant means (the controller keeps the profile's model)."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep_variants: bool = True) -> None:
         self.bases: dict[Any, _Base | None] = {}  # None: the spec's profile is a run folder, not shared
         self.controllers: dict[Any, tuple[Any, Any]] = {}
+        #: Plant-only and noise-seed variants are derived from the base without them (``roots``):
+        #: only the simulator is built again. ``keep_variants=False`` (a study, whose variants are
+        #: each run once) keeps the roots only, so memory does not grow with the number of runs.
+        self.keep_variants = keep_variants
+        self.roots: dict[Any, _Base | None] = {}
+        self._backend_settings: dict[int, Any] = {}
 
 
 class _Base:
@@ -93,13 +99,15 @@ def _from_base(spec, cache: PreparedCache):
         hash(key)
     except TypeError:
         return None
+    base = cache.bases.get(key)
     if key not in cache.bases:
-        base = None
         if not loader.run_settings(spec.profile):
-            planned = _planned(prepare(_request(dataclasses.replace(key, key=spec.key), None)))
-            base = _Base(*planned) if planned is not None else None
-        cache.bases[key] = base
-    base = cache.bases[key]
+            base = _variant(key, spec.key, cache)
+            if base is None:
+                planned = _planned(prepare(_request(dataclasses.replace(key, key=spec.key), None)))
+                base = _Base(*planned) if planned is not None else None
+        if cache.keep_variants or not (key.plant or key.seed is not None):
+            cache.bases[key] = base
     if base is None:
         return None
     choice, controller = _controller(spec, base.prepared, cache)
@@ -110,6 +118,51 @@ def _from_base(spec, cache: PreparedCache):
     prepared = dataclasses.replace(base.prepared, choice=choice, controller=controller)
     return (prepared, dataclasses.replace(twin, config=config, kinds=kinds, valves=valves, state=state, controller=custom),
             base.n_ticks, base.limits, base.budget)
+
+
+def _variant(key, name: str, cache: PreparedCache):
+    """The base of a spec that differs from another only in plant-only values and the noise seed,
+    derived from that other one's (its root, prepared once): the simulator built again from the
+    root's profile with those values, everything the controller sees shared. None when the spec
+    has no such values or the root's backend takes no plant-only values."""
+    import dataclasses
+
+    from pneumo_cli import build, fast
+    from pneumo_cli.batch import _request
+    from pneumo_cli.profiles import loader
+    from pneumo_cli.session import prepare
+
+    if not key.plant and key.seed is None:
+        return None
+    root_key = dataclasses.replace(key, plant=(), seed=None)
+    if root_key not in cache.roots:
+        planned = _planned(prepare(_request(dataclasses.replace(root_key, key=name), None)))
+        cache.roots[root_key] = _Base(*planned) if planned is not None else None
+    root = cache.roots[root_key]
+    if root is None:
+        return None
+    prepared = root.prepared
+    found = cache._backend_settings.get(id(root))
+    if found is None:
+        found = cache._backend_settings[id(root)] = build.backend_settings(prepared.system, None, prepared.source)
+    backend_cls, settings = found
+    if key.plant and "plant" not in type(settings).model_fields:
+        return None
+    system = prepared.system
+    if key.seed is not None:  # sensors.noise.seed, as RunSpec.overrides sets it; only the simulator's noise reads it
+        sensors = system.sensors
+        noise = sensors.noise.model_copy(update={"seed": int(key.seed)})
+        system = system.model_copy(update={"sensors": sensors.model_copy(update={"noise": noise})})
+    if key.plant:
+        plant = loader.apply_overrides(settings.plant, key.plant, prepared.source)
+        settings = settings.model_copy(update={"plant": plant})
+    backend = backend_cls(system, settings, start_position=prepared.trajectory.at(0.0).y)
+    variant = dataclasses.replace(prepared, system=system, backend=backend)
+    backend.open()
+    twin, _ = fast.plan(variant, root.n_ticks, root.limits)
+    if twin is None:
+        return None
+    return _Base(variant, twin, root.n_ticks, root.limits, root.budget)
 
 
 def _controller(spec, base, cache: PreparedCache):
@@ -176,8 +229,10 @@ def _run_group(module, arrays, twins, ticks, stops) -> None:
         ticks[index], stops[index] = sub_ticks, sub_stops
 
 
-def run_specs(specs, threads: int | None = None, on_outcome=None, cache: PreparedCache | None = None) -> dict:
+def run_specs(specs, threads: int | None = None, on_outcome=None, cache: PreparedCache | None = None,
+              measure=None) -> dict:
     """Run every eligible spec the kernel can take; ``{index: Outcome}`` for those it ran.
+    ``measure(prepared, columns) -> dict``: more metrics from each run's log (a study's).
 
     A pipeline of two: while the kernel runs one group in a helper thread (numba releases the GIL),
     this thread prepares the next, so the Python half of each run overlaps the compiled half."""
@@ -237,14 +292,14 @@ def run_specs(specs, threads: int | None = None, on_outcome=None, cache: Prepare
                 share = (time.perf_counter() - began) / len(group)
                 began = time.perf_counter()
                 running = launch(pool, following)
-                _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome)
+                _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome, measure)
         # Runs that keep their folder (no plots): here, one after another on the loaded kernel, rather
         # than in worker processes that would each first load it (or run plain).
         from pneumo_cli.batch import run_spec
 
         for index, spec in enumerate(specs):
             if spec.out and not spec.plots and index not in done and _prepare(spec, cache) is not None:
-                outcome = run_spec(spec)
+                outcome = run_spec(spec, measure)
                 done[index] = outcome
                 if on_outcome is not None:
                     on_outcome(outcome)
@@ -253,7 +308,7 @@ def run_specs(specs, threads: int | None = None, on_outcome=None, cache: Prepare
     return done
 
 
-def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome) -> None:
+def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcome, measure=None) -> None:
     from pneumo_cli import fast
     from pneumo_cli.batch import Outcome, judge
     from pneumo_cli.fast import layout as L
@@ -282,6 +337,8 @@ def _finish(specs, group, arrays, ticks, stops, kernel_s, share, done, on_outcom
         metrics["backend"] = BackendBase.member(prepared.backend, "run_info") or {"name": prepared.system.backend.name}
         metrics["realtime_policy"] = None
         status, why = judge(prepared, metrics, columns)
+        if measure is not None:
+            metrics.update(measure(prepared, columns))
         outcome = Outcome(specs[index].key, status, why, metrics, None, share)
         done[index] = outcome
         if on_outcome is not None:

@@ -37,6 +37,8 @@ from pneumo_cli.errors import ProfileError
 from pneumo_cli.profiles import loader
 
 Applies = Literal["plant", "both"]
+#: ``run_folders: auto`` keeps a folder per run up to this many runs (beyond, the rows only).
+AUTO_FOLDERS_UP_TO = 100
 
 
 class _Strict(BaseModel):
@@ -153,6 +155,9 @@ class StudyDefinition(_Strict):
     random: RandomSample | None = None
     repetitions: int = Field(1, gt=0)
     seed: int = 0
+    #: A folder per run (log.csv, log.mat, profile.yaml) or none (each row still names what repeats
+    #: it); auto: folders for a study of at most :data:`AUTO_FOLDERS_UP_TO` runs.
+    run_folders: Literal["auto", "all", "none"] = "auto"
     duration: float | None = Field(None, gt=0)
     nominal: str | None = None
     average_trajectories: list[int] | None = None

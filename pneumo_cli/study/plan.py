@@ -15,7 +15,7 @@ from pneumo_cli.study.model import RandomParameter, StudyDefinition, TrajectoryE
 ROW_KEYS = (
     "scenario", "controller", "gain_set", "trajectory", "trajectory_index", "sensors", "seed", "repetition",
     "rmse_mm", "max_error_mm", "sse_mm", "status", "reason", "mean_force_N", "profile", "valve_model",
-    "stroke_mm", "seconds", "key", "folder",
+    "stroke_mm", "seconds", "key", "folder", "repeat",
 )
 
 

@@ -6,7 +6,8 @@ The study folder::
 
     study.yaml              the definition as run (defaults filled in)
     scenarios/<slug>.yaml   each scenario's resolved system profile (backend.sim.plant included)
-    runs/<key>/             one run folder per run (profile.yaml repeats it with `pneumo sim -p`)
+    runs/<key>/             one run folder per run (profile.yaml repeats it with `pneumo sim -p`),
+                            where kept (``run_folders``); every row names the command that repeats it
     progress.jsonl          one line per finished run, appended as runs finish
     rows.csv, rows.json     one row per run
     tables.json, tables.txt the thesis's kinds of tables
@@ -27,7 +28,7 @@ from pneumo_cli import batch
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.profiles import loader
 from pneumo_cli.study import builtin, tables as tabling
-from pneumo_cli.study.model import StudyDefinition
+from pneumo_cli.study.model import AUTO_FOLDERS_UP_TO, StudyDefinition
 from pneumo_cli.study.plan import ROW_KEYS, Plan, PlannedRun, plan as make_plan
 
 PROGRESS = "progress.jsonl"
@@ -90,26 +91,54 @@ def _request(spec: batch.RunSpec):
 
 
 def validate_plan(p: Plan, source: str) -> dict[str, dict]:
-    """Prepare one run of every distinct cell before anything runs, so a bad scenario key, gain
-    set or trajectory is one line naming the study file, and nothing is half-written. Returns each
+    """Prepare every distinct cell before anything runs, so a bad scenario key, gain set or
+    trajectory is one line naming the study file, and nothing is half-written. Returns each
     scenario's resolved system profile and, per run key, the facts the tables need (stroke,
-    trajectory name)."""
+    trajectory name).
+
+    A cell is prepared once without its plant-only values (its root, shared by every scenario
+    that differs only in those), and each distinct plant-only value is checked once on its own
+    root by building the simulated plant with it: a 200-value grid costs one preparation and 200
+    plants, not 200 preparations."""
+    import dataclasses
+
+    from pneumo_cli.profiles import loader as profile_loader
     from pneumo_cli.session import prepare
 
-    prepared_by_cell: dict[tuple, Any] = {}
+    roots: dict[Any, Any] = {}
+    dumped: dict[int, dict] = {}
+    checked: set[tuple] = set()
     scenario_profiles: dict[str, dict] = {}
     facts: dict[str, dict] = {}
+
+    def blame(run: PlannedRun, exc: PneumoError) -> PneumoError:
+        return PneumoError(f"{source}: scenario {run.scenario.name!r}, {run.controller}, "
+                           f"trajectory {run.trajectory.name or 'default'}: {exc}")
+
     for run in p.runs:
-        cell = (run.scenario.slug, run.controller, run.gain_set, run.trajectory_index, run.sensors)
-        prepared = prepared_by_cell.get(cell)
+        root_spec = dataclasses.replace(run.spec, key="", plant=(), seed=None, out=None)
+        prepared = roots.get(root_spec)
         if prepared is None:
             try:
-                prepared = prepare(_request(run.spec))
+                prepared = roots[root_spec] = prepare(_request(root_spec))
             except PneumoError as exc:
-                raise PneumoError(f"{source}: scenario {run.scenario.name!r}, {run.controller}, "
-                                  f"trajectory {run.trajectory.name or 'default'}: {exc}") from None
-            prepared_by_cell[cell] = prepared
-            scenario_profiles.setdefault(run.scenario.slug, prepared.resolved["system"])
+                raise blame(run, exc) from None
+        for assignment in run.spec.plant:
+            if (root_spec, assignment) in checked:
+                continue
+            try:
+                _check_plant_value(prepared, assignment, dumped)
+            except PneumoError as exc:
+                raise blame(run, exc) from None
+            checked.add((root_spec, assignment))
+        if run.scenario.slug not in scenario_profiles:
+            # what prepare() resolves for the scenario's first run: the root's profile, its
+            # plant-only values and noise seed set as RunSpec.overrides sets them
+            extra = [(batch.PLANT_PREFIX + key, value) for key, value in run.spec.plant]
+            if run.spec.seed is not None:
+                extra.append(("sensors.noise.seed", int(run.spec.seed)))
+            system = profile_loader.apply_overrides(prepared.resolved["system"], extra, source)
+            scenario_profiles[run.scenario.slug] = system
         facts[run.spec.key] = {
             "stroke_mm": prepared.system.cylinder.stroke_m * 1e3,
             "trajectory": run.trajectory.label or prepared.trajectory_profile.name,
@@ -119,49 +148,88 @@ def validate_plan(p: Plan, source: str) -> dict[str, dict]:
     return {"scenarios": scenario_profiles, "facts": facts}
 
 
-def mean_force_N(folder: str | None) -> float | None:
-    """Mean driving force P_a·A_a − P_b·A_b − P_0·A_rod over the run (3.3.18's pressure terms),
-    from the run folder's log and profile: in a vertical mounting it carries M·g more.
-
-    Read with libyaml and numpy's C reader, two columns' worth: this runs after every study run."""
-    if not folder:
-        return None
-    log_path, profile_path = Path(folder) / "log.csv", Path(folder) / "profile.yaml"
-    if not (log_path.is_file() and profile_path.is_file()):
-        return None
-    import numpy as np
-    import yaml
-
+def _check_plant_value(prepared, assignment: tuple[str, Any], dumped: dict[int, dict]) -> None:
+    """A plant-only value on its own, as the simulated plant takes it: the backend's ``plant``
+    partial profile (``backend.<name>.plant``) merged into the profile and validated. Raises a
+    ProfileError naming the key."""
+    from pneumo_cli import build
+    from pneumo_cli.profiles import loader as profile_loader
     from pneumo_cli.profiles.schema import SystemProfile
 
-    with open(profile_path, encoding="utf-8") as handle:
-        data = yaml.load(handle, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    system = loader.validate(SystemProfile, data["system"], str(profile_path), "system")
-    with open(log_path, encoding="utf-8") as handle:
-        header = handle.readline().strip().split(",")
-    columns = [header.index(c) for c in ("pa_true", "pb_true", "pa", "pb")]
-    values = np.loadtxt(log_path, delimiter=",", skiprows=1, usecols=columns, ndmin=2)
-    if not values.size:
-        return None
-    pa, pb = values[:, 0], values[:, 1]
-    if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
-        pa, pb = values[:, 2], values[:, 3]  # no truth (a replayed or real run): the measurement
-    if not (np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
-        return None
+    system = prepared.system
+    _, settings = build.backend_settings(system, None, prepared.source)
+    if "plant" not in type(settings).model_fields:
+        raise PneumoError(f"backend {system.backend.name!r} takes no plant-only values (plant: {assignment[0]})")
+    data = dumped.get(id(prepared))
+    if data is None:
+        data = dumped[id(prepared)] = profile_loader.dump(system)
+    plant = profile_loader.apply_overrides(settings.plant, [assignment], prepared.source)
+    merged = profile_loader.apply_overrides(data, _flat(plant), prepared.source)
+    profile_loader.validate(SystemProfile, merged, f"{system.name}.yaml", f"backend.{system.backend.name}.plant")
+
+
+def _flat(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    """A nested mapping as dotted assignments (``{load: {moving_mass: x}}`` → ``load.moving_mass = x``)."""
+    out: list[tuple[str, Any]] = []
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            out += _flat(value, f"{prefix}{key}.")
+        else:
+            out.append((f"{prefix}{key}", value))
+    return out
+
+
+def _as_logged(table):
+    """Each number as log.csv holds it (``float('%.12g' % x)``): a study's measures from a log in
+    memory then equal those read back from a run folder's log.csv, bit for bit."""
+    import numpy as np
+
+    try:
+        from pneumo_cli.fast.csvformat import as_logged
+    except ImportError:  # no numba: Python formats and parses each number
+        return np.array([[float("%.12g" % x) for x in row] for row in np.asarray(table, dtype=float)])
+    return as_logged(table)
+
+
+def measure_run(prepared, log: dict) -> dict:
+    """A study's measures of one run from its log: the mean driving force
+    P_a·A_a − P_b·A_b − P_0·A_rod (3.3.18's pressure terms; in a vertical mounting it carries M·g
+    more), from the true pressures where the backend knows them, else the measured ones."""
+    import numpy as np
+
+    pa, pb = _as_logged(np.stack([log["pa_true"], log["pb_true"]]))
+    if not (pa.size and np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+        pa, pb = _as_logged(np.stack([log["pa"], log["pb"]]))
+    if not (pa.size and np.all(np.isfinite(pa)) and np.all(np.isfinite(pb))):
+        return {"mean_force_N": None}
+    system = prepared.system
     cyl = system.cylinder
     force = pa * cyl.area_a_m2 - pb * cyl.area_b_m2 - system.gas.atmospheric_pressure_Pa * cyl.area_rod_m2
-    return float(np.mean(force))
+    return {"mean_force_N": float(np.mean(force))}
 
 
 def run_one(spec: batch.RunSpec) -> batch.Outcome:
-    """One study run in a worker: the batch engine's outcome, plus the mean driving force read
-    from its run folder (so a remote worker computes it where the folder is)."""
-    outcome = batch.run_spec(spec)
-    try:
-        outcome.metrics["mean_force_N"] = mean_force_N(outcome.folder)
-    except Exception:  # a missing or cut log leaves the column empty, not the study broken
-        outcome.metrics["mean_force_N"] = None
-    return outcome
+    """One study run in a worker: the batch engine's outcome with the study's measures
+    (:func:`measure_run`), computed where the run ran."""
+    return batch.run_spec(spec, measure_run)
+
+
+def repeat_command(spec: batch.RunSpec) -> str:
+    """The ``pneumo sim`` command line that repeats a study's run (the row of a run without a folder names it)."""
+    import shlex
+
+    parts = ["pneumo", "sim", "--profile", spec.profile]
+    for option, value in (("--ctrl", spec.ctrl), ("--traj", spec.traj), ("--gains", spec.gains),
+                          ("--sensors", spec.sensors), ("--valve-model", spec.valve_model)):
+        if value:
+            parts += [option, value]
+    for key, value in spec.gain:
+        parts += ["--gain", f"{key}={value}"]
+    if spec.duration is not None:
+        parts += ["--duration", repr(spec.duration)]
+    for key, value in spec.overrides():
+        parts += ["--set", f"{key}={value}"]
+    return shlex.join(parts)
 
 
 def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
@@ -187,6 +255,7 @@ def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
         "seconds": done.get("seconds"),
         "key": run.spec.key,
         "folder": done.get("folder"),
+        "repeat": repeat_command(run.spec),
     }
     for key, value in run.scenario.parameters:
         row[f"param:{key}"] = value
@@ -244,11 +313,30 @@ def _json_default(value):
 
 
 def _spec_dict(spec: batch.RunSpec) -> dict:
-    """A spec as JSON data, to tell on ``--resume`` whether a finished run is still the one asked for."""
-    from dataclasses import asdict
+    """A spec as JSON data (what ``json.loads(json.dumps(...))`` gives), to tell on ``--resume``
+    whether a finished run is still the one asked for."""
+    from dataclasses import fields
 
-    data = asdict(spec)
-    return json.loads(json.dumps(data, default=_json_default))
+    return {f.name: _as_json_data(getattr(spec, f.name)) for f in fields(spec)}
+
+
+def _as_json_data(value: Any) -> Any:
+    if isinstance(value, (tuple, list)):
+        return [_as_json_data(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _as_json_data(v) for k, v in value.items()}
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def _outcome_dict(outcome: batch.Outcome) -> dict:
+    """:meth:`~pneumo_cli.batch.Outcome.to_dict` without its deep copy (the metrics are not changed after)."""
+    from dataclasses import fields
+
+    data = {f.name: getattr(outcome, f.name) for f in fields(outcome)}
+    data["status"] = outcome.status.value
+    return data
 
 
 def _check_same_plan(folder: Path, p: Plan, done: dict[str, dict]) -> None:
@@ -301,6 +389,7 @@ def run_study(
     plots: bool = True,
     keep_runs: bool = True,
     workers: int | None = None,
+    run_folders: str | None = None,
     on_planned: Callable[[int, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
     source: str | None = None,
@@ -310,6 +399,8 @@ def run_study(
     ``executor``: an :class:`~pneumo_cli.batch.Executor`, or its text (``local:N``,
     ``dask://HOST:PORT``). ``resume``: skip the runs already checkpointed in ``out``.
     ``keep_runs=False``: no folder at all (runs in temporary folders, no plots; rows in memory).
+    ``run_folders`` (``all``, ``none``, ``auto``; default: the definition's): a folder per run
+    under ``out/runs``, or rows only (each naming the command that repeats its run).
     ``on_planned(total, already_done)`` is called once before the runs, ``on_row(row)`` per
     finished run. On Ctrl-C the rows so far are written and KeyboardInterrupt propagates.
     """
@@ -323,6 +414,11 @@ def run_study(
     if folder is not None and not resume and (folder / PROGRESS).is_file():
         raise PneumoError(f"--out {folder}: holds a study already; add --resume to continue it, or choose another folder")
     p = make_plan(definition, None if folder is None else str(folder / "runs"), duration, repetitions)
+    # Without run folders the rows name what repeats each run; the scenarios' resolved profiles
+    # (one file each, thousands in a large study) are written with the run folders only.
+    keeps_folders = folder is not None and _keeps_run_folders(run_folders or definition.run_folders, len(p.runs))
+    if folder is not None and not keeps_folders:
+        p = make_plan(definition, None, duration, repetitions)
     checked = validate_plan(p, source)
     facts = checked["facts"]
     done = _read_progress(folder) if (resume and folder is not None) else {}
@@ -333,7 +429,7 @@ def run_study(
     ex = make_executor(executor, workers) if executor is None or isinstance(executor, str) else executor
     try:
         if folder is not None:
-            _start_folder(folder, definition, checked["scenarios"])
+            _start_folder(folder, definition, checked["scenarios"] if keeps_folders else {})
     except BaseException:
         if owns_executor:
             ex.close(cancel=True)
@@ -347,7 +443,7 @@ def run_study(
     progress_file = open(folder / PROGRESS, "a", encoding="utf-8") if folder is not None else None
 
     def finished(outcome: batch.Outcome) -> None:
-        result = outcome.to_dict()
+        result = _outcome_dict(outcome)
         result["spec"] = _spec_dict(by_key[outcome.key].spec)
         done[outcome.key] = result
         if progress_file is not None:
@@ -358,7 +454,7 @@ def run_study(
 
     try:
         if todo:
-            batch.run_batch([r.spec for r in todo], ex, on_outcome=finished, fn=run_one)
+            _run_all([r.spec for r in todo], ex, finished)
     finally:
         if progress_file is not None:
             progress_file.close()
@@ -376,6 +472,30 @@ def run_study(
 
         figures = overlay_plots(rows, folder / "plots")
     return StudyResult(definition, folder, rows, result_tables, len(p.runs), figures)
+
+
+def _keeps_run_folders(choice: str, runs: int) -> bool:
+    if choice not in ("auto", "all", "none"):
+        raise PneumoError(f"--run-folders {choice}: expected all, none or auto")
+    return choice == "all" or (choice == "auto" and runs <= AUTO_FOLDERS_UP_TO)
+
+
+def _run_all(specs: list[batch.RunSpec], ex: batch.Executor, finished: Callable[[batch.Outcome], None]) -> None:
+    """The runs without a folder in this process on the compiled batch kernel (every core, the
+    preparation shared: :class:`~pneumo_cli.fast.batch.PreparedCache`), on a local executor; the
+    rest (kept folders, plugins without a compiled twin, no numba, a remote executor) on ``ex``."""
+    from pneumo_cli import fast
+
+    ran: set[str] = set()
+    folderless = [s for s in specs if not s.out]
+    if len(folderless) > 1 and fast.disabled_reason() is None and isinstance(ex, (batch.SerialExecutor, batch.LocalExecutor)):
+        from pneumo_cli.fast.batch import PreparedCache, run_specs
+
+        done = run_specs(folderless, ex.workers, finished, PreparedCache(keep_variants=False), measure_run)
+        ran = {folderless[i].key for i in done}
+    rest = [s for s in specs if s.key not in ran]
+    if rest:
+        batch.run_batch(rest, ex, on_outcome=finished, fn=run_one)
 
 
 def make_executor(text: str | None, workers: int | None = None) -> batch.Executor:

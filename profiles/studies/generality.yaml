@@ -6,6 +6,7 @@
 # runs with the profile's 'tuned' set (found by pneumo tune gains on the model).
 name: generality
 description: "5.3 · 3SD-T, SM-6 and RM59104 (thesis gains, and tuned), each with its own trajectories (Tables 5.3.4-5.3.6)"
+run_folders: all  # a row's folder repeats its run (log.csv, log.mat, profile.yaml), for the overlay figures
 controllers: [inverse-dynamics, backstepping]
 gain_sets: [experiment]
 sensors: [full]

@@ -3,6 +3,7 @@
 # for both. Trajectories 1 and 3, five repetitions on a simulated rig (Tables 5.2.3-5.2.4).
 name: orientation
 description: "5.2.2 · horizontal vs vertical mounting (F_l = M·g) for plant and controller (Tables 5.2.3-5.2.4)"
+run_folders: all  # a row's folder repeats its run (log.csv, log.mat, profile.yaml), for the overlay figures
 profile: 3sd-t
 controllers: [inverse-dynamics, backstepping]
 gain_sets: [experiment]

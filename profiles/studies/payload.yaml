@@ -5,6 +5,7 @@
 # (sensors full), as the thesis repeated each experiment five times (Tables 5.2.1-5.2.2).
 name: payload
 description: "5.2.1 · payload 1.106 / 1.532 / 2.326 kg in the plant only, gains tuned at nominal (Tables 5.2.1-5.2.2)"
+run_folders: all  # a row's folder repeats its run (log.csv, log.mat, profile.yaml), for the overlay figures
 profile: 3sd-t
 controllers: [inverse-dynamics, backstepping]
 gain_sets: [experiment]

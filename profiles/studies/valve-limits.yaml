@@ -4,6 +4,7 @@
 # thesis simulated with exact measurements; sensors observer (exact y and P, the observer's v, a).
 name: valve-limits
 description: "5.4 · re-tuned gains, 7.5 mm sine at 1-4 Hz, ideal vs real valves (Table 5.4.2)"
+run_folders: all  # a row's folder repeats its run (log.csv, log.mat, profile.yaml), for the overlay figures
 profile: 3sd-t
 controllers: [inverse-dynamics, backstepping]
 gain_sets: [retuned]
