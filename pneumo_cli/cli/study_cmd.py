@@ -185,6 +185,7 @@ def study(
     uniform_plant: UniformPlantOpt = None,
     seed: SeedOpt = None,
     run_folders: RunFoldersOpt = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace the study (or run folder) in --out: emptied first.")] = False,
 ) -> None:
     """Run a study (chapter 5): many runs, tabled like the thesis; `pneumo study list` names them.
 
@@ -218,7 +219,7 @@ def study(
             result = runner.run_study(
                 definition, out=folder, executor=executor, workers=workers, resume=resume, duration=duration,
                 repetitions=repetitions, plots=plots, on_planned=progress.planned, on_row=progress.row, source=source,
-                run_folders=run_folders,
+                run_folders=run_folders, overwrite=overwrite,
             )
     except (KeyboardInterrupt, Terminated) as exc:
         signal_code = ExitCode.SIGTERM if isinstance(exc, Terminated) else ExitCode.SIGINT

@@ -32,6 +32,7 @@ from pneumo_cli.study.model import AUTO_FOLDERS_UP_TO, StudyDefinition
 from pneumo_cli.study.plan import ROW_KEYS, Plan, PlannedRun, plan as make_plan
 
 PROGRESS = "progress.jsonl"
+STUDY_MARK = "study.json"  # {"study": name, "fingerprint": ...}: what --resume checks
 
 
 @dataclass
@@ -263,19 +264,172 @@ def _row(run: PlannedRun, done: dict, facts: dict) -> dict[str, Any]:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
 
 
-def _read_progress(folder: Path) -> dict[str, dict]:
+def _read_progress(folder: Path, planned: set[str] | None = None) -> dict[str, dict]:
+    """The finished runs of ``progress.jsonl``, each line checked: a JSON object with a ``key`` of
+    this study's runs (``planned``), a known ``status``, ``metrics`` a mapping, ``spec`` (where
+    present) a mapping. A bad line is a :class:`PneumoError` naming the file and the line; only a
+    last line cut short by a kill (no newline at its end) is dropped (that run is run again). A
+    run recorded in ``error`` is run again too; a later line for a key replaces an earlier one."""
     path = folder / PROGRESS
     done: dict[str, dict] = {}
     if not path.is_file():
         return done
-    for line in path.read_text(encoding="utf-8").splitlines():
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        where = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise PneumoError(f"--resume: {path}: line {where}: not text; expected one JSON object per finished run") from None
+    except OSError as exc:
+        raise PneumoError(f"--resume: {path}: cannot read: {exc.strerror or exc}") from None
+    lines = text.split("\n")
+    statuses = {status.value for status in batch.RunStatus}
+    for lineno, line in enumerate(lines[:-1], start=1):  # lines[-1]: after the last newline ("" or cut short)
+        def bad(what: str, lineno: int = lineno) -> PneumoError:
+            return PneumoError(f"--resume: {path}: line {lineno}: {what}; the folder's progress was changed by hand or "
+                               f"damaged: fix or remove that line, or start a new --out")
+
+        if not line.strip():
+            raise bad("an empty line")
         try:
             item = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut short by a kill
-        if item.get("status") != batch.RunStatus.ERROR.value:
-            done[item["key"]] = item
+        except json.JSONDecodeError as exc:
+            raise bad(f"not JSON ({exc.msg})") from None
+        if not isinstance(item, dict):
+            raise bad(f"a JSON {type(item).__name__}, expected an object with key, status and metrics")
+        key = item.get("key")
+        if not isinstance(key, str):
+            raise bad("no run key (\"key\": a string)")
+        if planned is not None and key not in planned:
+            raise bad(f"run {key!r} is not one of this study's runs")
+        if item.get("status") not in statuses:
+            raise bad(f"status {item.get('status')!r}, expected one of {', '.join(sorted(statuses))}")
+        if not isinstance(item.get("metrics"), dict):
+            raise bad("\"metrics\" is not a mapping")
+        if "spec" in item and not isinstance(item["spec"], dict):
+            raise bad("\"spec\" is not a mapping")
+        for name, kinds in (("reason", (str, type(None))), ("folder", (str, type(None))), ("seconds", (int, float, type(None)))):
+            if name in item and not isinstance(item[name], kinds):
+                raise bad(f"\"{name}\" is a {type(item[name]).__name__}")
+        if item["status"] == batch.RunStatus.ERROR.value:
+            done.pop(key, None)
+        else:
+            done[key] = item
     return done
+
+
+def fingerprint(definition: StudyDefinition, duration: float | None, repetitions: int | None) -> str:
+    """What makes a study the same study on ``--resume``: its definition as run (defaults filled
+    in) and the command line's duration and repetitions, hashed."""
+    import hashlib
+
+    data = {"definition": definition.model_dump(mode="json", exclude={"description"}), "duration": duration,
+            "repetitions": repetitions}
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:32]
+
+
+def _read_mark(folder: Path) -> dict | None:
+    try:
+        data = json.loads((folder / STUDY_MARK).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _check_out_folder(folder: Path, definition: StudyDefinition, print_: str, resume: bool, overwrite: bool) -> None:
+    """Refuse, before anything runs, an ``--out`` that is not this study's to write: another
+    study (unless ``--resume`` of the same one, or ``overwrite``), a run folder or any other
+    non-empty folder (unless ``overwrite``, which empties a pneumo folder and refuses any other),
+    a folder another live process holds."""
+    from pneumo_cli import runfolder
+
+    if folder.exists() and not folder.is_dir():
+        raise PneumoError(f"--out {folder}: is a file, not a folder")
+    if runfolder.is_locked(folder):
+        raise PneumoError(f"--out {folder}: in use by another pneumo process ({runfolder._lock_owner(folder)}); "
+                          f"wait for it to end, or choose another --out")
+    entries = [e for e in os.listdir(folder) if e != runfolder.LOCK] if folder.is_dir() else []
+    is_study = (folder / PROGRESS).is_file() or (folder / STUDY_MARK).is_file()
+    if resume:
+        if not (folder / PROGRESS).is_file():
+            raise PneumoError(f"--resume: {folder} holds no study to resume (no {PROGRESS})")
+        return
+    if not entries:
+        return
+    if is_study and not overwrite:
+        raise PneumoError(f"--out {folder}: holds a study already; add --resume to continue it, --overwrite to replace "
+                          f"it, or choose another folder")
+    if not overwrite:
+        what = "a run folder" if runfolder.looks_like_run_folder(folder) else "not empty and not a study folder"
+        raise PneumoError(f"--out {folder}: {what}; choose a new folder, or add --overwrite to empty it first")
+    if not (is_study or runfolder.looks_like_run_folder(folder)):
+        raise PneumoError(f"--out {folder}: not a pneumo study or run folder; refusing to empty it (choose a new folder)")
+
+
+def _check_fingerprint(folder: Path, print_: str) -> None:
+    """``--resume``: the folder's mark names this very study (checked after the runs' specs,
+    whose message names the setting that changed)."""
+    mark = _read_mark(folder)
+    if mark is None and (folder / STUDY_MARK).exists():
+        raise PneumoError(f"--resume: {folder / STUDY_MARK}: not the JSON a study folder's mark holds; start a new --out")
+    if mark is not None and mark.get("fingerprint") != print_:
+        raise PneumoError(f"--resume: {folder} holds study {mark.get('study')!r} as defined then, not this definition "
+                          f"(fingerprint {mark.get('fingerprint')} ≠ {print_}); resume with the same study, options, "
+                          f"--duration and --repetitions, or start a new --out")
+
+
+def _empty_folder(folder: Path) -> None:
+    import shutil
+
+    from pneumo_cli import runfolder
+
+    for name in os.listdir(folder):
+        if name == runfolder.LOCK:
+            continue
+        entry = folder / name
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
+class _StudyClaim:
+    """This process's exclusive hold on a study folder (an flock'ed lock file, as run folders
+    have, see :mod:`pneumo_cli.runfolder`), until :meth:`release` or the process ends."""
+
+    def __init__(self, folder: Path):
+        import fcntl
+
+        from pneumo_cli import runfolder
+
+        self.folder = folder
+        lock = folder / runfolder.LOCK
+        try:
+            self._fd: int | None = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        except OSError as exc:
+            raise PneumoError(f"--out {folder}: cannot lock the study folder: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self._fd)
+            self._fd = None
+            raise PneumoError(f"--out {folder}: in use by another pneumo process ({runfolder._lock_owner(folder)}); "
+                              f"wait for it to end, or choose another --out") from None
+        import socket
+
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, f"pid {os.getpid()} on {socket.gethostname()} (study)\n".encode())
+
+    def release(self) -> None:
+        from pneumo_cli import runfolder
+
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.folder / runfolder.LOCK)
+        except OSError:
+            pass
+        os.close(self._fd)
+        self._fd = None
 
 
 def write_rows(folder: Path, rows: list[dict]) -> None:
@@ -390,6 +544,7 @@ def run_study(
     keep_runs: bool = True,
     workers: int | None = None,
     run_folders: str | None = None,
+    overwrite: bool = False,
     on_planned: Callable[[int, int], None] | None = None,
     on_row: Callable[[dict], None] | None = None,
     source: str | None = None,
@@ -401,6 +556,9 @@ def run_study(
     ``keep_runs=False``: no folder at all (runs in temporary folders, no plots; rows in memory).
     ``run_folders`` (``all``, ``none``, ``auto``; default: the definition's): a folder per run
     under ``out/runs``, or rows only (each naming the command that repeats its run).
+    ``out`` is claimed for the study's duration: another study's folder, a run folder or any other
+    non-empty folder is refused unless ``overwrite`` (which empties a pneumo folder first);
+    ``resume`` checks the folder's fingerprint (:func:`fingerprint`) and every progress line.
     ``on_planned(total, already_done)`` is called once before the runs, ``on_row(row)`` per
     finished run. On Ctrl-C the rows so far are written and KeyboardInterrupt propagates.
     """
@@ -409,10 +567,9 @@ def run_study(
     else:
         definition, source = builtin.load_with_source(study)
     folder = Path(out).resolve() if out is not None else (default_folder(definition).resolve() if keep_runs else None)
-    if resume and folder is not None and not (folder / PROGRESS).is_file():
-        raise PneumoError(f"--resume: {folder} holds no study to resume (no {PROGRESS})")
-    if folder is not None and not resume and (folder / PROGRESS).is_file():
-        raise PneumoError(f"--out {folder}: holds a study already; add --resume to continue it, or choose another folder")
+    print_ = fingerprint(definition, duration, repetitions)
+    if folder is not None:
+        _check_out_folder(folder, definition, print_, resume, overwrite)
     p = make_plan(definition, None if folder is None else str(folder / "runs"), duration, repetitions)
     # Without run folders the rows name what repeats each run; the scenarios' resolved profiles
     # (one file each, thousands in a large study) are written with the run folders only.
@@ -421,16 +578,29 @@ def run_study(
         p = make_plan(definition, None, duration, repetitions)
     checked = validate_plan(p, source)
     facts = checked["facts"]
-    done = _read_progress(folder) if (resume and folder is not None) else {}
+    done = _read_progress(folder, {r.spec.key for r in p.runs}) if (resume and folder is not None) else {}
     if done and folder is not None:
         _check_same_plan(folder, p, done)
+    if resume and folder is not None:
+        _check_fingerprint(folder, print_)
     # The executor before any file: a bad --executor or an unreachable cluster leaves nothing behind.
     owns_executor = executor is None or isinstance(executor, str)
     ex = make_executor(executor, workers) if executor is None or isinstance(executor, str) else executor
+    claim: _StudyClaim | None = None
     try:
         if folder is not None:
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise PneumoError(f"--out {folder}: cannot create the study folder: {exc.strerror or exc}") from None
+            claim = _StudyClaim(folder)
+            if overwrite and not resume:
+                _empty_folder(folder)
             _start_folder(folder, definition, checked["scenarios"] if keeps_folders else {})
+            _write_json(folder / STUDY_MARK, {"study": definition.name, "fingerprint": print_, "runs": len(p.runs)})
     except BaseException:
+        if claim is not None:
+            claim.release()
         if owns_executor:
             ex.close(cancel=True)
         raise
@@ -453,24 +623,28 @@ def run_study(
             on_row(_row(by_key[outcome.key], result, facts[outcome.key]))
 
     try:
-        if todo:
-            _run_all([r.spec for r in todo], ex, finished)
-    finally:
-        if progress_file is not None:
-            progress_file.close()
-        if owns_executor:
-            ex.close()  # after an interruption run_batch has cancelled it already
-        rows = [_row(r, done[r.spec.key], facts[r.spec.key]) for r in p.runs if r.spec.key in done]
-        result_tables = tabling.build(definition, rows)
-        if folder is not None:
-            write_rows(folder, rows)
-            _write_json(folder / "tables.json", result_tables)
-            (folder / "tables.txt").write_text(tabling.format_text(result_tables) + "\n", encoding="utf-8")
-    figures: list[Path] = []
-    if plots and folder is not None:
-        from pneumo_cli.study.plots import overlay_plots
+        try:
+            if todo:
+                _run_all([r.spec for r in todo], ex, finished)
+        finally:
+            if progress_file is not None:
+                progress_file.close()
+            if owns_executor:
+                ex.close()  # after an interruption run_batch has cancelled it already
+            rows = [_row(r, done[r.spec.key], facts[r.spec.key]) for r in p.runs if r.spec.key in done]
+            result_tables = tabling.build(definition, rows)
+            if folder is not None:
+                write_rows(folder, rows)
+                _write_json(folder / "tables.json", result_tables)
+                (folder / "tables.txt").write_text(tabling.format_text(result_tables) + "\n", encoding="utf-8")
+        figures: list[Path] = []
+        if plots and folder is not None:
+            from pneumo_cli.study.plots import overlay_plots
 
-        figures = overlay_plots(rows, folder / "plots")
+            figures = overlay_plots(rows, folder / "plots")
+    finally:
+        if claim is not None:
+            claim.release()
     return StudyResult(definition, folder, rows, result_tables, len(p.runs), figures)
 
 
