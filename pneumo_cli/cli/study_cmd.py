@@ -230,6 +230,11 @@ def study(
         print(json.dumps({"rows": result.rows, "folder": str(result.folder)}, default=str))
     else:
         print_tables(result)
+    failed = [r for r in result.rows if r.get("status") == "error"]
+    if failed:
+        first = failed[0]
+        fail(f"{len(failed)} of {len(result.rows)} runs ended in an error (their rows say why; --resume --out "
+             f"{result.folder} runs them again); the first: {first['key']}: {first.get('reason')}")
 
 
 class _Progress:

@@ -211,8 +211,36 @@ def measure_run(prepared, log: dict) -> dict:
 
 def run_one(spec: batch.RunSpec) -> batch.Outcome:
     """One study run in a worker: the batch engine's outcome with the study's measures
-    (:func:`measure_run`), computed where the run ran."""
+    (:func:`measure_run`), computed where the run ran. A run folder that a dead process left
+    (a worker killed mid-run: its lock is no longer held) is the study's own, and is reclaimed."""
+    if spec.out:
+        _reclaim(Path(spec.out))
     return batch.run_spec(spec, measure_run)
+
+
+def _reclaim(folder: Path) -> None:
+    import shutil
+
+    from pneumo_cli import runfolder
+
+    if folder.is_dir() and not folder.is_symlink() and not runfolder.is_locked(folder):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def run_chunk(specs: list[batch.RunSpec]) -> list[batch.Outcome]:
+    """A chunk of a study's runs in one worker (a Dask task): those without a folder on the
+    compiled batch kernel (the worker's one thread, the preparation shared), the rest one by one
+    (:func:`run_one`); one outcome per spec, in order."""
+    from pneumo_cli import fast
+
+    outcomes: dict[str, batch.Outcome] = {}
+    folderless = [s for s in specs if not s.out]
+    if len(folderless) > 1 and fast.disabled_reason() is None:
+        from pneumo_cli.fast.batch import PreparedCache, run_specs
+
+        for index, outcome in run_specs(folderless, 1, None, PreparedCache(keep_variants=False), measure_run).items():
+            outcomes[folderless[index].key] = outcome
+    return [outcomes.get(s.key) or run_one(s) for s in specs]
 
 
 def repeat_command(spec: batch.RunSpec) -> str:
@@ -660,6 +688,13 @@ def _run_all(specs: list[batch.RunSpec], ex: batch.Executor, finished: Callable[
     rest (kept folders, plugins without a compiled twin, no numba, a remote executor) on ``ex``."""
     from pneumo_cli import fast
 
+    from pneumo_cli.batch_dask import DaskExecutor
+
+    if isinstance(ex, DaskExecutor):
+        for _, outcomes in ex.imap_chunks(run_chunk, specs):
+            for outcome in outcomes:
+                finished(outcome)
+        return
     ran: set[str] = set()
     folderless = [s for s in specs if not s.out]
     if len(folderless) > 1 and fast.disabled_reason() is None and isinstance(ex, (batch.SerialExecutor, batch.LocalExecutor)):
