@@ -9,7 +9,8 @@
    preparation (a fresh :class:`~pneumo_cli.fast.batch.PreparedCache`, the outcomes and the
    study's measures), against cores × the batch kernel's own speed on one core over the same
    runs, prepared beforehand; target ≥ 85 %;
-3. with ``--executors``: the study on ``serial``, ``local:N`` and a local Dask cluster, rows compared.
+3. with ``--executors``: the study on ``local:N`` and on a Dask cluster of N worker processes over
+   TCP, as a speed ratio (target ≥ 0.9), rows compared.
 
     python bench/bench_study.py [--runs 200] [--duration 5] [--workers 2] [--executors] [--no-cli]
 """
@@ -113,24 +114,26 @@ def batch_efficiency(runs: int, duration: float, cores: int) -> tuple[float, flo
 
 
 def executors(runs: int, duration: float, workers: int, root: str) -> None:
+    """The study on ``local:N`` (the compiled batch here, on N threads) and on a Dask cluster of N
+    single-threaded worker processes over TCP (chunks of runs, each on a worker's compiled batch)."""
+    from distributed import LocalCluster
+
     from pneumo_cli.study import run_study
 
     def timed(executor):
         start = time.perf_counter()
-        result = run_study(definition(runs, duration), out=os.path.join(root, executor.replace(":", "-").replace("/", "")),
+        result = run_study(definition(runs, duration), out=tempfile.mkdtemp(prefix="study-", dir=root),
                            executor=executor, plots=False)
         return time.perf_counter() - start, [{k: v for k, v in r.items() if k != "seconds"} for r in result.rows]
 
-    base_s, base = timed("serial")
-    print(f"serial                  {base_s:7.2f} s   x1.00")
     local_s, local = timed(f"local:{workers}")
-    print(f"local:{workers:<17d} {local_s:7.2f} s   x{base_s / local_s:.2f}   rows identical: {local == base}")
-    from distributed import LocalCluster
-
+    print(f"local:{workers:<19d} {local_s:7.2f} s")
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        dask_s, on_dask = timed(cluster.scheduler_address.replace("tcp://", "dask://"))
-    print(f"dask ({workers} processes)      {dask_s:7.2f} s   x{base_s / dask_s:.2f}   rows identical: {on_dask == base}   "
-          f"dask/local: x{local_s / dask_s:.2f}")
+        address = cluster.scheduler_address.replace("tcp://", "dask://")
+        timed(address)  # the workers' first study loads pneumo and the kernel: not what is compared
+        dask_s, on_dask = timed(address)
+    print(f"dask ({workers} processes, TCP)  {dask_s:7.2f} s   x{local_s / dask_s:.2f} local:{workers}'s speed "
+          f"(target 0.9)   rows identical: {on_dask == local}")
 
 
 def main() -> None:
@@ -138,7 +141,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=200)
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--executors", action="store_true", help="also serial / local:N / Dask, rows compared")
+    parser.add_argument("--executors", action="store_true", help="also local:N against Dask, rows compared")
     parser.add_argument("--no-cli", action="store_true", help="skip the whole command in a new process")
     args = parser.parse_args()
     from pneumo_cli import fast

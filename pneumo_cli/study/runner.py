@@ -91,7 +91,7 @@ def _request(spec: batch.RunSpec):
     return batch._request(spec, None)
 
 
-def validate_plan(p: Plan, source: str) -> dict[str, dict]:
+def validate_plan(p: Plan, source: str, scenario_profiles_wanted: bool = True) -> dict[str, dict]:
     """Prepare every distinct cell before anything runs, so a bad scenario key, gain set or
     trajectory is one line naming the study file, and nothing is half-written. Returns each
     scenario's resolved system profile and, per run key, the facts the tables need (stroke,
@@ -132,7 +132,7 @@ def validate_plan(p: Plan, source: str) -> dict[str, dict]:
             except PneumoError as exc:
                 raise blame(run, exc) from None
             checked.add((root_spec, assignment))
-        if run.scenario.slug not in scenario_profiles:
+        if scenario_profiles_wanted and run.scenario.slug not in scenario_profiles:
             # what prepare() resolves for the scenario's first run: the root's profile, its
             # plant-only values and noise seed set as RunSpec.overrides sets them
             extra = [(batch.PLANT_PREFIX + key, value) for key, value in run.spec.plant]
@@ -165,8 +165,23 @@ def _check_plant_value(prepared, assignment: tuple[str, Any], dumped: dict[int, 
     if data is None:
         data = dumped[id(prepared)] = profile_loader.dump(system)
     plant = profile_loader.apply_overrides(settings.plant, [assignment], prepared.source)
-    merged = profile_loader.apply_overrides(data, _flat(plant), prepared.source)
+    merged = _with_values(data, _flat(plant))
     profile_loader.validate(SystemProfile, merged, f"{system.name}.yaml", f"backend.{system.backend.name}.plant")
+
+
+def _with_values(data: dict, assignments: list[tuple[str, Any]]) -> dict:
+    """``data`` with each dotted key set, copying only the mappings on the keys' paths (the rest
+    is shared: the result is validated, never changed)."""
+    result = dict(data)
+    for key, value in assignments:
+        node = result
+        parts = key.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            node[part] = dict(child) if isinstance(child, dict) else {}
+            node = node[part]
+        node[parts[-1]] = value
+    return result
 
 
 def _flat(tree: dict, prefix: str = "") -> list[tuple[str, Any]]:
@@ -604,7 +619,7 @@ def run_study(
     keeps_folders = folder is not None and _keeps_run_folders(run_folders or definition.run_folders, len(p.runs))
     if folder is not None and not keeps_folders:
         p = make_plan(definition, None, duration, repetitions)
-    checked = validate_plan(p, source)
+    checked = validate_plan(p, source, scenario_profiles_wanted=keeps_folders)
     facts = checked["facts"]
     done = _read_progress(folder, {r.spec.key for r in p.runs}) if (resume and folder is not None) else {}
     if done and folder is not None:
