@@ -131,7 +131,7 @@ def _variant(key, name: str, cache: PreparedCache):
     from pneumo_cli import build, fast
     from pneumo_cli.batch import _request
     from pneumo_cli.profiles import loader
-    from pneumo_cli.session import prepare
+    from pneumo_cli.session import prepare, settle
 
     if not key.plant and key.seed is None:
         return None
@@ -160,6 +160,8 @@ def _variant(key, name: str, cache: PreparedCache):
     backend = backend_cls(system, settings, start_position=prepared.trajectory.at(0.0).y)
     variant = dataclasses.replace(prepared, system=system, backend=backend)
     backend.open()
+    variant.chain.reset()  # settled again on this backend's own noise (the root's chain is shared)
+    settle(variant)
     twin, _ = fast.plan(variant, root.n_ticks, root.limits)
     if twin is None:
         return None
