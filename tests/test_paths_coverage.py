@@ -126,7 +126,7 @@ def test_tuner_restarts_until_the_simplex_shrinks_and_reports_a_cost_a_rerun_con
     after restarts that found nothing better halved the simplex below its minimum size. The tuned
     gains are then simulated again by `pneumo sim` (not by the tuner) and give the reported RMSE."""
     out = tmp_path / "tune"
-    result = pneumo("tune", "gains", "--ctrl", "backstepping", "-t", "step-20mm", "--gains", "simulation",
+    result = pneumo("tune", "gains", "--plant", "model", "--ctrl", "backstepping", "-t", "step-20mm", "--gains", "simulation",
                     "--duration", "0.6", "--sensors", "observer", "--bound", "k1=30:200", "--bound", "k2=70:70",
                     "--bound", "k3=500:500", "--bound", "k4=500:500", "--budget", "150", "--seed", "3",
                     "--workers", "1", "--out", out, "--no-plots", "--json")

@@ -134,12 +134,16 @@ def test_a_noisy_run_replays_its_own_noise(tmp_path):
     volts through the same chain (noise, low-pass, observer) and gets the same estimates and the
     same closed-loop commands."""
     folder = tmp_path / "noisy"
+    # No pre-roll (sensors.settle 0): the replay sees every sample the chain saw (a settled start's
+    # pre-roll is not logged; see the next test).
+    unsettled = [("sensors.settle", "0 s")]
     first = simulate(RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.4, plots=False,
-                                out=folder, sensors="full"))
+                                out=folder, sensors="full", set=unsettled))
     exact = first.result.recorder.as_arrays()
     assert np.std(np.diff(exact["pa_V"])) > 0  # the volts carry noise
     request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", backend="replay", duration=0.4,
-                         plots=False, out=tmp_path / "again", sensors="full", set=[("backend.replay.run", str(folder))])
+                         plots=False, out=tmp_path / "again", sensors="full",
+                         set=[("backend.replay.run", str(folder))] + unsettled)
     again = execute(prepare(request), request.out, plots=False)
     log = again.result.recorder.as_arrays()
     for name in ("y", "pa", "pb"):
@@ -147,3 +151,20 @@ def test_a_noisy_run_replays_its_own_noise(tmp_path):
     written = {u: np.frombuffer(again.prepared.backend.written[u]) for u in COMMANDS}
     for u in COMMANDS:
         assert np.max(np.abs(written[u] - exact[u])) < 1e-6, u
+
+
+def test_a_settled_run_replays_once_the_pre_roll_has_faded(tmp_path):
+    """A run with a settled start (sensors.settle) pre-rolled its chain on samples it did not log; its
+    replay starts the chain from the first logged sample instead. The chain is linear and stable, so
+    the two estimates agree to 1e-6 once that start has faded (0.1 s: the observers' e^(-Kv·t))."""
+    folder = tmp_path / "settled"
+    first = simulate(RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.4, plots=False,
+                                out=folder, sensors="full"))
+    exact = first.result.recorder.as_arrays()
+    request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", backend="replay", duration=0.4,
+                         plots=False, out=tmp_path / "again", sensors="full", set=[("backend.replay.run", str(folder))])
+    log = execute(prepare(request), request.out, plots=False).result.recorder.as_arrays()
+    late = exact["t"] >= 0.1
+    for name in ("y", "pa", "pb", "v"):
+        assert close(log[name][late], exact[name][late], rtol=1e-6), name
+    assert not np.array_equal(log["y"][:5], exact["y"][:5])  # the pre-roll did change the start
