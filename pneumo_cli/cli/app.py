@@ -50,7 +50,7 @@ COMMANDS = {
     "sim": _sim_and_run, "run": _sim_and_run, "profiles": _group("profiles_cmd"), "plugins": _group("plugins_cmd"),
     "log": _group("log_cmd"), "report": _group("report_cmd"), "tune": _group("tune_cmd"),
     "study": _single("study_cmd", "study"), "identify": _group("identify_cmd"), "calibrate": _calibrate,
-    "validate": _single("validate_cmd", "validate"),
+    "validate": _single("validate_cmd", "validate"), "analyze": _group("analyze_cmd"),
 }
 
 
