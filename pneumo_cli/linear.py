@@ -156,6 +156,29 @@ class LinearModel:
     controller: Any
     closed_loop: Any
     loops: dict[str, Any]
+    actuator_settings: Actuator = field(default_factory=Actuator)
+
+    def with_latency(self, extra_ticks: int):
+        """The closed loop with ``extra_ticks`` more I/O latency on every valve (the rig's ``latency_ticks``)."""
+        ct = require_control()
+        act = copy.copy(self.actuator_settings)
+        act.latency_ticks += extra_ticks
+        block = ct.ss(*linear_actuator(act, self.dt), self.dt, inputs=list(COMMANDS), outputs=list(FLOWS), name="actuator")
+        return ct.interconnect([self.plant, block, self.chain, self.controller], inplist=["r"], outlist=list(PLANT_STATES),
+                               check_unused=False)
+
+
+def latency_margin_ticks(model: LinearModel, limit: int = 60) -> int | None:
+    """The fewest extra ticks of I/O latency (on all four valves at once) that make the closed loop
+    unstable; 0 if it is unstable already, None if it stays stable up to ``limit``. Unlike the delay
+    margin of one loop, this delays the pressure loops too, as a rig's latency does."""
+    import numpy as np
+
+    for n in range(limit + 1):
+        cl = model.closed_loop if n == 0 else model.with_latency(n)
+        if cl.nstates and float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) >= 1.0 - 1e-9:
+            return n
+    return None
 
 
 @dataclass
@@ -174,6 +197,7 @@ class LinearResult:
     #: Frequency of the least stable closed-loop pole (the fastest-growing one if any is unstable).
     least_stable_pole_hz: float
     spectral_radius: float
+    latency_margin_ticks: int | None = None  # see latency_margin_ticks()
 
     @property
     def statespace(self):
@@ -186,6 +210,7 @@ class LinearResult:
         out["oscillation_hz"] = self.oscillation_hz
         out["least_stable_pole_hz"] = self.least_stable_pole_hz
         out["spectral_radius"] = self.spectral_radius
+        out["latency_margin_ticks"] = self.latency_margin_ticks
         out["poles"] = [[p.z.real, p.z.imag] for p in self.poles]
         out["poles_s"] = [p.as_dict() for p in self.poles]
         out["loops"] = {name: m.as_dict() for name, m in self.margins.items()}
@@ -523,9 +548,10 @@ def operating_point(prepared: Prepared, at_s: float | None = None, position_m: f
     if not (0.0 <= t <= prepared.duration_s) or not math.isfinite(t):
         raise LinearError(f"--at {at_s}: must lie on the run, 0 to {prepared.duration_s:g} s")
     ref = prepared.trajectory.at(t)
-    y = ref.y if position_m is None else float(position_m)
-    v = ref.v if velocity_m_per_s is None else float(velocity_m_per_s)
-    a, j = (ref.a, ref.j) if position_m is None and velocity_m_per_s is None else (0.0, 0.0)
+    if position_m is None:  # on the trajectory
+        y, v, a, j = ref.y, ref.v, ref.a, ref.j
+    else:  # held at a position, moving at a constant velocity (0 by default)
+        y, v, a, j = float(position_m), float(velocity_m_per_s or 0.0), 0.0, 0.0
     if not 0.0 < y < c.stroke:
         raise LinearError(f"operating position {y * 1e3:.3f} mm: must lie inside the {c.stroke * 1e3:g} mm stroke")
     note = ""
@@ -600,7 +626,7 @@ def linearize(prepared: Prepared, op: OperatingPoint, actuator: Actuator | None 
     for name, signal in BREAKS.items():
         G = ct.interconnect([P, act, chain(signal), K], inplist=[f"{signal}_in"], outlist=[signal], check_unused=False)
         loops[name] = -G  # the loop closes as (injected) = (returned): L = −G in the negative-feedback convention
-    return LinearModel(dt, op, P, act, chain(None), K, closed, loops)
+    return LinearModel(dt, op, P, act, chain(None), K, closed, loops, actuator)
 
 
 def poles_of(model: LinearModel) -> list[Pole]:
@@ -661,7 +687,8 @@ def analyze_model(model: LinearModel, settings: dict[str, Any] | None = None) ->
     worst = poles[0] if poles else None
     pole_hz = worst.frequency_hz if worst is not None else math.nan
     margins = {name: margins_of(loop, model.dt) for name, loop in model.loops.items()}
-    return LinearResult(dict(settings or {}), model, poles, margins, stable, margins["position"].phase_crossover_hz, pole_hz, radius)
+    return LinearResult(dict(settings or {}), model, poles, margins, stable, margins["position"].phase_crossover_hz, pole_hz, radius,
+                        latency_margin_ticks(model))
 
 
 @dataclass
