@@ -190,9 +190,8 @@ class LinearResult:
     poles: list[Pole]
     margins: dict[str, Margins]
     stable: bool
-    #: The predicted oscillation: the position loop's phase crossover (where L reaches −180°), the
-    #: frequency at which a loop with too much gain settles into its limit cycle once the valves'
-    #: saturation bounds it (a describing-function argument); NaN without a phase crossover.
+    #: The predicted oscillation (see _oscillation_hz): the growing mode's frequency if unstable, else
+    #: the position loop's phase crossover; NaN if there is none.
     oscillation_hz: float
     #: Frequency of the least stable closed-loop pole (the fastest-growing one if any is unstable).
     least_stable_pole_hz: float
@@ -646,11 +645,22 @@ def poles_of(model: LinearModel) -> list[Pole]:
     return out
 
 
-def margins_of(loop, dt: float) -> Margins:
-    ct = require_control()
-    import numpy as np
+def margins_of(loop, dt: float, closed_loop_stable: bool) -> Margins:
+    """The margins of one broken loop, signed by the closed loop: each is the distance from this loop
+    to the nearest stability boundary reachable at this break, positive when the closed loop is
+    stable (how much more delay or gain it takes) and negative when it is not (how much less).
 
+    Delay (phase): an extra delay τ turns each gain crossover ω_i by −ω_i·τ; the closed loop changes
+    stability when a crossover reaches −1, at τ_i = ((φ_i + 180°) mod 360°)/ω_i, so the delay margin is
+    the smallest τ_i (stable) or −min((−(φ_i + 180°)) mod 360°)/ω_i (unstable); the phase margin is
+    that delay times its ω. Gain: at each phase crossover a gain factor 1/|L| reaches −1; the margin
+    is the smallest such increase (stable) or decrease (unstable), in dB. The loop's own poles
+    outside the unit circle (``open_loop_unstable``) do not change these boundaries, only which side
+    of them is stable, which the closed loop's poles tell."""
+    ct = require_control()
     import warnings
+
+    import numpy as np
 
     with warnings.catch_warnings():  # python-control says when it falls back to the frequency-data method
         warnings.simplefilter("ignore")
@@ -658,23 +668,29 @@ def margins_of(loop, dt: float) -> Margins:
     unstable = int(np.sum(np.abs(np.linalg.eigvals(np.asarray(loop.A))) > 1.0 + 1e-6)) if loop.nstates else 0
     gm, pm, wpc, wgc = (np.atleast_1d(np.asarray(x, dtype=float)) for x in (gm, pm, wpc, wgc))
     nyquist = math.pi / dt
-    keep = (wgc > 0) & (wgc < nyquist)
+    keep = np.isfinite(pm) & (wgc > 0) & (wgc < nyquist)
     pm, wgc = pm[keep], wgc[keep]
-    keep_g = (wpc > 0) & (wpc < nyquist)
-    gm, wpc = gm[keep_g], wpc[keep_g]
-    delays = np.radians(pm) / wgc if pm.size else np.array([])
+    keep = np.isfinite(gm) & (gm > 0) & (wpc > 0) & (wpc < nyquist)
+    gm, wpc = gm[keep], wpc[keep]
+    sign = 1.0 if closed_loop_stable else -1.0
     if pm.size == 0:
-        pmargin, dmargin, wc = math.inf, math.inf, math.nan
+        pmargin, dmargin, wc = sign * math.inf, sign * math.inf, math.nan
     else:
-        # The crossover that limits: a negative phase margin if there is one, else the smallest delay.
-        i = int(np.argmin(pm)) if np.min(pm) < 0 else int(np.argmin(delays))
-        pmargin, dmargin, wc = float(pm[i]), float(delays[i]), float(wgc[i])
+        turn = np.mod(sign * pm, 360.0)  # degrees of extra lag (stable) or lead (unstable) to reach −1
+        i = int(np.argmin(np.radians(turn) / wgc))
+        pmargin, wc = sign * float(turn[i]), float(wgc[i])
+        dmargin = math.radians(pmargin) / wc
     if gm.size == 0:
-        gmargin, wp = math.inf, math.nan
+        gmargin, wp = sign * math.inf, math.nan
     else:
         db = 20 * np.log10(gm)
-        i = int(np.argmin(np.abs(db)))
-        gmargin, wp = float(db[i]), float(wpc[i])
+        side = db > 0 if closed_loop_stable else db < 0
+        if np.any(side):
+            candidates = np.where(side)[0]
+            i = int(candidates[np.argmin(np.abs(db[candidates]))])
+            gmargin, wp = float(db[i]), float(wpc[i])
+        else:
+            gmargin, wp = sign * math.inf, math.nan
     sm_all = np.atleast_1d(np.asarray(sm, dtype=float))
     ms = 1.0 / float(np.min(sm_all)) if sm_all.size and np.min(sm_all) > 0 else math.inf
     return Margins(gmargin, pmargin, dmargin, wc / (2 * math.pi), wp / (2 * math.pi), ms, dmargin / dt, unstable)
@@ -686,9 +702,16 @@ def analyze_model(model: LinearModel, settings: dict[str, Any] | None = None) ->
     stable = radius < 1.0 - 1e-9
     worst = poles[0] if poles else None
     pole_hz = worst.frequency_hz if worst is not None else math.nan
-    margins = {name: margins_of(loop, model.dt) for name, loop in model.loops.items()}
-    return LinearResult(dict(settings or {}), model, poles, margins, stable, margins["position"].phase_crossover_hz, pole_hz, radius,
+    margins = {name: margins_of(loop, model.dt, stable) for name, loop in model.loops.items()}
+    return LinearResult(dict(settings or {}), model, poles, margins, stable, _oscillation_hz(stable, margins, pole_hz), pole_hz, radius,
                         latency_margin_ticks(model))
+
+
+def _oscillation_hz(stable: bool, margins: dict[str, Margins], pole_hz: float) -> float:
+    """Where the loop oscillates: unstable, at the frequency of its fastest-growing mode (the
+    oscillation then settles somewhat lower as the valves saturate); stable, at the position loop's
+    phase crossover, where it would oscillate once its gain margin is used up."""
+    return pole_hz if not stable else margins["position"].phase_crossover_hz
 
 
 @dataclass
