@@ -55,6 +55,9 @@ SLIDE_AT_REST_M_PER_S = 1e-5
 STEP = {"y": 1e-7, "v": 1e-7, "a": 1e-4, "p": 10.0, "w": 1e-8}
 #: A typical size of each controller input (m, m/s, m/s², Pa, Pa, m), to weigh them alike.
 TYPICAL = {"y": 1e-3, "v": 1e-2, "a": 1.0, "pa": 1e4, "pb": 1e4, "r": 1e-3}
+#: A pole this close to the unit circle (per tick) is on it: an integrator, not a growing mode (a
+#: growth of 1e-4 per tick takes 10 s to e-fold, longer than a run).
+MARGINAL = 1e-4
 #: Controller memory considered: impulse responses of this many ticks (2N for the Hankel matrices).
 MEMORY_TICKS = 24
 
@@ -176,7 +179,7 @@ def latency_margin_ticks(model: LinearModel, limit: int = 60) -> int | None:
 
     for n in range(limit + 1):
         cl = model.closed_loop if n == 0 else model.with_latency(n)
-        if cl.nstates and float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) >= 1.0 - 1e-9:
+        if cl.nstates and float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) >= 1.0 + MARGINAL:
             return n
     return None
 
@@ -199,6 +202,11 @@ class LinearResult:
     latency_margin_ticks: int | None = None  # see latency_margin_ticks()
 
     @property
+    def marginal(self) -> bool:
+        """A closed-loop pole on the unit circle (within MARGINAL): an integrator, neither decaying nor growing."""
+        return self.stable and self.spectral_radius > 1.0 - MARGINAL
+
+    @property
     def statespace(self):
         return self.model.closed_loop
 
@@ -206,6 +214,7 @@ class LinearResult:
         pos = self.margins["position"]
         out: dict[str, Any] = {"set": self.set, **{k: v for k, v in pos.as_dict().items()}}
         out["stable"] = self.stable
+        out["marginal"] = self.marginal
         out["oscillation_hz"] = self.oscillation_hz
         out["least_stable_pole_hz"] = self.least_stable_pole_hz
         out["spectral_radius"] = self.spectral_radius
@@ -433,12 +442,27 @@ def _era(markov: Sequence[Any], tolerance: float = 1e-7):
 def _controller_flows(controller, plant: Plant, op: OperatingPoint, estimate: Estimate, reference: Reference):
     command = controller.step(op.t_s, reference, estimate)
     u = command.as_tuple()
-    pressures = (op.pa_Pa, op.pa_Pa, op.pb_Pa, op.pb_Pa)
+    # Each valve's flow at the pressure the controller was given: the back-solve and the flow then
+    # undo each other exactly, on either branch of the flow split; the plant corrects for the
+    # difference between the true and the estimated pressure (valve_pressure_slopes).
+    pressures = (estimate.pa, estimate.pa, estimate.pb, estimate.pb)
     flows = []
     for valve, ui, p in zip(plant.valves, u, pressures):
         ui = min(max(float(ui), 0.0), float(valve.max_voltage))  # the loop clamps every command
         flows.append(float(valve.flow(ui, p)))
     return u, flows
+
+
+def valve_pressure_slopes(plant: Plant, op: OperatingPoint):
+    """∂q_i/∂p of each valve (rows) for the chamber pressures pa, pb (columns) at the held voltages."""
+    import numpy as np
+
+    h = STEP["p"]
+    G = np.zeros((4, 2))
+    for i, (valve, u) in enumerate(zip(plant.valves, op.voltages_V)):
+        p, col = (op.pa_Pa, 0) if i < 2 else (op.pb_Pa, 1)
+        G[i, col] = (valve.flow(u, p + h) - valve.flow(u, p - h)) / (2 * h)
+    return G
 
 
 def linear_controller(controller, plant: Plant, op: OperatingPoint, warmup_ticks: int = 50):
@@ -599,6 +623,8 @@ def actuator_of(prepared: Prepared, extra_latency_ticks: int = 0, valve_lag_s: f
 def linearize(prepared: Prepared, op: OperatingPoint, actuator: Actuator | None = None) -> LinearModel:
     """The loop of ``prepared`` linearised at ``op``: blocks, closed loop and broken loops."""
     ct = require_control()
+    import numpy as np
+
     from pneumo_cli.interfaces import BackendBase
 
     plant = getattr(prepared.backend, "plant", None)
@@ -610,7 +636,13 @@ def linearize(prepared: Prepared, op: OperatingPoint, actuator: Actuator | None 
     op.voltages_V = volts
     op.flows_kg_per_s = flows
     K = ct.ss(Ak, Bk, Ck, Dk, dt, inputs=[*ESTIMATES, "r"], outputs=list(COMMANDS), name="controller")
-    P = ct.ss(*linear_plant(plant, op, dt), dt, inputs=list(FLOWS), outputs=[*PLANT_STATES, "a"], name="plant")
+    Ap, Bp, Cp, Dp = linear_plant(plant, op, dt)
+    # The controller block gives each valve's flow at the estimated pressure; the plant's valves see
+    # the true one, whose effect Ap holds: the estimated pressure enters with the opposite slope.
+    G = valve_pressure_slopes(plant, op)
+    Bp = np.hstack([Bp, -Bp @ G])
+    Dp = np.hstack([Dp, np.zeros((Dp.shape[0], 2))])
+    P = ct.ss(Ap, Bp, Cp, Dp, dt, inputs=[*FLOWS, "epa", "epb"], outputs=[*PLANT_STATES, "a"], name="plant")
     Aa, Ba, Ca, Da = linear_actuator(actuator, dt)
     act = ct.ss(Aa, Ba, Ca, Da, dt, inputs=list(COMMANDS), outputs=list(FLOWS), name="actuator")
     As, Bs, Cs, Ds, measured = linear_chain(prepared.chain)
@@ -699,7 +731,7 @@ def margins_of(loop, dt: float, closed_loop_stable: bool) -> Margins:
 def analyze_model(model: LinearModel, settings: dict[str, Any] | None = None) -> LinearResult:
     poles = poles_of(model)
     radius = max((abs(p.z) for p in poles), default=0.0)
-    stable = radius < 1.0 - 1e-9
+    stable = radius < 1.0 + MARGINAL  # a pole on the unit circle (an integrator) is not a growing mode
     worst = poles[0] if poles else None
     pole_hz = worst.frequency_hz if worst is not None else math.nan
     margins = {name: margins_of(loop, model.dt, stable) for name, loop in model.loops.items()}

@@ -182,6 +182,17 @@ def test_linear_controller_reproduces_the_controller(nominal, at):
     assert np.max(err) < 0.05 * np.max(size)
 
 
+def test_at_rest_and_stuck_the_loop_neither_grows_nor_decays_in_the_force(nominal):
+    """Held at rest on 4.3.17's stationary branch, F̂f follows the measured force: the force
+    difference is integrated, a pole on the unit circle and none outside, as the simulation at rest
+    shows (its pressures settle and stay, they do not drift away)."""
+    op = linear.operating_point(nominal, position_m=0.0127, stiction="stuck")
+    result = linear.analyze_model(linear.linearize(nominal, op))
+    # On the circle to within the finite differences: a growth of 2e-4 a tick would take 5 s to e-fold.
+    assert abs(result.spectral_radius - 1.0) < 2e-4
+    assert sum(abs(p.z) > 0.999 for p in result.poles) >= 2  # the position (held) and the force difference
+
+
 # ------------------------------------------------------------------------------------------------
 # Margins
 

@@ -38,7 +38,9 @@ def _quantity(text: str | None, dim, option: str) -> float | None:
 def _fmt(x: float, digits: int = 3) -> str:
     from pneumo_cli.units import format_number
 
-    return format_number(x, digits) if x == x and abs(x) != float("inf") else ("∞" if x == float("inf") else "—")
+    if x != x:
+        return "—"
+    return format_number(x, digits) if abs(x) != float("inf") else ("∞" if x > 0 else "-∞")
 
 
 @app.command("linear")
@@ -107,12 +109,12 @@ def _print(results) -> None:
     for r in results:
         m = r.margins["position"]
         label = (str(next(iter(r.set.values()))) if len(r.set) == 1 else ", ".join(f"{k.split('.')[-1]}={v}" for k, v in r.set.items())) or "nominal"
-        table.add_row(label, "yes" if r.stable else "NO", _fmt(m.gain_margin_db), _fmt(m.phase_margin_deg), _fmt(m.delay_margin_s * 1e3),
+        table.add_row(label, ("marginal" if r.marginal else "yes") if r.stable else "NO", _fmt(m.gain_margin_db), _fmt(m.phase_margin_deg), _fmt(m.delay_margin_s * 1e3),
                       _fmt(m.crossover_hz), _fmt(m.phase_crossover_hz), _fmt(m.sensitivity_peak), f"{r.spectral_radius:.4f}",
                       _fmt(r.least_stable_pole_hz))
     console.print(table)
-    info("GM, PM, DM: gain, phase and delay margins; fc: gain crossover; f180: phase crossover (where an unstable loop "
-         "oscillates); |S|max: sensitivity peak; max |z|: the least stable closed-loop pole and its frequency")
+    info("GM, PM, DM: gain, phase and delay margins (negative: unstable); fc: gain crossover; f180: phase crossover; "
+         "|S|max: sensitivity peak; max |z|: the least stable closed-loop pole, at that frequency")
     for name in ("pressure_a", "pressure_b"):
         parts = []
         for r in results:
