@@ -173,13 +173,23 @@ class LinearModel:
 
 def latency_margin_ticks(model: LinearModel, limit: int = 60) -> int | None:
     """The fewest extra ticks of I/O latency (on all four valves at once) that make the closed loop
-    unstable; 0 if it is unstable already, None if it stays stable up to ``limit``. Unlike the delay
-    margin of one loop, this delays the pressure loops too, as a rig's latency does."""
+    unstable; for a loop unstable already, minus the fewest ticks of its latency (the backend's and
+    the extra) whose removal makes it stable; None if neither happens (stable up to ``limit``
+    extra ticks, or unstable even without latency). Unlike the delay margin of one loop, this
+    delays the pressure loops too, as a rig's latency does."""
     import numpy as np
 
-    for n in range(limit + 1):
+    def unstable(n: int) -> bool:
         cl = model.closed_loop if n == 0 else model.with_latency(n)
-        if cl.nstates and float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) >= 1.0 + MARGINAL:
+        return bool(cl.nstates) and float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) >= 1.0 + MARGINAL
+
+    if unstable(0):
+        for n in range(1, model.actuator_settings.latency_ticks + 1):
+            if not unstable(-n):
+                return -n
+        return None
+    for n in range(1, limit + 1):
+        if unstable(n):
             return n
     return None
 
@@ -453,6 +463,23 @@ def _controller_flows(controller, plant: Plant, op: OperatingPoint, estimate: Es
     return u, flows
 
 
+def leak_jacobian(backend, plant: Plant, op: OperatingPoint):
+    """The rig's laminar leaks (``backend.rig.leak``) as rates of the pressures: ṗ_a = −κRT·(g_a·(p_a − P0)
+    + g_ab·(p_a − p_b))/V_a and likewise for B (3.3.10 with the leak flows), to first order in the tick."""
+    import numpy as np
+
+    J = np.zeros((4, 4))
+    leak = getattr(getattr(backend, "rig", None), "leak", None)
+    if leak is None:
+        return J
+    g_a, g_b, g_ab = float(leak.a_kg_per_s_Pa), float(leak.b_kg_per_s_Pa), float(leak.across_kg_per_s_Pa)
+    c = plant.constants
+    ka, kb = c.krt / c.volume_a(op.y_m), c.krt / c.volume_b(op.y_m)
+    J[2, 2], J[2, 3] = -ka * (g_a + g_ab), ka * g_ab
+    J[3, 3], J[3, 2] = -kb * (g_b + g_ab), kb * g_ab
+    return J
+
+
 def valve_pressure_slopes(plant: Plant, op: OperatingPoint):
     """∂q_i/∂p of each valve (rows) for the chamber pressures pa, pb (columns) at the held voltages."""
     import numpy as np
@@ -637,6 +664,7 @@ def linearize(prepared: Prepared, op: OperatingPoint, actuator: Actuator | None 
     op.flows_kg_per_s = flows
     K = ct.ss(Ak, Bk, Ck, Dk, dt, inputs=[*ESTIMATES, "r"], outputs=list(COMMANDS), name="controller")
     Ap, Bp, Cp, Dp = linear_plant(plant, op, dt)
+    Ap = Ap + leak_jacobian(prepared.backend, plant, op) * dt
     # The controller block gives each valve's flow at the estimated pressure; the plant's valves see
     # the true one, whose effect Ap holds: the estimated pressure enters with the opposite slope.
     G = valve_pressure_slopes(plant, op)

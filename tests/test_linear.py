@@ -223,7 +223,7 @@ def test_delay_margin_predicts_the_delay_that_destabilises():
     assert np.max(np.abs(base.model.with_latency(latency).poles())) >= 1.0
     assert np.max(np.abs(base.model.with_latency(latency - 1).poles())) < 1.0
     again = linear.analyze(ramp_case(0, extra_latency_ticks=latency))[0]
-    assert not again.stable and again.latency_margin_ticks == 0
+    assert not again.stable and again.latency_margin_ticks == -1  # one tick less is stable again
 
 
 def test_a_valve_lag_is_a_sampled_first_order_lag_and_costs_margin(nominal):
@@ -332,3 +332,31 @@ def test_missing_python_control_is_one_clear_line(tmp_path):
     result = pneumo("analyze", "linear", "--ctrl", "backstepping", env={**ENV, "PYTHONPATH": str(tmp_path)})
     assert result.returncode == 1
     assert "pip install 'pneumo[analysis]'" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+QUIET = [("sensors.noise.pressure", 0), ("sensors.noise.position", 0), ("sensors.noise.adc_bits", 0)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mass", [1.532, 2.326])
+def test_on_the_rig_twin_the_unstable_modes_are_the_simulated_pressure_oscillation(tmp_path, mass):
+    """3sd-t-rig (full sensor chain, 2 ms valve lag, one tick of latency, read from backend.rig):
+    the linear loop is unstable, and the noise-free simulation's chamber pressure oscillates (bounded
+    by the valves) at the frequency of one of its unstable modes, ± 20 %."""
+    [result] = linear.analyze(linear.LinearRequest(profile="3sd-t-rig", ctrl="backstepping", gains="experiment", set=QUIET,
+                                                   vary=[f"load.moving_mass={mass}"]))
+    act = result.model.actuator_settings
+    assert (act.latency_ticks, act.order, act.time_constant_s) == (1, 1, pytest.approx(2e-3))
+    assert not result.stable and result.margins["pressure_a"].delay_margin_s < 0
+    unstable = [p.frequency_hz for p in result.poles if abs(p.z) > 1.0 + linear.MARGINAL]
+    request = session.RunRequest(profile="3sd-t-rig", ctrl="backstepping", gains="experiment", out=tmp_path / "run", plots=False,
+                                 set=[*QUIET, ("backend.sim.plant.load.moving_mass", mass)])
+    session.simulate(request)
+    log = np.genfromtxt(tmp_path / "run" / "log.csv", delimiter=",", names=True)
+    t, pa = log["t"], log["pa_true"]
+    m = (t >= 0.1) & (t < 0.9)
+    x = pa[m] - np.polyval(np.polyfit(t[m], pa[m], 2), t[m])
+    spectrum = np.abs(np.fft.rfft(x * np.hanning(x.size)))
+    freq = float(np.fft.rfftfreq(x.size, 1e-3)[1 + np.argmax(spectrum[1:])])
+    assert np.std(x) > 500.0  # Pa: an oscillation, not the tracking's slow pressure changes
+    assert any(abs(freq - f) <= 0.2 * f for f in unstable), (freq, unstable)
