@@ -360,3 +360,10 @@ def test_on_the_rig_twin_the_unstable_modes_are_the_simulated_pressure_oscillati
     freq = float(np.fft.rfftfreq(x.size, 1e-3)[1 + np.argmax(spectrum[1:])])
     assert np.std(x) > 500.0  # Pa: an oscillation, not the tracking's slow pressure changes
     assert any(abs(freq - f) <= 0.2 * f for f in unstable), (freq, unstable)
+
+
+def test_help():
+    for args in (["analyze", "--help"], ["analyze", "linear", "--help"]):
+        result = pneumo(*args)
+        assert result.returncode == 0 and "Usage:" in result.stdout, result.stderr
+    assert "--vary" in result.stdout and "--stiction" in result.stdout
