@@ -346,7 +346,9 @@ def test_on_the_rig_twin_the_unstable_modes_are_the_simulated_pressure_oscillati
     [result] = linear.analyze(linear.LinearRequest(profile="3sd-t-rig", ctrl="backstepping", gains="experiment", set=QUIET,
                                                    vary=[f"load.moving_mass={mass}"]))
     act = result.model.actuator_settings
-    assert (act.latency_ticks, act.order, act.time_constant_s) == (1, 1, pytest.approx(2e-3))
+    rig = session.prepare(session.RunRequest(profile="3sd-t-rig", ctrl="backstepping", open_loop_default=False)).backend.rig
+    assert (act.latency_ticks, act.order, act.time_constant_s) == (1, 1, pytest.approx(rig.valve_dynamics.time_constant_s))
+    assert act.time_constant_s > 0
     assert not result.stable and result.margins["pressure_a"].delay_margin_s < 0
     unstable = [p.frequency_hz for p in result.poles if abs(p.z) > 1.0 + linear.MARGINAL]
     request = session.RunRequest(profile="3sd-t-rig", ctrl="backstepping", gains="experiment", out=tmp_path / "run", plots=False,
