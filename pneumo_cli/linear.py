@@ -508,22 +508,36 @@ def linear_controller(controller, plant: Plant, op: OperatingPoint, warmup_ticks
     channels = [("y", STEP["y"]), ("v", STEP["v"]), ("a", STEP["a"]), ("pa", STEP["p"]), ("pb", STEP["p"]), ("r", STEP["y"])]
     length = 2 * MEMORY_TICKS + 1
     responses = np.zeros((length, 4, len(channels)))
-    for j, (name, h) in enumerate(channels):
+    coarse = np.zeros((4, len(channels)))  # the first tick again with steps ten times larger
+
+    def impulse(name: str, step: float, ticks: int):
         runs = []
         for sign in (1.0, -1.0):
             ctrl = copy.deepcopy(warm)
             out = []
-            for k in range(length):
+            for k in range(ticks):
                 e = Estimate(est.y, est.v, est.a, est.pa, est.pb)
                 r = Reference(ref.y, ref.v, ref.a, ref.j)
                 if k == 0:
                     if name == "r":
-                        r.y += sign * h
+                        r.y += sign * step
                     else:
-                        setattr(e, name, getattr(e, name) + sign * h)
+                        setattr(e, name, getattr(e, name) + sign * step)
                 out.append(_controller_flows(ctrl, plant, op, e, r)[1])
             runs.append(np.array(out))
-        responses[:, :, j] = (runs[0] - runs[1]) / (2 * h)
+        return (runs[0] - runs[1]) / (2 * step)
+
+    for j, (name, h) in enumerate(channels):
+        responses[:, :, j] = impulse(name, h, length)
+        coarse[:, j] = impulse(name, 10 * h, 1)[0]
+    # A controller whose command jumps at the operating point (a relay: PVA's dead-zone compensation
+    # at u = 0) has no slope there: its differences grow as the step shrinks. Refuse, not guess.
+    chamber = lambda m: np.array([m[0] - m[1], m[2] - m[3]]) * np.array([TYPICAL[name] for name, _ in channels])  # noqa: E731
+    fine_c, coarse_c = chamber(responses[0]), chamber(coarse)
+    size = max(float(np.max(np.abs(coarse_c))), 1e-300)
+    if float(np.max(np.abs(fine_c - coarse_c))) > 0.25 * size:
+        raise LinearError(f"the controller's command jumps at this operating point (y = {op.y_m * 1e3:.3f} mm, v = {op.v_m_per_s * 1e3:.3g} mm/s): "
+                          "no linear model there (e.g. a dead-zone compensation switching sign); choose another point with --at or --position")
     # Realised in scaled inputs (a typical size of each: the channels span fifteen decades in SI), so
     # that the tolerance of the realisation weighs every channel alike.
     scale = np.array([TYPICAL[name] for name, _ in channels])

@@ -369,3 +369,11 @@ def test_help():
         result = pneumo(*args)
         assert result.returncode == 0 and "Usage:" in result.stdout, result.stderr
     assert "--vary" in result.stdout and "--stiction" in result.stdout
+
+
+def test_a_command_that_jumps_at_the_operating_point_is_refused():
+    """PVA's dead-zone compensation (4.2.2) switches by 2·dzc at u = 0, where the mid-rise point puts
+    it: a relay has no slope, and the analysis says so instead of reporting a huge gain."""
+    with pytest.raises(linear.LinearError, match="jumps"):
+        linear.analyze(linear.LinearRequest(ctrl="pva"))
+    assert linear.analyze(linear.LinearRequest(ctrl="pva", at_s=0.3))  # away from the switch: a model
