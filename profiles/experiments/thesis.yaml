@@ -1,11 +1,13 @@
 # The thesis's closed-loop experiments on its three rigs, as experiment statistics for
 # `pneumo identify twin` and `pneumo report thesis` (RMSE in mm of five repeats each, the thesis's
 # mean and standard deviation as printed; "unstable" where the thesis reports the rig unstable).
-# Tables 4.5.2 (3SD-T, nominal), 5.2.1/5.2.2 (payload 2.326 kg and 1.106 kg, plant-only: the
-# controllers keep the 1.532 kg model), 5.2.3 (vertical orientation, known to the controllers:
-# they compensate F_l = M g), 5.3.4 (SM-6) and 5.3.5 (RM59104/C/20), all with the gains the thesis
-# used on each rig (the profiles' `experiment` gain sets: 4.3.3, 4.4.3 and Table 5.3.3).
-# Trajectories 1-4 are Table 4.3.1's (3SD-T) and Table 5.3.2's (SM-6, RM59104).
+# Tables 4.5.2 (3SD-T, nominal), 4.5.3 (PVA: means only), 5.2.1/5.2.2 (payload 2.326 kg and 1.106 kg,
+# plant-only: the controllers keep the 1.532 kg model), 5.2.3 (vertical orientation, known to the
+# controllers: they compensate F_l = M g), 5.3.4 (SM-6) and 5.3.5 (RM59104/C/20), all with the gains
+# the thesis used on each rig (the profiles' `experiment` gain sets: 4.3.3, 4.4.3 and Table 5.3.3).
+# Trajectories 1-4 are Table 4.3.1's (3SD-T) and Table 5.3.2's (SM-6, RM59104). After the cells:
+# the trajectories' positions, Table 4.5.1's steady-state errors and the changes the text states.
+# Nothing here is computed: the tests check that the repeats give the printed means and deviations.
 name: thesis
 description: closed-loop experiments of the thesis on the 3SD-T, SM-6 and RM59104 rigs
 sensors: full
@@ -367,3 +369,50 @@ experiments:
     rmse_mean_mm: 0.4974
     rmse_sd_mm: 0.0402
     status: ok
+  # Table 4.5.3: the PVA+FF+DZC controller on trajectories 1-3 (means only; the table's other two
+  # columns are Table 4.5.2's means).
+  - id: 4.5.3/3sd-t/pva/1
+    table: "4.5.3"
+    system: 3sd-t
+    controller: pva
+    trajectory: step-20mm
+    scenario: nominal
+    rmse_mean_mm: 0.3091
+    status: ok
+  - id: 4.5.3/3sd-t/pva/2
+    table: "4.5.3"
+    system: 3sd-t
+    controller: pva
+    trajectory: ramp-5mms
+    scenario: nominal
+    rmse_mean_mm: 0.6744
+    status: ok
+  - id: 4.5.3/3sd-t/pva/3
+    table: "4.5.3"
+    system: 3sd-t
+    controller: pva
+    trajectory: sine-1hz
+    scenario: nominal
+    rmse_mean_mm: 0.9226
+    status: ok
+
+# The trajectories' positions 1-4 (Table 4.3.1 for the 3SD-T, Table 5.3.2 for the others), as the
+# thesis numbers them in its tables and text.
+trajectories:
+  3sd-t: [step-20mm, ramp-5mms, sine-1hz, sine-2hz]
+  sm-6: [sm-6-step-8mm, sm-6-ramp-1mms, sm-6-sine-1hz, sm-6-sine-2hz]
+  rm59104: [rm59104-step-15mm, rm59104-ramp-3mms, rm59104-sine-1hz, rm59104-sine-2hz]
+
+# Table 4.5.1: the step's steady-state error, ± mm per test, and the range the thesis states
+# (4.5: "a SSE of ±0.08 mm and ±0.05 mm").
+steady_state:
+  - {table: "4.5.1", system: 3sd-t, controller: inverse-dynamics, trajectory: step-20mm, sse_mm: [0.06, 0.05, 0.06, 0.07, 0.08], range_mm: 0.08}
+  - {table: "4.5.1", system: 3sd-t, controller: backstepping, trajectory: step-20mm, sse_mm: [0.04, 0.04, 0.05, 0.04, 0.05], range_mm: 0.05}
+
+# The changes the text states: the RMSE averaged over trajectories 1 and 3 against nominal, in %
+# (5.2.1: "increased by 19% on average ... only 5%"; 5.2.2: "increased by 149% ... 116%").
+stated_changes:
+  - {section: 5.2.1, scenario: payload-2.326kg, controller: inverse-dynamics, trajectories: [1, 3], percent: 19}
+  - {section: 5.2.1, scenario: payload-2.326kg, controller: backstepping, trajectories: [1, 3], percent: 5}
+  - {section: 5.2.2, scenario: vertical, controller: inverse-dynamics, trajectories: [1, 3], percent: 149}
+  - {section: 5.2.2, scenario: vertical, controller: backstepping, trajectories: [1, 3], percent: 116}
