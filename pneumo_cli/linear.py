@@ -212,6 +212,15 @@ class LinearResult:
     latency_margin_ticks: int | None = None  # see latency_margin_ticks()
 
     @property
+    def limiting_loop(self) -> str:
+        """The break nearest its stability boundary in delay: the smallest delay margin of a stable
+        loop, the one nearest zero of an unstable loop (where the instability is closest to a cure)."""
+        finite = {name: m.delay_margin_s for name, m in self.margins.items() if math.isfinite(m.delay_margin_s)}
+        if not finite:
+            return "position"
+        return min(finite, key=lambda name: abs(finite[name]))
+
+    @property
     def marginal(self) -> bool:
         """A closed-loop pole on the unit circle (within MARGINAL): an integrator, neither decaying nor growing."""
         return self.stable and self.spectral_radius > 1.0 - MARGINAL
@@ -229,6 +238,8 @@ class LinearResult:
         out["least_stable_pole_hz"] = self.least_stable_pole_hz
         out["spectral_radius"] = self.spectral_radius
         out["latency_margin_ticks"] = self.latency_margin_ticks
+        out["limiting_loop"] = self.limiting_loop
+        out["limiting_delay_margin_s"] = self.margins[self.limiting_loop].delay_margin_s
         out["poles"] = [[p.z.real, p.z.imag] for p in self.poles]
         out["poles_s"] = [p.as_dict() for p in self.poles]
         out["loops"] = {name: m.as_dict() for name, m in self.margins.items()}

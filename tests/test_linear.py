@@ -282,6 +282,8 @@ def test_the_thesis_payloads_on_the_model(nominal):
     assert [r.set["load.moving_mass"] for r in results] == [1.106, 1.532, 2.326]
     assert margins[0] == min(margins)
     assert all(r.stable for r in results)
+    for r in results:  # stable: the limiting loop is the one with the smallest delay margin
+        assert r.margins[r.limiting_loop].delay_margin_s == min(m.delay_margin_s for m in r.margins.values())
     # The API hands back python-control objects to go on with.
     assert isinstance(results[0].statespace, control.StateSpace) and results[0].statespace.dt == pytest.approx(1e-3)
     loop = results[0].model.loops["position"]
@@ -350,6 +352,7 @@ def test_on_the_rig_twin_the_unstable_modes_are_the_simulated_pressure_oscillati
     assert (act.latency_ticks, act.order, act.time_constant_s) == (1, 1, pytest.approx(rig.valve_dynamics.time_constant_s))
     assert act.time_constant_s > 0
     assert not result.stable and result.margins["pressure_a"].delay_margin_s < 0
+    assert result.limiting_loop in ("pressure_a", "pressure_b")  # the instability is in the pressure loops
     unstable = [p.frequency_hz for p in result.poles if abs(p.z) > 1.0 + linear.MARGINAL]
     request = session.RunRequest(profile="3sd-t-rig", ctrl="backstepping", gains="experiment", out=tmp_path / "run", plots=False,
                                  set=[*QUIET, ("backend.sim.plant.load.moving_mass", mass)])
