@@ -9,6 +9,12 @@ Three kinds of unit carry an offset and so stand alone (never inside a compound 
 pressures ``psig``, ``barg``, ``kPag``, ``MPag`` (to absolute, adding the atmospheric pressure
 the caller passes: a profile's own ``gas.atmospheric_pressure``, else the standard atmosphere).
 
+Absolute pressures may say so: ``psia``, ``bara``, ``kPaa``, ``MPaa`` (also standing alone). A
+pressure that is naturally read as gauge (a supply, a pressure limit) must say which it is:
+:func:`parse_marked_pressure` refuses a bare ``bar``/``psi``/``kPa``/``MPa`` there, naming the two
+spellings to choose from. Common misspellings (``0.6 MPa(g)``, ``6 bar gauge``, ``lbs``) get the
+right spelling suggested instead of a dimension error.
+
 A small table is enough here: profiles use a few dozen units, and parsing must not cost the
 start-up time of a general units library on every command.
 """
@@ -116,6 +122,16 @@ _OFFSET_UNITS: dict[str, tuple[float, float, Dim, bool]] = {
     "kPag": (1e3, 0.0, PRESSURE, True),
     "MPag": (1e6, 0.0, PRESSURE, True),
 }
+# Absolute pressures that say so: value_SI = value · scale (the same as the bare unit).
+_ABSOLUTE_UNITS: dict[str, float] = {"psia": _BASE["psi"][0], "bara": 1e5, "kPaa": 1e3, "MPaa": 1e6}
+# The bare pressure unit → its gauge and its absolute spelling.
+_MARKED_SPELLINGS = {"psi": ("psig", "psia"), "bar": ("barg", "bara"), "kPa": ("kPag", "kPaa"), "MPa": ("MPag", "MPaa")}
+_MARKED_LOOKUP = {name.lower(): name for name in _MARKED_SPELLINGS} | {"pa": "kPa"}
+_MARKER = re.compile(r"^(psi|bar|kpa|mpa|pa)\s*[(\[]?\s*(g|gauge|gage|a|abs|absolute)\s*[)\]]?$", re.IGNORECASE)
+# Spellings people type for a unit of the table.
+_MISSPELLINGS = {"lbs": "lb", "lbm": "lb", "sec": "s", "secs": "s", "second": "s", "seconds": "s", "msec": "ms",
+                 "mins": "min", "hr": "h", "hrs": "h", "inches": "in", "kgs": "kg", "deg C": "°C", "C": "°C", "F": "°F"}
+
 _PREFIXABLE = {"m", "g", "s", "V", "N", "Pa", "Hz", "J", "W", "L", "l", "bar"}
 
 _NUMBER = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(.*?)\s*$")
@@ -215,6 +231,33 @@ def parse_unit(text: str) -> tuple[float, Dim]:
     return scale, (m, kg, s, K, V)
 
 
+def _suggestion(number_text: str, unit_text: str, fold_case: bool = True) -> str | None:
+    """The spelling a misspelt unit most likely meant, as a whole quantity (``0.6 MPag``), or None."""
+    marked = _MARKER.match(unit_text.strip())
+    if marked:
+        base = _MARKED_LOOKUP[marked.group(1).lower()]
+        gauge = marked.group(2).lower() in ("g", "gauge", "gage")
+        if marked.group(1).lower() == "pa":
+            return f"{float(number_text) / 1e3:g} {_MARKED_SPELLINGS[base][0 if gauge else 1]}"
+        return f"{number_text} {_MARKED_SPELLINGS[base][0 if gauge else 1]}"
+    if unit_text in _MISSPELLINGS:
+        return f"{number_text} {_MISSPELLINGS[unit_text]}"
+    if not fold_case:
+        return None
+    folded = unit_text.lower()
+    for known in (*_BASE, *_OFFSET_UNITS, *_ABSOLUTE_UNITS, "mm", "ms", "kg", "kPa", "MPa", "mbar", "kHz"):
+        if known.lower() == folded and known != unit_text:
+            return f"{number_text} {known}"
+    return None
+
+
+def _unit_error(number_text: str, unit_text: str, exc: UnitError, fold_case: bool) -> UnitError:
+    suggestion = _suggestion(number_text, unit_text, fold_case)
+    if suggestion is None:
+        return exc
+    return UnitError(f"cannot read unit {unit_text!r}; did you mean {suggestion!r}?")
+
+
 def parse_quantity(value: object, expected: Dim, atmosphere_Pa: float = STANDARD_ATMOSPHERE_PA) -> float:
     """Return ``value`` in SI units; bare numbers are taken as SI already. ``atmosphere_Pa`` is
     the reference of gauge pressure units (``psig``, ``barg``, ...)."""
@@ -233,14 +276,22 @@ def parse_quantity(value: object, expected: Dim, atmosphere_Pa: float = STANDARD
             if dim != expected:
                 raise UnitError(f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}")
             number = number * scale + offset + (atmosphere_Pa if gauge else 0.0)
+        elif unit_text in _ABSOLUTE_UNITS:
+            if expected != PRESSURE:
+                raise UnitError(f"unit {unit_text!r} is {dimension_name(PRESSURE)}, expected {dimension_name(expected)}")
+            number *= _ABSOLUTE_UNITS[unit_text]
         elif unit_text:
             if any(symbol in re.split(r"[*/() ^\d]+", unit_text) for symbol in _OFFSET_UNITS):
                 raise UnitError(f"unit {unit_text!r}: {', '.join(_OFFSET_UNITS)} have an offset and must stand alone")
-            scale, dim = parse_unit(unit_text)
+            try:
+                scale, dim = parse_unit(unit_text)
+            except UnitError as exc:  # an unknown unit: maybe a known one misspelt
+                raise _unit_error(match.group(1), unit_text, exc, fold_case=True) from None
             if dim != expected:
-                raise UnitError(
-                    f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}"
-                )
+                # A unit that parses to a dimension nobody means (`MPa(g)` is MPa times grams) is a
+                # misspelling too; a real unit of another dimension is just the wrong one.
+                raise _unit_error(match.group(1), unit_text, UnitError(
+                    f"unit {unit_text!r} is {dimension_name(dim)}, expected {dimension_name(expected)}"), fold_case=False)
             number *= scale
     elif value is None:
         raise UnitError(f"expected a {dimension_name(expected)} quantity, got nothing (null)")
@@ -249,3 +300,33 @@ def parse_quantity(value: object, expected: Dim, atmosphere_Pa: float = STANDARD
     if not math.isfinite(number):
         raise UnitError(f"expected a finite number, got {value!r}")
     return number
+
+
+def parse_marked_pressure(value: object, atmosphere_Pa: float = STANDARD_ATMOSPHERE_PA) -> float:
+    """An absolute pressure in Pa from a quantity that must say gauge or absolute: ``6 barg``,
+    ``80 psig``, ``0.65 MPaa``, ``7 bara``, or a bare number (SI: Pa, absolute, as a resolved
+    profile writes it). A bare ``6 bar``, ``87 psi``, ``600 kPa`` or ``0.6 MPa`` is refused with
+    both readings, since a lab gauge reads gauge and the thesis's tables read absolute."""
+    if isinstance(value, str):
+        match = _NUMBER.match(value)
+        if match:
+            number_text, unit_text = match.group(1), match.group(2)
+            bare = "kPa" if unit_text == "Pa" else unit_text
+            if bare in _MARKED_SPELLINGS or unit_text == "Pa":
+                gauge_unit, absolute_unit = _MARKED_SPELLINGS[bare]
+                number = float(number_text) * (1.0 if unit_text != "Pa" else 1e-3)
+                shown = f"{number:g}"
+                scale = _ABSOLUTE_UNITS[absolute_unit]
+                as_gauge = format_number((number * scale + atmosphere_Pa) / scale, 4)
+                as_absolute = format_number((number * scale - atmosphere_Pa) / scale, 4)
+                raise UnitError(
+                    f"{value!r} does not say gauge or absolute: write '{shown} {gauge_unit}' (gauge, {as_gauge} {bare} absolute) "
+                    f"or '{shown} {absolute_unit}' (absolute, {as_absolute} {bare} gauge)"
+                )
+    return parse_quantity(value, PRESSURE, atmosphere_Pa)
+
+
+def describe_pressure(absolute_Pa: float, atmosphere_Pa: float = STANDARD_ATMOSPHERE_PA) -> str:
+    """An absolute pressure as a lab reads it both ways: ``7.013 bar absolute = 6 bar gauge``."""
+    return (f"{format_number(absolute_Pa / 1e5, 4)} bar absolute = "
+            f"{format_number((absolute_Pa - atmosphere_Pa) / 1e5, 4)} bar gauge")

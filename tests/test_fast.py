@@ -119,7 +119,7 @@ def test_the_cases_reach_sticking_and_both_end_stops(tmp_path):
 
 @pytest.mark.parametrize("sets, reason", [
     ([("loop.stroke_margin", "3 mm")], "outside the stroke limits"),
-    ([("loop.pressure_limit", "0.651 MPa"), ("sensors.mode", "full")], "chamber pressure above the limit"),
+    ([("loop.pressure_limit", "0.651 MPaa"), ("sensors.mode", "full")], "chamber pressure above the limit"),
     ([("loop.plausibility.position_tolerance", "0 mm"), ("sensors.mode", "full")], "sensor fault: position"),
     ([("loop.plausibility.pressure_tolerance", "0 Pa")], "sensor fault: chamber pressure"),
 ])

@@ -73,7 +73,7 @@ def test_show_round_trips(tmp_path):
 
 def test_set_overrides_any_value_with_units():
     system, _ = loader.load_system("3sd-t", [loader.parse_assignment("cylinder.bore=6.35 mm"),
-                                             loader.parse_assignment("gas.supply_pressure=5 bar")])
+                                             loader.parse_assignment("gas.supply_pressure=5 bara")])
     assert system.cylinder.bore_m == pytest.approx(6.35e-3)
     assert system.gas.supply_pressure_Pa == pytest.approx(5e5)
 
@@ -97,7 +97,7 @@ SYSTEM_CASES = [
     ("cylinder.bore", "3 kg", "cylinder.bore"),
     ("cylinder.bore", [1, 2], "cylinder.bore"),
     ("cylinder.rod", "12 mm", "cylinder"),
-    ("gas.supply_pressure", "0.05 MPa", "gas"),
+    ("gas.supply_pressure", "0.05 MPaa", "gas"),
     ("gas.temperature", "-3 K", "gas.temperature"),
     ("load.orientation", "sideways", "load.orientation"),
     ("valves.model", "no-such-valve", "valves.model"),
@@ -248,7 +248,7 @@ def test_wrong_dimension_is_rejected(entry, other):
 def test_profile_round_trip_property(tmp_path_factory, bore_mm, mass, orientation, supply_bar, substep_ms):
     """load → dump → load gives the same profile, for any valid values written with units."""
     sets = [("cylinder.bore", f"{bore_mm!r} mm"), ("load.moving_mass", f"{mass!r} kg"), ("load.orientation", orientation),
-            ("gas.supply_pressure", f"{supply_bar!r} bar"), ("backend.sim.substep", f"{substep_ms!r} ms")]
+            ("gas.supply_pressure", f"{supply_bar!r} bara"), ("backend.sim.substep", f"{substep_ms!r} ms")]
     first, _ = loader.load_system("3sd-t", sets)
     data = build.normalized(first)
     path = tmp_path_factory.mktemp("rt") / "p.yaml"

@@ -119,7 +119,7 @@ def test_stroke_margin_and_pressure_limit_stop_a_simulation_safely(tmp_path):
     log = read_csv(tmp_path / "m" / "log.csv")
     assert len(log["t"]) == outcome.result.ticks and (log["y"][-1] > 0.0244 or log["y"][-1] < 0.001)
     request = RunRequest(profile="3sd-t", ctrl="open-loop", duration=3.0, plots=False, out=tmp_path / "p",
-                         set=[("loop.pressure_limit", "0.68 MPa"), ("initial.pressure_a", "0.69 MPa")])
+                         set=[("loop.pressure_limit", "0.68 MPaa"), ("initial.pressure_a", "0.69 MPa")])
     outcome = execute(prepare(request), request.out, plots=False)
     assert "pressure above the limit" in outcome.result.stop_reason
     assert outcome.result.ticks == 1 and outcome.metrics["safe_state"] == {"tick": 1, "mode": "vent"}

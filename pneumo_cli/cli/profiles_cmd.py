@@ -97,9 +97,17 @@ def validate(
     """Validate profiles: every key, every plugin block, and the default controller with its
     default gain set (it must build). All problems of a file are listed on its error line,
     separated by `;`; exits non-zero at the first bad file."""
+    from pneumo_cli.units import describe_pressure
+
     for name in names:
-        resolve(name, opt.assignments(set_, "--set"), default_controller=True)
-        console.print(f"[green]ok[/] {name}")
+        data = resolve(name, opt.assignments(set_, "--set"), default_controller=True)
+        console.print(f"[green]ok[/] {name}", markup=True)
+        if "gas" in data:  # a system profile: the pressures a gauge reads one way and the model the other
+            atmosphere = float(data["gas"]["atmospheric_pressure"])
+            limit = data.get("loop", {}).get("pressure_limit")
+            text = f"  supply {describe_pressure(float(data['gas']['supply_pressure']), atmosphere)}"
+            text += f"; pressure limit {describe_pressure(float(limit), atmosphere)}" if limit is not None else "; no pressure limit"
+            console.print(text, markup=False, highlight=False, soft_wrap=True)
 
 
 @app.command("path")

@@ -49,7 +49,7 @@ KnownPayloadOpt = Annotated[
 VaryOpt = Annotated[
     Optional[list[str]],
     typer.Option("--vary", help="Plant-only variants of one profile value, KEY=V1,V2,… (e.g. load.orientation=horizontal,vertical, "
-                                "gas.supply_pressure=5bar,6bar, valves.model=bipolynomial,ideal); repeatable: all combinations."),
+                                "gas.supply_pressure=5barg,6barg, valves.model=bipolynomial,ideal); repeatable: all combinations."),
 ]
 ObjectiveOpt = Annotated[str, typer.Option("--objective", help="Cost over the stable cases: mean or max RMSE in mm (max: the worst case), or mean-ratio / max-ratio: each case's RMSE divided by the start's, so every case weighs alike.")]
 MaxErrorOpt = Annotated[float, typer.Option("--max-error-weight", help="Adds this × max |e| after the rise to each case's RMSE.")]

@@ -24,6 +24,15 @@ def _parser(dim: units.Dim) -> BeforeValidator:
     return BeforeValidator(parse)
 
 
+def _marked_pressure_parser() -> BeforeValidator:
+    def parse(value: object, info: ValidationInfo) -> float:
+        context = info.context if isinstance(info.context, dict) else {}
+        return units.parse_marked_pressure(value, context.get("atmosphere_Pa", units.STANDARD_ATMOSPHERE_PA))
+
+    parse.dimension = units.PRESSURE  # type: ignore[attr-defined]  # read by `pneumo plugins show`
+    return BeforeValidator(parse)
+
+
 def quantity(dim: units.Dim) -> Any:
     """A field type for a quantity of dimension ``dim`` (for dimensions without a name below)."""
     return Annotated[float, _parser(dim)]
@@ -42,6 +51,9 @@ Velocity = Annotated[float, _parser(units.VELOCITY)]
 Acceleration = Annotated[float, _parser(units.ACCELERATION)]
 Force = Annotated[float, _parser(units.FORCE)]
 Pressure = Annotated[float, _parser(units.PRESSURE)]
+#: A pressure that must say gauge or absolute (``6 barg``, ``0.65 MPaa``; a bare number is Pa,
+#: absolute): a supply or a limit, which a lab gauge reads as gauge and the thesis as absolute.
+MarkedPressure = Annotated[float, _marked_pressure_parser()]
 MassFlow = Annotated[float, _parser(units.MASS_FLOW)]
 Damping = Annotated[float, _parser(units.DAMPING)]
 Stiffness = Annotated[float, _parser(units.STIFFNESS)]

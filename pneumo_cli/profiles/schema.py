@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
+from pneumo_cli.units import describe_pressure
 from pneumo_cli.profiles.quantities import (
     Acceleration,
     Damping,
@@ -21,6 +22,7 @@ from pneumo_cli.profiles.quantities import (
     GasConstant,
     Length,
     LengthPerVolt,
+    MarkedPressure,
     Mass,
     MassFlow,
     Number,
@@ -102,7 +104,7 @@ class LoadProfile(Strict):
 
 
 class GasProfile(Strict):
-    supply_pressure_Pa: Annotated[Pressure, PRESSURE_RANGE] = Field(alias="supply_pressure", gt=0)
+    supply_pressure_Pa: Annotated[MarkedPressure, PRESSURE_RANGE] = Field(alias="supply_pressure", gt=0)
     atmospheric_pressure_Pa: Annotated[Pressure, plausible(1e3, 2e5, "Pa", "the atmospheric pressure")] = Field(101325.0, alias="atmospheric_pressure", gt=0)
     temperature_K: Annotated[Temperature, TEMPERATURE_RANGE] = Field(293.15, alias="temperature", gt=0)
     gas_constant_J_per_kgK: Annotated[GasConstant, plausible(10.0, 1e4, "J/(kg K)", "a specific gas constant")] = Field(287.0, alias="gas_constant", gt=0)
@@ -296,7 +298,7 @@ class LoopProfile(Strict):
         0.0, alias="stroke_margin", ge=0,
         description="safe stop when the measured position comes closer than this to either end stop; 0 = off",
     )
-    pressure_limit_Pa: Annotated[Pressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_limit", gt=0)
+    pressure_limit_Pa: Annotated[MarkedPressure, PRESSURE_RANGE] | None = Field(None, alias="pressure_limit", gt=0)
     flush_interval_s: Annotated[Time, plausible(1e-3, 60.0, "s", "a flush interval")] = Field(0.1, alias="flush_interval", gt=0)
 
     @property
@@ -383,8 +385,10 @@ class SystemProfile(Strict):
     def _pressure_limit_above_supply(self):
         limit = self.loop.pressure_limit_Pa
         if limit is not None and limit < self.gas.supply_pressure_Pa:
+            atmosphere = self.gas.atmospheric_pressure_Pa
             raise ValueError(
-                f"loop.pressure_limit ({limit:g} Pa) is below the supply pressure ({self.gas.supply_pressure_Pa:g} Pa)"
+                f"loop.pressure_limit ({describe_pressure(limit, atmosphere)}) is below the supply pressure "
+                f"({describe_pressure(self.gas.supply_pressure_Pa, atmosphere)}); raise it above the supply"
             )
         return self
 

@@ -20,7 +20,7 @@ load:
   gravity: 9.81 m/s^2
 
 gas:
-  supply_pressure: 0.65 MPa       # absolute
+  supply_pressure: 0.65 MPaa      # absolute (0.5487 MPa gauge)
   atmospheric_pressure: 101325 Pa
   temperature: 293.15 K           # not stated in the thesis (docs/design.md, decisions)
   gas_constant: 287 J/(kg*K)
@@ -122,7 +122,7 @@ loop:
   overrun: {policy: warn, max_consecutive: 10}
   safe_state: vent                # vent: charging closed, exhaust open; hold: all closed
   stroke_margin: 0.0 mm           # > 0: safe stop this close to an end stop (e.g. 0.5 mm on a rig)
-  pressure_limit: 0.7 MPa         # safe stop above this chamber pressure
+  pressure_limit: 0.7 MPaa        # safe stop above this chamber pressure (absolute)
   flush_interval: 0.1 s
 
 backend:
