@@ -372,7 +372,9 @@ def run_loop(
                 realtime_limit = stop_reason = (f"{budget.consecutive} consecutive overruns of the "
                                                 f"{budget.limit_s * 1e6:.0f} us budget")
                 break
-            if on_warning is not None and budget.consecutive and t3 - last_warning >= warn_every_s:
+            # On the virtual clock an overrun only says the compute would not fit the tick: the
+            # summary counts them; a warning per event would mean nothing for a simulation.
+            if paced and on_warning is not None and budget.consecutive and t3 - last_warning >= warn_every_s:
                 last_warning = t3
                 on_warning(f"overrun at t = {t:.3f} s: compute {(t2 - t1) * 1e6:.0f} us over the "
                            f"{budget.limit_s * 1e6:.0f} us budget ({budget.overruns} so far)")

@@ -100,7 +100,7 @@ def test_default_run_folder_is_timestamped_under_runs(tmp_path):
     result = pneumo("sim", "--duration", "0.2", "--no-plots", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     folders = list((tmp_path / "runs").iterdir())
-    assert len(folders) == 1 and folders[0].name.endswith("-3sd-t-open-loop-step-20mm")
+    assert len(folders) == 1 and folders[0].name.endswith("-3sd-t-backstepping-step-20mm")  # the profile's controller
 
 
 def test_log_export_and_show(tmp_path):

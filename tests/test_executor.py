@@ -125,11 +125,22 @@ def test_overrun_warnings_are_throttled():
     timer = FakeTimer()
     warnings = []
     result = run_loop(FakeBackend(), Chain(), Ctrl(timer=timer, cost_s=0.8e-3), Traj(), Recorder(), PERIOD, 3000,
-                      Budget(0.5e-3, "warn", 3), None, VirtualClock(), timer, on_warning=warnings.append)
+                      Budget(0.5e-3, "warn", 3), None, PacedClock(), timer, on_warning=warnings.append)
     assert result.completed and result.overruns == 3000
     # 3000 ticks of 0.8 ms fake compute = 2.4 s of wall time: warnings at 0, ~1 and ~2 s.
     assert len(warnings) == 3
     assert warnings[0].startswith("overrun at t = 0.000 s: compute 800 us over the 500 us budget (1 so far)")
+
+
+def test_a_virtual_clock_counts_overruns_without_warning():
+    """A simulation's overruns say the compute would not fit the tick: counted for the summary,
+    never warned about per event (the virtual clock has no tick to miss)."""
+    timer = FakeTimer()
+    warnings = []
+    result = run_loop(FakeBackend(), Chain(), Ctrl(timer=timer, cost_s=0.8e-3), Traj(), Recorder(), PERIOD, 3000,
+                      Budget(0.5e-3, "warn", 3), None, VirtualClock(), timer, on_warning=warnings.append)
+    assert result.completed and result.overruns == 3000
+    assert warnings == []
 
 
 class PacedClock:

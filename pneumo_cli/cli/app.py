@@ -111,6 +111,18 @@ def root(
 
 
 PATH_OPTIONS = ("--out", "-o", "--write", "-w")
+#: The app's own flags, which a user also types after the command (``pneumo sim ... -q``).
+GLOBAL_FLAGS = ("-q", "--quiet", "-v", "-vv", "-vvv", "--verbose")
+
+
+def hoist_global_flags(args: list[str]) -> list[str]:
+    """``args`` with the app's flags moved before the command, where click reads them: no command
+    has a ``-q`` or ``-v`` of its own, so wherever one stands it means the app's (up to a ``--``)."""
+    end = args.index("--") if "--" in args else len(args)
+    flags = [a for a in args[:end] if a in GLOBAL_FLAGS]
+    if not flags:
+        return args
+    return flags + [a for a in args[:end] if a not in GLOBAL_FLAGS] + args[end:]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -124,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     from pneumo_cli.exitcodes import ExitCode
 
     configure_terminal()
-    args = sys.argv[1:] if argv is None else list(argv)
+    args = hoist_global_flags(sys.argv[1:] if argv is None else list(argv))
     for option, value in zip(args, args[1:]):
         # click turns '' into Path('.'): catch the empty path while it is still visible as typed.
         if option in PATH_OPTIONS and not value.strip():

@@ -8,7 +8,7 @@ from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import handled, console, err_console, fail
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
-from pneumo_cli.units import format_number
+from pneumo_cli.units import describe_pressure, format_number
 
 
 def request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots, **extra) -> RunRequest:
@@ -75,6 +75,9 @@ def print_summary(outcome: RunOutcome) -> None:
                                     f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")
     table.add_row("gain set", str(m.get("gain_set") or "—"))
     table.add_row("sensors / valves", f"{m['sensors']} / {m['valve_model']}")
+    gas, limit = outcome.prepared.system.gas, outcome.prepared.system.loop.pressure_limit_Pa
+    table.add_row("supply", describe_pressure(gas.supply_pressure_Pa, gas.atmospheric_pressure_Pa))
+    table.add_row("pressure limit", describe_pressure(limit, gas.atmospheric_pressure_Pa) if limit is not None else "none")
     path = str(m.get("path", "python"))  # compiled (pneumo_cli/fast) or python
     table.add_row("loop", path if not m.get("plain_reason") else f"{path} ({m['plain_reason']})")
     console.print(table)
@@ -201,12 +204,14 @@ def sim(
 ) -> None:
     """Simulate the plant on a virtual clock (as fast as possible).
 
-    Without --ctrl: the open-loop validation of section 3.6 (clipped sine voltages on the four
-    valves). With --ctrl NAME: closed loop on the trajectory (--traj, default the profile's).
+    The controller is --ctrl NAME, else the profile's (its `controller:` key), in closed loop on
+    the trajectory (--traj, default the profile's); `--ctrl open-loop` is the open-loop validation
+    of section 3.6 (clipped sine voltages on the four valves). On the virtual clock compute
+    overruns are counted in the summary, not warned about one by one.
     Writes a run folder: profile.yaml, log.csv, log.mat, metrics.json and overview.svg.
     """
     request = request_from_options(profile, ctrl, traj, gains, gain, set_, duration, out, sensors, valve_model, plots,
-                                   backend=backend, allow_hardware=False, overwrite=overwrite)
+                                   backend=backend, allow_hardware=False, overwrite=overwrite, open_loop_default=False)
     finish(run_with_progress(request, as_json), as_json)
 
 
