@@ -63,9 +63,9 @@ def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bo
         return
     from pneumo_cli import identify
 
-    path = identify.write_overlay(write, base, block, comment, inputs)
+    path, name = identify.write_overlay(write, base, block, comment, inputs)
     if not as_json:
-        info(f"wrote {path} (extends {base})")
+        info(f"wrote {path} (extends {base}; named {name})")
 
 
 def _base(profile: str | None, runs: Sequence[Path]) -> str:
@@ -222,7 +222,9 @@ def sensors(
     if not as_json:
         console.print(points)
     _warn([f"{s.column}: {flag}" for s in cal.sensors for flag in s.flags], as_json)
-    _write(write, profile, identify.calibration_block(cal), f"pneumo identify sensors {table_path}\n3.2.1: gauge offsets, the profile adds P0", as_json, [table_path])
+    what = ("3.2.1: pressure lines, gauge offsets (the sensor chain adds P0)" if cal.quantity == "pressure"
+            else "3.2.2: position lines, offsets in metres")
+    _write(write, profile, identify.calibration_block(cal), f"pneumo calibrate sensors {table_path}\n{what}", as_json, [table_path])
 
 
 # --------------------------------------------------------------------------------------------

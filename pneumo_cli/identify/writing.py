@@ -82,9 +82,15 @@ def write_block(path: str | Path, block: dict, comment: str = "") -> Path:
     return path
 
 
-def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", inputs: Sequence[str | Path] = ()) -> Path:
+def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", inputs: Sequence[str | Path] = (),
+                  name: str | None = None) -> tuple[Path, str]:
     """Write ``block`` as a profile overlay, ``extends: <base>`` and the identified keys, that
-    ``pneumo profiles validate`` and ``pneumo sim --profile`` load as the base with the new values.
+    ``pneumo profiles validate`` and ``pneumo sim --profile`` load as the base with the new values;
+    returns the path and the overlay's name.
+
+    The overlay keeps the base's identity: ``name`` (default: the base's own name, so a bench-1's
+    run folders and titles still say bench-1 after its valves are identified) and a description
+    saying what was identified (the comment's first line).
 
     The file is checked (loaded, plugins built) before it replaces anything at ``path``, so a bad
     result leaves nothing behind; ``path`` may not be the base profile or one of the ``inputs``.
@@ -109,8 +115,12 @@ def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", i
         base_ref = os.path.relpath(base_path.resolve(), path.resolve().parent)
         if not base_ref.startswith("."):
             base_ref = f"./{base_ref}"
+    base_system, _ = loader.load_system(str(base))
+    name = name or base_system.name
+    what = comment.splitlines()[0] if comment else "identified values"
+    identity = {"extends": base_ref, "name": name, "description": f"{base_system.name}, with {what}"}
     header = "".join(f"# {line}\n" for line in comment.splitlines())
-    text = header + block_yaml({"extends": base_ref}) + block_yaml(block)
+    text = header + block_yaml(identity) + block_yaml(block)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".yaml", dir=path.parent)
@@ -125,4 +135,4 @@ def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", i
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
-    return path
+    return path, name

@@ -342,7 +342,27 @@ def resolve_extends(data: dict[str, Any], source: str, kind: str, seen: tuple[st
     if is_run_file(base):
         base = base["system"] if kind == SYSTEMS else base.get("trajectory", {})
     base = resolve_extends(base, base_source, kind, (*seen, key))
-    return merge_overlay(base, overlay)
+    merged = merge_overlay(base, overlay)
+    if kind == SYSTEMS:
+        _forget_base_identity(merged, base, overlay)
+    return merged
+
+
+#: Cylinder keys that make it another cylinder: the base's model name no longer describes it.
+CYLINDER_GEOMETRY = ("bore", "rod", "stroke", "dead_volume_a", "dead_volume_b")
+
+
+def _forget_base_identity(merged: dict[str, Any], base: dict[str, Any], overlay: dict[str, Any]) -> None:
+    """An overlay that changes the cylinder's geometry without naming its model is not the base's
+    cylinder: ``cylinder.model`` is cleared rather than left saying the base's (a 16 mm bore is no
+    Clippard 3SD-T); an overlay without a description of its own says what it changes."""
+    cylinder, base_cylinder = overlay.get("cylinder"), base.get("cylinder")
+    if isinstance(cylinder, dict) and isinstance(base_cylinder, dict) and "model" not in cylinder and base_cylinder.get("model"):
+        if any(k in cylinder and cylinder[k] != base_cylinder.get(k) for k in CYLINDER_GEOMETRY):
+            merged["cylinder"]["model"] = ""
+    if "description" not in overlay and base.get("name"):
+        changed = sorted(k for k in overlay if k not in ("name", "description"))
+        merged["description"] = f"{base['name']} with its {', '.join(changed)} changed" if changed else f"{base['name']}"
 
 
 def read_profile(ref: str, kind: str) -> tuple[dict[str, Any], str]:

@@ -1,0 +1,89 @@
+"""A lab user's path (issue 22): the profile's controller is sim's default, global flags work
+after the command, and overlays keep the identity of the rig they extend."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pneumo_cli.cli.app import hoist_global_flags, main
+from pneumo_cli.profiles.loader import load_system
+
+CALIBRATION = Path(__file__).resolve().parents[1] / "examples" / "calibration" / "pressure-3.2.1.csv"
+
+
+def pneumo(capsys, *args: str) -> tuple[int, str, str]:
+    capsys.readouterr()
+    try:
+        main(list(args))
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture
+def bench(tmp_path):
+    rig = tmp_path / "bench-1.yaml"
+    rig.write_text("extends: 3sd-t\nname: bench-1\ncylinder: {bore: 16 mm, stroke: 50 mm}\nload: {moving_mass: 0.8 kg}\n"
+                   "gas: {supply_pressure: 6 barg}\nloop: {pressure_limit: 8 barg}\ntrajectory: hold\n")
+    return rig
+
+
+def test_sim_runs_the_profiles_controller_and_its_gain_sets(capsys, tmp_path):
+    code, out, err = pneumo(capsys, "sim", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "a"))
+    assert code == 0, err
+    assert json.loads(out)["controller"] == "backstepping"  # 3sd-t's `controller:`
+    code, out, err = pneumo(capsys, "sim", "--gains", "simulation", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "b"))
+    assert code == 0, err
+    metrics = json.loads(out)
+    assert (metrics["controller"], metrics["gain_set"]) == ("backstepping", "simulation")
+    code, out, err = pneumo(capsys, "sim", "--ctrl", "open-loop", "--duration", "0.1", "--no-plots", "--json", "--out", str(tmp_path / "c"))
+    assert code == 0 and json.loads(out)["controller"] == "open-loop"
+
+
+def test_global_flags_work_after_the_command(capsys, tmp_path):
+    code, out, err = pneumo(capsys, "sim", "--duration", "0.1", "--no-plots", "--out", str(tmp_path / "q"), "-q")
+    assert code == 0, err
+    assert "No such option" not in err and "run folder:" in out
+    assert hoist_global_flags(["sim", "-p", "x", "-q", "--", "-q"]) == ["-q", "sim", "-p", "x", "--", "-q"]
+    assert hoist_global_flags(["sim", "-vv"]) == ["-vv", "sim"]
+    assert hoist_global_flags(["sim", "--json"]) == ["sim", "--json"]
+
+
+def test_an_overlay_that_changes_the_cylinder_is_not_the_base_cylinder(bench, tmp_path):
+    system = load_system(str(bench))[0]
+    assert system.name == "bench-1" and system.cylinder.model == ""
+    assert "3sd-t with its" in system.description and "cylinder" in system.description
+    same = tmp_path / "heavier.yaml"
+    same.write_text("extends: 3sd-t\nload: {moving_mass: 2 kg}\n")
+    assert load_system(str(same))[0].cylinder.model == "Clippard 3SD-T"  # the same cylinder, another load
+
+
+def test_a_written_overlay_keeps_the_rigs_name(capsys, bench, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the run folder goes under ./runs
+    written = tmp_path / "cal.yaml"
+    code, out, err = pneumo(capsys, "calibrate", "sensors", str(CALIBRATION), "-p", str(bench), "--write", str(written))
+    assert code == 0, err
+    text = written.read_text()
+    assert "3.2.1: pressure lines" in text and "pneumo calibrate sensors" in text
+    system = load_system(str(written))[0]
+    assert system.name == "bench-1"
+    assert system.description.startswith("bench-1, with pneumo calibrate sensors")
+    code, out, err = pneumo(capsys, "sim", "-p", str(written), "--duration", "0.1", "--no-plots", "--json")
+    assert code == 0, err
+    metrics = json.loads(out)
+    assert metrics["profile"] == "bench-1" and "-bench-1-" in Path(metrics["run_folder"]).name
+
+
+def test_a_position_calibration_overlay_says_so(capsys, bench, tmp_path):
+    table = tmp_path / "position.csv"
+    table.write_text("position [mm], y [V]\n0, 3.63\n5, 2.76\n10, 1.89\n15, 1.02\n20, 0.15\n")
+    written = tmp_path / "pos.yaml"
+    code, out, err = pneumo(capsys, "calibrate", "sensors", str(table), "-p", str(bench), "--write", str(written))
+    assert code == 0, err
+    text = written.read_text()
+    assert "3.2.2: position lines" in text and "gauge" not in text
