@@ -17,6 +17,8 @@ the signal is re-raised (``KeyboardInterrupt`` / :class:`~pneumo_cli.executor.Te
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import concurrent.futures as futures
 import contextlib
 import math
@@ -69,6 +71,13 @@ class RunSpec:
     seed: int | None = None
     out: str | None = None
     plots: bool = False
+
+    def __post_init__(self) -> None:
+        # set={"key": value} (a mapping) is the same assignments as set=[("key", value)].
+        for name in ("gain", "set", "plant"):
+            value = getattr(self, name)
+            if isinstance(value, Mapping):
+                object.__setattr__(self, name, tuple((str(k), v) for k, v in value.items()))
 
     def overrides(self) -> list[tuple[str, Any]]:
         """Every ``--set`` assignment the run needs, the plant-only ones under :data:`PLANT_PREFIX`."""

@@ -6,6 +6,8 @@ is created, so a bad command leaves nothing half-written behind.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import contextlib
 import gc
 import math
@@ -54,6 +56,18 @@ class RunRequest:
     allow_hardware: bool = True  # False for `pneumo sim`: a backend that drives hardware is refused
     overwrite: bool = False  # an existing non-empty run folder (one pneumo wrote) is emptied first
     tick_log: bool = True  # False: no log.csv / log.mat (tuning and study runs that keep only metrics)
+
+    def __post_init__(self) -> None:
+        # A notebook writes set={"load.moving_mass": "2 kg"}: a mapping is the same assignments.
+        self.set = assignment_list(self.set)
+        self.gain = assignment_list(self.gain)
+
+
+def assignment_list(assignments: Any) -> list[tuple[str, Any]]:
+    """``--set``-style assignments as a list of (key, value) pairs, from pairs or a mapping."""
+    if isinstance(assignments, Mapping):
+        return [(str(key), value) for key, value in assignments.items()]
+    return list(assignments)
 
 
 @dataclass

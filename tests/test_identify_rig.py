@@ -199,7 +199,11 @@ def test_units_gauge_and_raw_volts_read_alike(one_run, tmp_path):
 def test_run_folder_log_keeps_working(tmp_path):
     folders = identify.simulate_valve_experiment(identify.ValveExperiment(tmp_path / "sim", valve=1, voltages=(5.0,), duration=0.5))
     rec = identify.load_recording(folders[0])
-    assert rec.t.size == 2500 and rec.pa.max() > 5e5  # 0.5 s extend, 1.5 s at most to vent, 0.5 s step
+    system = load_system("3sd-t")[0]
+    tau = identify.fill_time(PlantConstants(system), [v.max_flow_kg_per_s for v in system.valves.as_list])
+    # at least 0.5 s to extend and then until the piston stays at the stop (at most tau more),
+    # 1.5 s at most to vent, 0.5 s step: the run is as long as the longest of them all
+    assert rec.t.size == int(round((0.5 + tau + 1.5 + 0.5) * 1000)) and rec.pa.max() > 5e5
 
 
 def bad_file(tmp_path, one_run, name, edit):

@@ -4,6 +4,7 @@ after the command, and overlays keep the identity of the rig they extend."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -87,3 +88,54 @@ def test_a_position_calibration_overlay_says_so(capsys, bench, tmp_path):
     assert code == 0, err
     text = written.read_text()
     assert "3.2.2: position lines" in text and "gauge" not in text
+
+
+@pytest.fixture
+def two_runs(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for traj in ("step-20mm", "sine-1hz"):
+        code, _, err = pneumo(capsys, "sim", "--traj", traj, "--duration", "0.2", "--no-plots")
+        assert code == 0, err
+    return sorted((tmp_path / "runs").iterdir())
+
+
+def test_listings_read_at_80_columns(capsys, two_runs):
+    code, out, err = pneumo(capsys, "log", "list", "runs")
+    assert code == 0, err
+    lines = out.splitlines()
+    for folder in two_runs:
+        # the whole name on one line, with its RMSE and date
+        (line,) = [line for line in lines if folder.name in line]
+        assert line.endswith(folder.name) and line.startswith("20")
+    code, out, err = pneumo(capsys, "log", "show", str(two_runs[0]))
+    assert code == 0, err
+    assert "timing_us.median" in out and "{" not in out
+    assert not re.search(r"\d\.\d{8,}", out)  # numbers for people; metrics.json keeps them whole
+
+
+def test_compare_warns_when_the_runs_are_not_alike(capsys, two_runs, tmp_path):
+    code, out, err = pneumo(capsys, "log", "compare", *map(str, two_runs), "--out", str(tmp_path / "cmp.png"), "--json")
+    assert code == 0, err
+    assert "warning: the runs have different trajectories (sine-1hz, step-20mm)" in err
+    assert "profiles" not in err  # the same profile: no warning about it
+    rows = json.loads(out)["runs"]
+    assert all("steady-state error mm" in row and "SSE mm" not in row for row in rows)
+
+
+def test_a_simulations_summary_counts_overruns_without_warning_each(capsys, tmp_path):
+    code, out, err = pneumo(capsys, "sim", "--duration", "0.3", "--no-plots", "--out", str(tmp_path / "r"))
+    assert code == 0, err
+    assert "warning: overrun" not in err
+    assert "overruns (compute over budget)" in out and "steady-state error" in out
+    assert "supply" in out and "6.5 bar absolute = 5.487 bar gauge" in out
+
+
+def test_the_python_api_takes_a_mapping_of_assignments():
+    from pneumo_cli.batch import RunSpec
+    from pneumo_cli.results import simulate_in_memory
+
+    by_mapping = simulate_in_memory("3sd-t", ctrl="backstepping", duration=0.2, set={"load.moving_mass": "2.3 kg"})
+    by_pairs = simulate_in_memory("3sd-t", ctrl="backstepping", duration=0.2, set=[("load.moving_mass", "2.3 kg")])
+    assert by_mapping.profile["system"]["load"]["moving_mass"] == 2.3
+    assert by_mapping.metrics["rmse_mm"] == by_pairs.metrics["rmse_mm"]
+    assert RunSpec("k", set={"a": 1}, plant={"b": 2}).overrides() == [("a", 1), ("backend.sim.plant.b", 2)]

@@ -16,6 +16,11 @@ print(run.metrics["rmse_mm"], run.log["y_m"][:3], sorted(run.log)[:6])
 df = run.to_dataframe()                     # indexed by t_s
 df[["y_ref_m", "y_m"]].head()
 
+# %% The same with changes to the profile: `set` takes a mapping (or (key, value) pairs), as --set does.
+heavy = simulate_in_memory("3sd-t", ctrl="backstepping", traj="sine-1hz", duration=2.0,
+                           set={"load.moving_mass": "2.3 kg", "gas.supply_pressure": "5.5 barg"})
+print(heavy.metrics["rmse_mm"], heavy.profile["system"]["load"]["moving_mass"])
+
 # %% A study: a grid over the plant's payload (plant only: the controller keeps its model).
 study = parse({
     "name": "payload-sweep",

@@ -16,6 +16,7 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli.cli.context import handled, console, err_console
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.units import format_number
 from pneumo_cli.recorder import iter_csv
 
 app = typer.Typer(help="Inspect and export run folders.", no_args_is_help=True)
@@ -46,9 +47,26 @@ def show(run: RunArg) -> None:
     shown.add_row("ticks in log", str(ticks))
     if ticks:
         shown.add_row("time span", f"{first:.3f} - {last:.3f} s")
-    for key, value in metrics.items():
-        shown.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
+    for key, value in _flattened(metrics):
+        shown.add_row(key, value)
     console.print(shown)
+
+
+def _flattened(value, prefix: str = ""):
+    """(key, text) rows of a metrics mapping for people: nested mappings as ``timing_us.median``,
+    numbers with :func:`format_number` (4 significant digits; ``metrics.json`` keeps them in full)."""
+    if isinstance(value, dict):
+        if not value and prefix:
+            yield prefix, "—"
+        for key, item in value.items():
+            yield from _flattened(item, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(value, list):
+        if all(isinstance(item, (int, float)) and not isinstance(item, bool) for item in value):
+            yield prefix, ", ".join(format_number(item) for item in value) or "—"
+        else:
+            yield prefix, json.dumps(value)
+    else:
+        yield prefix, format_number(value)
 
 
 @app.command("export")

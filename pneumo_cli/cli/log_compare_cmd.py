@@ -11,7 +11,7 @@ import typer
 from rich import box
 from rich.table import Table
 
-from pneumo_cli.cli.context import console, handled
+from pneumo_cli.cli.context import console, handled, warn
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.units import format_number
 
@@ -31,7 +31,7 @@ LabelOpt = Annotated[Optional[list[str]], typer.Option("--label", "-l", help="Le
 
 
 def metrics_table(runs) -> tuple[list[str], list[list[str]]]:
-    header = ["run", "profile", "controller", "trajectory", "RMSE mm", "max |e| mm", "SSE mm", "stop"]
+    header = ["run", "profile", "controller", "trajectory", "RMSE mm", "max |e| mm", "steady-state error mm", "stop"]
     body = []
     for label, run in runs:
         m = run.metrics
@@ -130,6 +130,11 @@ def compare(
         raise PneumoError("give at least one run folder")
     target = out or fresh_folder(Path("runs"), "compare-", ".png")
     path, (header, body) = compare_runs(runs, target, signal, label, html)
+    for column, plural, why in (("trajectory", "trajectories", "their errors are against different references"),
+                                ("profile", "profiles", "they ran different systems (or different settings of one)")):
+        values = sorted({row[header.index(column)] for row in body})
+        if len(values) > 1:
+            warn(f"the runs have different {plural} ({', '.join(values)}): {why}")
     if as_json:
         print(json.dumps({"figure": str(path), "html": None if html is None else str(html),
                           "runs": [dict(zip(header, row)) for row in body]}))
@@ -179,14 +184,24 @@ def list_runs(
     if as_json:
         print(json.dumps({"runs": runs}))
         return
-    table = Table(box=box.SIMPLE_HEAD, title=f"{len(runs)} runs under {root}", title_justify="left")
-    for h in ("run", "profile", "controller", "trajectory", "RMSE mm", "date"):
-        table.add_column(h, justify="right" if h.endswith("mm") else "left", overflow="fold")
+    names = []
     for r in runs:
         try:
-            name = str(Path(r["folder"]).relative_to(root))
+            names.append(str(Path(r["folder"]).relative_to(root)))
         except ValueError:
-            name = r["folder"]
-        rmse = format_number(r["rmse_mm"]) + (" (stopped)" if r["stop_reason"] else "")
-        table.add_row(name, format_number(r["profile"]), format_number(r["controller"]), format_number(r["trajectory"]), rmse, r["date"])
-    console.print(table)
+            names.append(r["folder"])
+    # A default folder name already says its profile, controller and trajectory
+    # (<stamp>-<profile>-<controller>-<trajectory>): a column that every name repeats is left out,
+    # so the names stay whole on one line of an 80-column terminal (--json keeps every field).
+    shown = [key for key in ("profile", "controller", "trajectory")
+             if not all(str(r[key]) in Path(name).name for r, name in zip(runs, names))]
+    # One line per run, the name last and whole (a script or a user copies it; a table at 80
+    # columns folded each name over five lines).
+    rows = [[r["date"].replace("T", " ")[:16], format_number(r["rmse_mm"]) + (" (stopped)" if r["stop_reason"] else ""),
+             *[format_number(r[key]) for key in shown], name] for r, name in zip(runs, names)]
+    header = ["date", "RMSE mm", *shown, "run"]
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header) - 1)]
+    console.print(f"{len(runs)} runs under {root}", markup=False, highlight=False, soft_wrap=True)
+    for row in [header, *rows]:
+        cells = [cell.rjust(w) if i == 1 else cell.ljust(w) for i, (cell, w) in enumerate(zip(row, widths))]
+        console.print("  ".join([*cells, row[-1]]), markup=False, highlight=False, soft_wrap=True)

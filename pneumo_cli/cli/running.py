@@ -64,12 +64,12 @@ def print_summary(outcome: RunOutcome) -> None:
     t = m["timing_us"]
     table.add_row("compute median / p99 / max", f"{format_number(t['median'], 3)} / {format_number(t['p99'], 3)} / {format_number(t['max'], 3)} µs")
     table.add_row("budget", f"{m['budget_us']:.0f} µs")
-    table.add_row("overruns", str(m["overruns"]))
+    table.add_row("overruns (compute over budget)", str(m["overruns"]))
     if m.get("realtime"):
         table.add_row("timing", _timing(m))
         table.add_row("missed ticks", f"{m['missed_ticks']}  (longest run {m.get('longest_missed_run', 0)}, "
                                       f"worst lateness {m.get('worst_lateness_us', 0.0) / 1e3:.2f} ms)")
-        table.add_row("overrun rate", f"{100 * m['overrun_rate']:.2f} %")
+        table.add_row("late or over-budget ticks", f"{100 * m['overrun_rate']:.2f} %  (overruns and missed ticks, of all)")
         policy = m.get("realtime_policy") or {}
         table.add_row("scheduling", f"{policy.get('scheduler', 'normal')}, CPU {policy.get('cpu', '—')}, "
                                     f"memory {'locked' if policy.get('memory_locked') else 'not locked'}")

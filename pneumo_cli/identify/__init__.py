@@ -35,8 +35,8 @@ from pneumo_cli.identify.friction import (
     identify_friction, initial_guess, plot_friction, stribeck, velocity_bin_edges,
 )
 from pneumo_cli.identify.procedures import (
-    CONSTANT_SPEEDS, DEFAULT_VOLTAGES, FRICTION_RUNS, Experiment, FrictionExperiment, ValveExperiment, simulate_friction_experiment,
-    simulate_valve_experiment,
+    CONSTANT_SPEEDS, DEFAULT_VOLTAGES, FRICTION_RUNS, Experiment, FrictionExperiment, ValveExperiment, fill_time,
+    simulate_friction_experiment, simulate_valve_experiment,
 )
 from pneumo_cli.identify.recordings import (
     RECORDING_FORMAT, Recording, Table, load_recording, read_log, read_table, resolve_system, sample_rate, zero_phase,
@@ -54,7 +54,7 @@ __all__ = [
     "FrictionIdentification", "FrictionMap", "FrictionRequest", "FrictionSamples", "FrictionSampling", "bin_friction", "fit_stribeck", "friction_samples",
     "identify_friction", "initial_guess", "plot_friction", "stribeck", "velocity_bin_edges",
     "CONSTANT_SPEEDS", "DEFAULT_VOLTAGES", "FRICTION_RUNS", "Experiment", "FrictionExperiment", "ValveExperiment",
-    "simulate_friction_experiment", "simulate_valve_experiment",
+    "fill_time", "simulate_friction_experiment", "simulate_valve_experiment",
     "RECORDING_FORMAT", "Recording", "Table", "load_recording", "read_log", "read_table", "resolve_system", "sample_rate", "zero_phase",
     "Validation", "plot_validation", "validate_model",
     "CHAMBER_OF_VALVE", "CHARGING", "PARTNER", "FlowMeasurement", "FlowSamples", "ModelFit", "ValveIdentification", "ValveRequest",
