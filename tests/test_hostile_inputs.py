@@ -95,7 +95,7 @@ def test_an_existing_run_folder_is_refused_unless_overwrite_and_then_emptied(cap
 
 def test_json_output_is_strict_and_names_the_whole_run_folder(capsys, here):
     deep = here / ("a-very-long-folder-name-" * 6) / "run"
-    code, out, err = pneumo(capsys, "sim", "--no-plots", "--duration", "0.05", "--json", "--out", str(deep))
+    code, out, err = pneumo(capsys, "sim", "--ctrl", "open-loop", "--no-plots", "--duration", "0.05", "--json", "--out", str(deep))
     assert code == 0, err
 
     def refuse(name):

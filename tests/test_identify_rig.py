@@ -386,14 +386,13 @@ def test_friction_samples_round_trip_is_robust_to_constants():
 
 
 def test_the_example_recordings_load_and_validate():
-    root = Path(__file__).parents[1] / "examples" / "recordings"
-    physical = identify.load_recording(root / "open-loop-4Hz.csv", "3sd-t")
-    raw = identify.load_recording(root / "open-loop-4Hz-raw.csv", "3sd-t")
-    assert physical.t.size == raw.t.size == 1000
-    assert np.allclose(physical.pa, raw.pa, atol=1.0) and np.allclose(physical.y, raw.y, atol=1e-8)
-    valve = identify.load_recording(root / "valve1-3.00V.csv", "3sd-t")
-    assert valve.pa[-1] > valve.pa[0] + 3e5 and set(valve.u) == {1, 2, 3, 4}
-    result = runner.invoke(app, ["validate", str(root / "open-loop-4Hz.csv"), "--json"])
+    root = Path(__file__).parents[1] / "examples" / "recordings" / "bench-1"
+    profile = str(root / "bench-1.yaml")
+    physical = identify.load_recording(root / "open-loop.csv", profile)
+    assert physical.t.size == 3000 and 0.0 <= physical.y.min() and physical.y.max() <= 0.040 + 1e-4
+    valve = identify.load_recording(root / "valves" / "v1-5.0V.csv", profile)
+    assert valve.pa[-1] > valve.pa[0] + 4e5 and set(valve.u) == {1, 2, 3, 4}  # P0 to the 5 barg supply
+    result = runner.invoke(app, ["validate", str(root / "open-loop.csv"), "-p", profile, "--json"])
     assert result.exit_code == 0, result.output
 
 
