@@ -103,3 +103,21 @@ def test_valve_identification_runs_on_any_rig(rig, valve, tmp_path):
     # The maximum is the peak of the smoothed mesh; the small rig's chamber A (0.28 cm³ swept, 5.5 cm³
     # dead) empties through the fully open valve in a few hundred samples, so its peak is rounded most.
     assert result.max_flow == pytest.approx(true.max(), rel=0.1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rig, friction", [
+    ("bench", ()),
+    # A 6 mm bore at 3 barg pushes at most 8.5 N: the 3sd-t's 5.7 N of stiction would hold it
+    # nearly still; a cylinder that small has a friction to match.
+    ("small", (("friction.coulomb", "0.8 N"), ("friction.static", "1.4 N"), ("friction.viscous", "2 N*s/m"), ("friction.stribeck_velocity", "0.03 m/s"))),
+])
+def test_friction_identification_runs_on_another_rig(rig, friction, tmp_path):
+    sets = [*rig_sets(rig), *friction]
+    system = load_system("3sd-t", sets)[0]
+    folders = identify.simulate_friction_experiment(identify.FrictionExperiment(tmp_path, "3sd-t", sets, sensors="ideal"))
+    result = identify.identify_friction(identify.FrictionRequest(folders, system))
+    truth = system.friction  # the plant's own Stribeck curve
+    assert not result.degenerate
+    assert result.static == pytest.approx(truth.static_N, rel=0.1)
+    assert result.coulomb == pytest.approx(truth.coulomb_N, rel=0.15)
