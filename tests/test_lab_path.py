@@ -139,3 +139,14 @@ def test_the_python_api_takes_a_mapping_of_assignments():
     assert by_mapping.profile["system"]["load"]["moving_mass"] == 2.3
     assert by_mapping.metrics["rmse_mm"] == by_pairs.metrics["rmse_mm"]
     assert RunSpec("k", set={"a": 1}, plant={"b": 2}).overrides() == [("a", 1), ("backend.sim.plant.b", 2)]
+
+
+def test_version_answers_without_the_cli_machinery():
+    import subprocess
+    import sys
+
+    code = ("import sys; from pneumo_cli.cli.entry import main; main(['--version']); "
+            "print(sorted(m for m in ('typer', 'click', 'rich', 'pydantic', 'numpy') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == ["pneumo 0.1.0", "[]"]
