@@ -405,7 +405,16 @@ def load_system(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[Sy
 
 
 def load_trajectory(ref: str, overrides: Iterable[tuple[str, Any]] = ()) -> tuple[TrajectoryProfile, str]:
-    data, source = read_profile(ref, TRAJECTORIES)
+    """A trajectory profile by name or path; a ``.csv`` table (``t [s], y [mm]``) is the ``table``
+    kind over that file, and a profile's relative ``file:`` is relative to the profile's folder."""
+    if str(ref).lower().endswith(".csv"):
+        data: dict[str, Any] = {"name": Path(ref).stem, "kind": "table", "file": str(Path(ref).resolve())}
+        source = str(ref)
+    else:
+        data, source = read_profile(ref, TRAJECTORIES)
+        table = data.get("file")
+        if isinstance(table, str) and table and not Path(table).is_absolute() and Path(source).is_file():
+            data = {**data, "file": str((Path(source).parent / table).resolve())}
     data.setdefault("name", Path(ref).stem if _looks_like_path(ref) else ref)
     overrides = list(overrides)
     if overrides:
