@@ -28,6 +28,7 @@ from typing import Any, Callable, Literal, Sequence
 from pydantic import Field, model_validator
 
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.experiments import StatedChange, SteadyStateCell
 from pneumo_cli.profiles.schema import Strict
 
 #: A cell is flagged when ours/rig (or rig/ours) exceeds this.
@@ -84,6 +85,11 @@ class ExperimentFile(Strict):
     system: str | None = Field(None, alias="system")
     sensors: Literal["ideal", "observer", "full"] = Field("full", alias="sensors")
     experiments: list[ExperimentCell] = Field(alias="experiments", min_length=1)
+    # What `pneumo report thesis` also prints (pneumo_cli/experiments.py); a fit does not use them.
+    trajectories: dict[str, list[str]] = Field(default_factory=dict, alias="trajectories",
+                                               description="each system's trajectories in the tables' order 1-4")
+    steady_state: list[SteadyStateCell] = Field(default_factory=list, alias="steady_state")
+    stated_changes: list[StatedChange] = Field(default_factory=list, alias="stated_changes")
 
     @model_validator(mode="after")
     def _unique(self):
