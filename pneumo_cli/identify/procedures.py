@@ -93,7 +93,7 @@ def simulate_valve_experiment(experiment: ValveExperiment) -> list[Path]:
     valve) until it gets there (``prepare`` to ``prepare_timeout`` s; steps (1)–(2)); then the valve
     under test at the voltage, its partner closed, until the pressure settles (steps (3)–(4));
     ``duration`` s are left for that. Unset times scale with the rig's :func:`fill_time` τ: ``extend``
-    max(0.5 s, τ), ``extend_timeout`` that + τ, ``prepare_timeout`` max(1.5 s, 2τ), ``duration``
+    max(0.5 s, τ), ``extend_timeout`` that + τ, ``prepare_timeout`` max(1.5 s, 4τ) (venting ends subsonic, slowly), ``duration``
     max(2 s, 2τ). The reference is a hold at mid-stroke (the controller ignores it). The run's profile.yaml records the earliest step
     time; the identification uses the samples after it.
     """
@@ -109,7 +109,7 @@ def simulate_valve_experiment(experiment: ValveExperiment) -> list[Path]:
     extend = e.extend if e.extend is not None else max(0.5, tau)
     prepare = e.prepare
     extend_timeout = e.extend_timeout if e.extend_timeout is not None else extend + tau
-    prepare_timeout = e.prepare_timeout if e.prepare_timeout is not None else max(1.5, 2.0 * tau)
+    prepare_timeout = e.prepare_timeout if e.prepare_timeout is not None else max(1.5, 4.0 * tau)
     duration = e.duration if e.duration is not None else max(2.0, 2.0 * tau)
     out = Path(e.out)
     folders = []
