@@ -423,7 +423,7 @@ def friction(
     if result.degenerate and not force:
         raise PneumoError(f"friction fit is degenerate: {'; '.join(result.problems)} (--force accepts it)")
     _write(write, _base(profile, folders), identify.friction_block(result),
-           f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json, folders)
+           f"pneumo identify friction: {len(folders)} runs\n3.5.1 Stribeck parameters (Fc, Fs, Fv, vs); friction.model and stick_velocity stay the base's", as_json, folders)
 
 
 #: The rig facts `identify twin` sets on every cell unless told otherwise (the I/O, not fitted):
