@@ -199,7 +199,11 @@ def test_units_gauge_and_raw_volts_read_alike(one_run, tmp_path):
 def test_run_folder_log_keeps_working(tmp_path):
     folders = identify.simulate_valve_experiment(identify.ValveExperiment(tmp_path / "sim", valve=1, voltages=(5.0,), duration=0.5))
     rec = identify.load_recording(folders[0])
-    assert rec.t.size == 2500 and rec.pa.max() > 5e5  # 0.5 s extend, 1.5 s at most to vent, 0.5 s step
+    system = load_system("3sd-t")[0]
+    tau = identify.fill_time(PlantConstants(system), [v.max_flow_kg_per_s for v in system.valves.as_list])
+    # at least 0.5 s to extend and then until the piston stays at the stop (at most tau more),
+    # 1.5 s at most to vent, 0.5 s step: the run is as long as the longest of them all
+    assert rec.t.size == int(round((0.5 + tau + 1.5 + 0.5) * 1000)) and rec.pa.max() > 5e5
 
 
 def bad_file(tmp_path, one_run, name, edit):
@@ -382,14 +386,13 @@ def test_friction_samples_round_trip_is_robust_to_constants():
 
 
 def test_the_example_recordings_load_and_validate():
-    root = Path(__file__).parents[1] / "examples" / "recordings"
-    physical = identify.load_recording(root / "open-loop-4Hz.csv", "3sd-t")
-    raw = identify.load_recording(root / "open-loop-4Hz-raw.csv", "3sd-t")
-    assert physical.t.size == raw.t.size == 1000
-    assert np.allclose(physical.pa, raw.pa, atol=1.0) and np.allclose(physical.y, raw.y, atol=1e-8)
-    valve = identify.load_recording(root / "valve1-3.00V.csv", "3sd-t")
-    assert valve.pa[-1] > valve.pa[0] + 3e5 and set(valve.u) == {1, 2, 3, 4}
-    result = runner.invoke(app, ["validate", str(root / "open-loop-4Hz.csv"), "--json"])
+    root = Path(__file__).parents[1] / "examples" / "recordings" / "bench-1"
+    profile = str(root / "bench-1.yaml")
+    physical = identify.load_recording(root / "open-loop.csv", profile)
+    assert physical.t.size == 3000 and 0.0 <= physical.y.min() and physical.y.max() <= 0.040 + 1e-4
+    valve = identify.load_recording(root / "valves" / "v1-5.0V.csv", profile)
+    assert valve.pa[-1] > valve.pa[0] + 4e5 and set(valve.u) == {1, 2, 3, 4}  # P0 to the 5 barg supply
+    result = runner.invoke(app, ["validate", str(root / "open-loop.csv"), "-p", profile, "--json"])
     assert result.exit_code == 0, result.output
 
 
