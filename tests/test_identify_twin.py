@@ -18,8 +18,11 @@ from pneumo_cli.identify import twin as twins
 def test_the_shipped_thesis_experiments_re_derive_their_printed_means_and_sds():
     table, _ = twins.load_experiments("thesis")
     stable = [c for c in table.experiments if c.status == "ok"]
-    assert len(table.experiments) == 36 and len(stable) == 31
+    assert len(table.experiments) == 39 and len(stable) == 34  # with Table 4.5.3's three PVA means
     for cell in stable:
+        if cell.rmse_mm is None:  # Table 4.5.3 prints PVA's means only
+            assert cell.table == "4.5.3" and cell.controller == "pva", cell.id
+            continue
         assert len(cell.rmse_mm) == 5, cell.id
         assert statistics.mean(cell.rmse_mm) == pytest.approx(cell.rmse_mean_mm, abs=1e-4), cell.id  # printed to 4 places, rounded or cut
         assert statistics.stdev(cell.rmse_mm) == pytest.approx(cell.rmse_sd_mm, abs=1e-4), cell.id

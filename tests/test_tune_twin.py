@@ -20,7 +20,7 @@ def test_the_default_plant_is_the_profiles_twin_with_margin_cases():
     nominal, margin = plan.cases
     assert not nominal.margin and margin.margin and margin.key == "step-20mm@margin"
     assert dict(margin.variant.known) == {"backend.sim.rig.latency_ticks": 2,
-                                          "backend.sim.rig.valve_dynamics.time_constant": pytest.approx(1.5 * 2e-3)}
+                                          "backend.sim.rig.valve_dynamics.time_constant": pytest.approx(1.5 * 1.689e-3)}
     assert nominal.seed == margin.seed  # the same noise and friction draw
     assert any("stability margin" in note for note in plan.notes)
 
