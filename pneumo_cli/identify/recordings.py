@@ -379,15 +379,16 @@ def _fill_skipped(t: np.ndarray, y: Column, pa: Column, pb: Column, u: dict[int,
 
 def _experiment(path: Path) -> dict | None:
     """The ``experiment`` note an identification procedure left in a run folder's profile.yaml."""
-    import yaml
+    from pneumo_cli.errors import ProfileError
+    from pneumo_cli.profiles.loader import MAX_YAML_BYTES, parse_yaml
 
     folder = path if path.is_dir() else path.parent
     profile = folder / "profile.yaml"
-    if not profile.is_file():
+    if not profile.is_file() or profile.stat().st_size > MAX_YAML_BYTES:
         return None
     try:
-        data = yaml.safe_load(profile.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError):
+        data = parse_yaml(profile.read_text(encoding="utf-8"), str(profile))  # size, depth and aliases bounded
+    except (OSError, UnicodeDecodeError, ProfileError):
         return None
     note = data.get("experiment") if isinstance(data, dict) else None
     return note if isinstance(note, dict) else None

@@ -127,21 +127,54 @@ _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _c
 
 MAX_YAML_BYTES = 100_000  # a profile is a few kB; this bounds the time and memory of reading one
 MAX_YAML_DEPTH = 32  # a profile nests 5 deep; deeper input would exhaust the parser's recursion
+MAX_YAML_ALIASES = 1_000  # a profile uses a handful of aliases (``*name``), if any
+#: Nodes of the document once every alias is expanded: a 100 kB profile without aliases holds
+#: at most ~50 000, so more than this is an expansion bomb ("billion laughs"), not a profile.
+MAX_YAML_EXPANDED_NODES = 200_000
 
 
-def _check_depth(text: str, source: str) -> None:
-    """Refuse deep nesting from the event stream (read iteratively), before composing recurses."""
-    depth = 0
+def _check_structure(text: str, source: str) -> None:
+    """Refuse deep nesting and alias expansion from the event stream (read iteratively, with the
+    size of every anchored node counted once), before composing recurses or expands anything."""
     starts = (yaml.MappingStartEvent, yaml.SequenceStartEvent)
     ends = (yaml.MappingEndEvent, yaml.SequenceEndEvent)
+    open_nodes: list[list[Any]] = [[None, 0]]  # [anchor, expanded nodes so far] per open collection
+    anchored: dict[str, int] = {}  # anchor → expanded nodes of the node it names
+    aliases = 0
+
+    def line_of(event: yaml.Event) -> int | str:
+        return event.start_mark.line + 1 if event.start_mark is not None else "?"
+
+    def add(size: int, event: yaml.Event) -> None:
+        open_nodes[-1][1] += size
+        if open_nodes[-1][1] > MAX_YAML_EXPANDED_NODES or size > MAX_YAML_EXPANDED_NODES:
+            raise ProfileError(source, "", f"line {line_of(event)}: its aliases expand to more than {MAX_YAML_EXPANDED_NODES} "
+                               "values (an expansion bomb); a profile holds a few hundred")
+
     for event in yaml.parse(text, Loader=_StrictLoader):
         if isinstance(event, starts):
-            depth += 1
-            if depth > MAX_YAML_DEPTH:
-                line = event.start_mark.line + 1 if event.start_mark is not None else "?"
-                raise ProfileError(source, "", f"line {line}: nested more than {MAX_YAML_DEPTH} levels deep; a profile nests a few")
+            if len(open_nodes) > MAX_YAML_DEPTH:
+                raise ProfileError(source, "", f"line {line_of(event)}: nested more than {MAX_YAML_DEPTH} levels deep; a profile nests a few")
+            open_nodes.append([event.anchor, 1])
         elif isinstance(event, ends):
-            depth -= 1
+            anchor, size = open_nodes.pop()
+            if anchor is not None:
+                anchored[anchor] = size
+            add(size, event)
+        elif isinstance(event, yaml.ScalarEvent):
+            if event.anchor is not None:
+                anchored[event.anchor] = 1
+            add(1, event)
+        elif isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise ProfileError(source, "", f"line {line_of(event)}: more than {MAX_YAML_ALIASES} aliases; a profile uses a few")
+            if any(anchor == event.anchor for anchor, _ in open_nodes):
+                raise ProfileError(source, "", f"line {line_of(event)}: alias *{event.anchor} refers to a node that contains it")
+            add(anchored.get(event.anchor or "", 1), event)  # an unknown anchor: the composer names it below
+        elif isinstance(event, yaml.DocumentStartEvent):
+            open_nodes = [[None, 0]]
+            anchored.clear()
 
 
 #: Parsed documents by (source, text): a batch prepares hundreds of runs from the same few files.
@@ -170,7 +203,7 @@ def _parse_yaml(text: str, source: str) -> dict[str, Any]:
     if len(text) > MAX_YAML_BYTES:
         raise ProfileError(source, "", f"{len(text.encode('utf-8', 'replace')) / 1e3:.0f} kB, larger than the {MAX_YAML_BYTES // 1000} kB a profile may be")
     try:
-        _check_depth(text, source)
+        _check_structure(text, source)
         data = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader: no arbitrary objects
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
@@ -184,6 +217,13 @@ def _parse_yaml(text: str, source: str) -> dict[str, Any]:
     return data
 
 
+def load_value(text: str, source: str) -> Any:
+    """One YAML value from a command line (``--set``, ``--vary``): checked for nesting and alias
+    expansion like a profile; raises :class:`yaml.YAMLError` on malformed text."""
+    _check_structure(text, source)
+    return yaml.load(text, Loader=_StrictLoader)
+
+
 def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
     """``key.path=value`` → (key path, YAML-typed value)."""
     key, sep, raw = text.partition("=")
@@ -191,7 +231,7 @@ def parse_assignment(text: str, option: str = "--set") -> tuple[str, Any]:
     if not sep or not key:
         raise ProfileError(option, text, "expected KEY=VALUE, e.g. load.orientation=vertical")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = load_value(raw, f"{option} {text}") if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
     return key, value

@@ -214,6 +214,8 @@ def parse_vary(item: Any) -> tuple[str, list[Any]]:
     """``KEY=V1,V2,…`` (or a ``(KEY, values)`` pair) → (key, values), each value YAML-typed as in ``--set``."""
     import yaml
 
+    from pneumo_cli.profiles.loader import load_value
+
     if isinstance(item, str):
         key, sep, raw = item.partition("=")
         key = key.strip()
@@ -223,7 +225,7 @@ def parse_vary(item: Any) -> tuple[str, list[Any]]:
         values = []
         for text in texts:
             try:
-                values.append(yaml.safe_load(text))
+                values.append(load_value(text, f"--vary {item}"))
             except yaml.YAMLError:
                 values.append(text)
     else:
