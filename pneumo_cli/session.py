@@ -31,6 +31,8 @@ from pneumo_cli.signals import SensorChain
 from pneumo_cli.units import format_number
 
 OPEN_LOOP = "open-loop"
+#: The most ticks one run may plan (about 30 years at 1 kHz): a bound that keeps tick counts exact integers.
+MAX_TICKS = 1e12
 
 
 @dataclass
@@ -141,7 +143,11 @@ def prepare(request: RunRequest) -> Prepared:
     duration = request.duration if request.duration is not None else previous.get("duration", trajectory.duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
-    n_ticks = int(round(duration / system.loop.period_s))
+    ticks = duration / system.loop.period_s
+    if not ticks <= MAX_TICKS:  # inf too: an overflowing duration is refused, never converted
+        raise ProfileError("--duration", "", f"{duration:g} s is {ticks:.3g} ticks of the {system.loop.rate_Hz:g} Hz loop, "
+                           f"more than the {MAX_TICKS:.0e} a run may hold")
+    n_ticks = int(round(ticks))
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{duration:g} s is less than one tick of the {system.loop.rate_Hz:g} Hz loop; a run needs at least one tick")
     out = runfolder.check_folder_option(request.out, "--out", request.overwrite)

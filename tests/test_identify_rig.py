@@ -441,8 +441,11 @@ def test_calibration_measured_on_the_ni_stand_in(stand_in, tmp_path):
     assert stand_in.rig.open_tasks() == []
 
 
-def test_calibration_on_the_simulator_refuses_a_tank_that_does_not_change(tmp_path):
+def test_calibration_on_the_simulator_refuses_a_tank_that_does_not_change(tmp_path, monkeypatch):
     # The simulated cylinder is no tank: every point reads the same, which the fit refuses in one line.
+    from pneumo_cli.cli import identify_cmd
+
+    monkeypatch.setattr(identify_cmd, "_stdin_is_terminal", lambda: True)  # typed as if at a terminal
     result = runner.invoke(app, ["calibrate", "sensors", str(tmp_path / "t.csv"), "--backend", "sim", "--readings", "5"],
                            input="0 MPa\n0.1 MPa\nnonsense\n0.2 MPa\n\n")
     assert result.exit_code == 1

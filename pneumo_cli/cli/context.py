@@ -12,12 +12,22 @@ import os
 import sys
 
 from rich.console import Console
+from rich.text import Text
 
 from pneumo_cli.exitcodes import ExitCode
 
-console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)  # notes and progress: silenced by -q
-_alerts = Console(stderr=True, highlight=False)  # warnings and errors: always shown
+# Markup off on every console: what a user wrote (a profile or gain-set name, a --set value, a
+# file's contents) is printed as text wherever it lands, a table cell, a title or a message;
+# ``name: "[/]"`` neither raises nor restyles. Styling is given as :class:`rich.text.Text`
+# (:func:`styled`), never parsed out of a string.
+console = Console(highlight=False, markup=False, emoji=False)
+err_console = Console(stderr=True, highlight=False, markup=False, emoji=False)  # notes and progress: silenced by -q
+_alerts = Console(stderr=True, highlight=False, markup=False, emoji=False)  # warnings and errors: always shown
+
+
+def styled(text: str, style: str) -> Text:
+    """``text`` (taken literally) in ``style``: the one way to style output."""
+    return Text(text, style=style)
 
 # What an ASCII-only terminal shows for the few non-ASCII characters pneumo prints.
 ASCII = {
@@ -72,22 +82,18 @@ def info(message: str) -> None:
 def debug(message: str) -> None:
     """Detail on stderr under -v."""
     if verbosity > 0:
-        err_console.print(f"[dim]{message}[/]")
+        err_console.print(styled(message, "dim"))
 
 
 def warn(message: str) -> None:
     """``warning: message`` on stderr, also under -q."""
-    from rich.markup import escape
-
-    _alerts.print(f"[yellow]warning:[/] {escape(message)}", soft_wrap=True)
+    _alerts.print(Text.assemble(styled("warning:", "yellow"), " ", message), soft_wrap=True)
 
 
 def fail(message: str, code: int = ExitCode.BAD_INPUT):
     """Print ``error: message`` on one line and exit with ``code``."""
-    from rich.markup import escape
-
     one_line = " ".join(str(message).split())
-    _alerts.print(f"[bold red]error:[/] {escape(one_line)}", soft_wrap=True, markup=True, emoji=False, highlight=False)
+    _alerts.print(Text.assemble(styled("error:", "bold red"), " ", one_line), soft_wrap=True)
     sys.exit(int(code))
 
 
@@ -111,7 +117,7 @@ def handled(func):
             if verbosity > 0 and err.__cause__ is not None:
                 import traceback
 
-                err_console.print("".join(traceback.format_exception(err.__cause__)).rstrip(), markup=False)
+                err_console.print("".join(traceback.format_exception(err.__cause__)).rstrip())
             fail(str(err))
         except KeyboardInterrupt:
             _alerts.print("interrupted: valves driven to the safe state, log kept")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import sys
 from pathlib import Path
 from typing import Annotated, Any, Iterable, Iterator, Optional, Sequence
 
@@ -112,6 +113,14 @@ def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> lis
     return list(runs or [])
 
 
+def _stdin_is_terminal() -> bool:
+    stdin = sys.stdin
+    try:
+        return stdin is not None and not stdin.closed and stdin.isatty()
+    except (OSError, ValueError):
+        return False
+
+
 def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int) -> Path:
     """Prompt for reference points on stdin, average the backend's raw readings at each, write the table."""
     from pneumo_cli import identify, units
@@ -120,6 +129,10 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
 
     if quantity not in ("pressure", "position"):
         raise PneumoError(f"--quantity: {quantity!r}; expected pressure or position")
+    if not _stdin_is_terminal():  # each reading waits for someone to set the reference: no script can
+        raise PneumoError(f"calibrate sensors --backend {backend_name}: asks for each reference on a terminal, and stdin is "
+                          "not one (closed, a file or a pipe); run it in a terminal, or write the table yourself "
+                          "and give it: pneumo calibrate sensors TABLE.csv")
     dim, example = (units.PRESSURE, "0.2 MPa") if quantity == "pressure" else (units.LENGTH, "5 mm")
     system, source = loader.load_system(profile, [("backend.name", backend_name)])
     check_system(system, source)

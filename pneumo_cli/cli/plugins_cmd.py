@@ -11,12 +11,11 @@ from typing import Annotated, Any, Optional
 import typer
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
-from rich.markup import escape
 from rich.table import Table
 
 from pneumo_cli import registry, units
 from pneumo_cli.cli import completion
-from pneumo_cli.cli.context import console, handled
+from pneumo_cli.cli.context import console, handled, styled
 from pneumo_cli.errors import PluginError
 
 app = typer.Typer(help="Installed plugins.", no_args_is_help=True)
@@ -51,7 +50,7 @@ def list_plugins(as_json: JsonOpt = False) -> None:
     table.add_column("distribution")
     table.add_column("status")
     for row in rows:
-        status = f"[red]{escape(row['error'])}[/]" if row["error"] else escape(row["summary"] or "")
+        status = styled(row["error"], "red") if row["error"] else (row["summary"] or "")
         table.add_row(row["group"], row["name"], f"{row['distribution']} {row['version']}", status)
     console.print(table)
 
@@ -169,8 +168,8 @@ def show(
     if as_json:
         print(json.dumps(details))
         return
-    console.print(f"[bold]{details['name']}[/] · {details['group']} · {details['distribution']} {details['version']} ({details['value']})")
-    console.print(details["doc"], markup=False)
+    console.print(styled(details["name"], "bold"), f"· {details['group']} · {details['distribution']} {details['version']} ({details['value']})")
+    console.print(details["doc"])
     for schema, fields in details["schemas"].items():
         if not fields:
             console.print(f"\n{schema}: none")
@@ -181,5 +180,5 @@ def show(
         for f in fields:
             default = "required" if f["required"] else ("—" if f["default"] is None else str(f["default"]))
             cells = (f["key"], f["si_unit"] or f["type"], _bound_text(f["bounds"]), default, f["description"])
-            table.add_row(*(escape(cell) for cell in cells))
+            table.add_row(*cells)
         console.print(table)

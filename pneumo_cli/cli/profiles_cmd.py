@@ -7,12 +7,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.markup import escape
 from rich.table import Table
 
 from pneumo_cli import build
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import handled, console
+from pneumo_cli.cli.context import handled, console, styled
 from pneumo_cli.cli import completion
 from pneumo_cli.errors import ProfileError
 from pneumo_cli.profiles import loader
@@ -46,7 +45,7 @@ def list_profiles(as_json: JsonOpt = False) -> None:
     table.add_column("from")
     table.add_column("description")
     for row in rows:
-        table.add_row(*(escape(row[key]) for key in ("kind", "name", "origin", "description")))
+        table.add_row(*(row[key] for key in ("kind", "name", "origin", "description")))
     console.print(table)
 
 
@@ -99,7 +98,7 @@ def validate(
     separated by `;`; exits non-zero at the first bad file."""
     for name in names:
         resolve(name, opt.assignments(set_, "--set"), default_controller=True)
-        console.print(f"[green]ok[/] {name}")
+        console.print(styled("ok", "green"), name)
 
 
 @app.command("path")

@@ -8,11 +8,12 @@ from typing import Annotated, Optional
 import typer
 from rich import box
 from rich.table import Table
+from rich.text import Text
 
 from pneumo_cli import report as reporting
 from pneumo_cli import runfolder
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import console, err_console, fail, handled
+from pneumo_cli.cli.context import console, err_console, fail, handled, styled
 from pneumo_cli.units import format_number
 
 app = typer.Typer(help="Reproduce the thesis's result tables.", no_args_is_help=True)
@@ -43,13 +44,14 @@ def _print(report: reporting.Report) -> None:
         table.add_column("ratio", justify="right", no_wrap=True)
         table.add_column("status", no_wrap=True)
         for r in rows:
-            ratio = "—" if r.ratio is None else f"{r.ratio:.3g}"
-            ratio = f"[bold yellow]{ratio}![/]" if r.flagged else f"{ratio} "
+            ratio_text = "—" if r.ratio is None else f"{r.ratio:.3g}"
+            ratio: str | Text = styled(f"{ratio_text}!", "bold yellow") if r.flagged else f"{ratio_text} "
+            status: str | Text
             if r.status == "ok":
                 status = "ok"
             else:
                 notes.append(f"({len(notes) + 1}) {SHORT.get(r.case.controller)} {r.case.label}: {r.reason}")
-                status = f"[red]{r.status}[/] ({len(notes)})"
+                status = Text.assemble(styled(r.status, "red"), f" ({len(notes)})")
             table.add_row(SHORT.get(r.case.controller, r.case.controller), r.case.label, format_number(r.rmse_mm, 4, fixed=True),
                           reporting.thesis_text(r.case), ratio, status)
         console.print(table)

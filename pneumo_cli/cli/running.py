@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.table import Table
 
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import handled, console, err_console, fail
+from pneumo_cli.cli.context import handled, console, err_console, fail, styled
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
 from pneumo_cli.units import format_number
@@ -44,7 +44,7 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # a bar only on a terminal
 
     with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
+        TextColumn("{task.description}", style="bold", markup=False), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
         TimeRemainingColumn(), console=err_console, transient=True,
     ) as progress:
         task = progress.add_task(f"{prepared.choice.name} · {prepared.trajectory_profile.name}", total=total)
@@ -153,9 +153,9 @@ def print_timing(outcome: RunOutcome) -> None:
 
         assert recorder.path is not None  # a recorder not in memory writes a file
         log = read_columns(recorder.path, ("compute_us", "late_us"))
-    console.print("[bold]compute time per tick[/] (estimate + control)")
+    console.print(styled("compute time per tick", "bold"), "(estimate + control)")
     console.print(histogram(log["compute_us"]))
-    console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
+    console.print(styled("lateness of each tick", "bold"), "against the 1/rate schedule")
     console.print(histogram(log["late_us"]))
     m = outcome.metrics
     console.print(f"{'missed (a period or more late)':<26} {m['missed_ticks']} ticks, longest run "

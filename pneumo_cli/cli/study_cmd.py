@@ -11,7 +11,7 @@ from rich import box
 from rich.table import Table
 
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import console, err_console, fail, handled
+from pneumo_cli.cli.context import console, err_console, fail, handled, styled
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.executor import Terminated
 from pneumo_cli.exitcodes import ExitCode
@@ -40,7 +40,7 @@ GridPlantOpt = Annotated[Optional[list[str]], typer.Option("--grid-plant", help=
 SamplesOpt = Annotated[Optional[int], typer.Option("--samples", min=1, help="With --uniform-plant/--uniform: this many seeded random draws.")]
 UniformOpt = Annotated[Optional[list[str]], typer.Option("--uniform", help="A random value for plant and controller: KEY=LOW,HIGH[,UNIT]; repeatable.")]
 UniformPlantOpt = Annotated[Optional[list[str]], typer.Option("--uniform-plant", help="A random plant-only value: KEY=LOW,HIGH[,UNIT]; repeatable.")]
-SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="First noise seed (and the random draws' seed).")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", min=0, help="First noise seed (and the random draws' seed).")]
 PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Write the overlay plots into the study folder.")]
 
 
@@ -143,7 +143,7 @@ def print_tables(result) -> None:
         print(tabling.format_text(t, limit=PRINT_LIMIT))
         print(f"{len(result.rows)} runs; rows.csv, rows.json, tables and plots in {result.folder}")
         return
-    console.print(f"[bold]study {t['study']}[/]: {t['description']}", soft_wrap=True)
+    console.print(styled(f"study {t['study']}", "bold"), f": {t['description']}", sep="", soft_wrap=True)
     for title, header, body in tabling.blocks(t, limit=PRINT_LIMIT):
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
         for h in header:

@@ -14,7 +14,7 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli import tune as tuning
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import console, err_console, handled
+from pneumo_cli.cli.context import console, err_console, handled, styled
 from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.units import format_number
@@ -71,8 +71,8 @@ ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
 
 
-def _cost(x: float, penalised: bool) -> str:
-    return f"[red]{format_number(x)} (penalised)[/]" if penalised else format_number(x)
+def _cost(x: float, penalised: bool):
+    return styled(f"{format_number(x)} (penalised)", "red") if penalised else format_number(x)
 
 
 def _short(status: str) -> str:
@@ -111,7 +111,7 @@ def _print(result: tuning.TuneResult) -> None:
         cases.add_row(row["case"], format_number(row["start_rmse_mm"]), format_number(row["tuned_rmse_mm"]), change,
                       format_number(row["start_max_error_mm"]), format_number(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
-    cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
+    cases.add_row(styled("cost", "bold"), _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
     console.print(cases)
     console.print(
         f"{result.evaluations} of {result.budget} evaluations ({result.simulations} simulations"

@@ -235,7 +235,7 @@ class NoiseProfile(Strict):
     position_frequency_Hz: Frequency = Field(380.0, alias="position_frequency", gt=0)
     adc_bits: int = Field(12, alias="adc_bits", ge=0, le=24)
     adc_range_V: Voltage = Field(10.0, alias="adc_range", gt=0)
-    seed: int = Field(0, alias="seed")
+    seed: int = Field(0, alias="seed", ge=0)  # Random(-n) would draw the noise of Random(n)
 
 
 class SensorsProfile(Strict):

@@ -113,7 +113,7 @@ class RandomParameter(_Strict):
 
 class RandomSample(_Strict):
     samples: int = Field(gt=0)
-    seed: int = 0
+    seed: int = Field(0, ge=0)
     parameters: dict[str, RandomParameter] = Field(min_length=1)
 
 
@@ -152,7 +152,7 @@ class StudyDefinition(_Strict):
     grid: dict[str, GridAxis] = Field(default_factory=dict)
     random: RandomSample | None = None
     repetitions: int = Field(1, gt=0)
-    seed: int = 0
+    seed: int = Field(0, ge=0)  # noise seeds seed, seed+1, ...: a negative one would repeat a positive one's noise
     duration: float | None = Field(None, gt=0)
     nominal: str | None = None
     average_trajectories: list[int] | None = None
