@@ -39,16 +39,19 @@ def _figure(**kwargs):
     return _AggFigures.figure(**kwargs)
 
 
-def save_figure(fig, path: Path, option: str = "--plot", dpi: int = 110) -> Path:
-    """Write ``fig`` to ``path`` (its folder made if needed); an unwritable path is one line naming ``option``."""
-    from pneumo_cli.errors import PneumoError
+def save_figure(fig, path: Path | str, option: str = "--plot", dpi: int = 110, overwrite: bool = True, inside: bool = False) -> Path:
+    """Write ``fig`` to ``path`` through the one writer (:func:`pneumo_cli.runfolder.write_output`:
+    all or nothing, an existing file only with ``overwrite``, its folder made if needed); the
+    format follows the suffix (PNG by default)."""
+    import io
 
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=dpi)
-    except OSError as exc:
-        raise PneumoError(f"{option} {path}: cannot write: {exc.strerror or exc}") from None
-    return path
+    from pneumo_cli import runfolder
+
+    path = Path(path)
+    runfolder.check_output(path, option, overwrite, inside)
+    image = io.BytesIO()
+    fig.savefig(image, dpi=dpi, format=path.suffix.lstrip(".").lower() if path.suffix and not runfolder.is_stream(path) else "png")
+    return runfolder.write_output(path, image.getvalue(), option, overwrite=overwrite, inside=inside, create_parents=True)
 
 
 def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, panels: bool = False) -> list[Path]:
@@ -99,9 +102,8 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, p
         fig.suptitle(title, fontsize=10)
     # Fixed margins: tight_layout would draw the figure twice to measure it.
     fig.subplots_adjust(left=0.11, right=0.97, bottom=0.06, top=0.95 if title else 0.98, hspace=0.12)
-    path = folder / "overview.png"
-    fig.savefig(path, dpi=110)
-    paths.append(path)
+    # The folder's own file names: replaced, but a symlink planted there is never followed.
+    paths.append(save_figure(fig, folder / "overview.png", "", 110, inside=True))
     for name, draw in (drawers.items() if panels else ()):
         fig = _figure(figsize=(6.5, 2.8))
         ax = fig.subplots()
@@ -109,7 +111,5 @@ def plot_run(log: dict, folder: Path, title: str = "", reference: bool = True, p
         ax.grid(True, lw=0.4, alpha=0.6)
         ax.set_xlabel("time [s]")
         fig.tight_layout()
-        path = folder / f"{name}.png"
-        fig.savefig(path, dpi=100)
-        paths.append(path)
+        paths.append(save_figure(fig, folder / f"{name}.png", "", 100, inside=True))
     return paths

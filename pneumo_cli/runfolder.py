@@ -6,10 +6,14 @@ the folder holds ``.pneumo.lock``: an advisory lock (``flock``) held for the who
 writer is refused with one line, and a lock left by a crashed process is recognised as stale (the
 kernel drops a dead process's lock).
 
-Every output goes through :func:`write_bytes` / :func:`open_output`: a new or regular file is written
-to a temporary file beside it and renamed over it (a reader never sees half a file); a path that
-exists and is something else is written *through* (a symlink's target, a device, a pipe) and never
-replaced.
+Every output of every command goes through :func:`write_output` / :func:`open_output` (the one
+writer): a new or regular file is written to a temporary file beside it and renamed over it (a
+reader never sees half a file, a full disk leaves no partial file); an existing regular file is
+replaced only when the command was told so (``--overwrite``); a path the user named that exists
+and is something else is written *through* (a device, a pipe) and never replaced; a symlink the
+user named is written through to its target, while a symlink inside a folder (a file name the
+command chose, such as ``RUN/overview.png``) is never followed: a folder received from someone
+else cannot redirect a write.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import stat
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any, Callable, Iterator
 
 from pneumo_cli.errors import PneumoError
 
@@ -323,27 +327,44 @@ def _is_regular(path: Path) -> bool:
         return False
 
 
+def check_output(path: Path | str, option: str = "", overwrite: bool = True, inside: bool = False) -> Path:
+    """Refuse, before anything is written, what :func:`open_output` would refuse: a folder, a
+    broken symlink, an existing regular file without ``overwrite``, and (``inside``: a name the
+    command chose within a folder) any symlink."""
+    target = Path(path)
+    where = f"{option} {target}" if option else str(target)
+    if target.is_symlink() and inside:
+        raise RunFolderError(f"{where}: a symbolic link (to {os.readlink(target)}) inside the folder; refusing to write "
+                             "through it (remove it, or choose another output)")
+    if target.is_dir():
+        raise RunFolderError(f"{where}: is a folder; expected a file path")
+    if target.is_symlink() and not target.exists():
+        raise RunFolderError(f"{where}: a symbolic link to {os.readlink(target)}, which does not exist; refusing to write through it")
+    if target.exists() and not is_stream(target) and not overwrite:
+        raise RunFolderError(f"{where}: exists; add --overwrite to replace it")
+    return target
+
+
 @contextlib.contextmanager
-def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8", newline: str | None = None) -> Iterator[IO]:
+def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8", newline: str | None = None,
+                option: str = "", overwrite: bool = True, inside: bool = False) -> Iterator[IO]:
     """A file to write ``path`` through, all or nothing.
 
-    A new path or a regular file (also behind a symlink, which stays a symlink): written to a
-    temporary file in the same folder, renamed over the target on success, removed on failure.
-    Anything else that exists (a device such as /dev/null, a pipe, /dev/stdout): written through,
-    never replaced. A folder: refused.
+    A new path or a regular file (also behind a symlink the user named, which stays a symlink):
+    written to a temporary file in the same folder, renamed over the target on success, removed on
+    failure. Anything else that exists (a device such as /dev/null, a pipe, /dev/stdout): written
+    through, never replaced. Refused (:func:`check_output`): a folder, an existing regular file
+    without ``overwrite``, a symlink when ``inside`` (a name the command chose within a folder).
     """
-    target = Path(path)
+    target = check_output(path, option, overwrite, inside)
+    where = f"{option} {target}" if option else str(target)
     if "b" in mode:  # bytes: open() refuses an encoding or a newline
         encoding = newline = None
-    if target.is_dir():
-        raise RunFolderError(f"{target}: is a folder; expected a file path")
-    if target.is_symlink() and not target.exists():
-        raise RunFolderError(f"{target}: a symbolic link to {os.readlink(target)}, which does not exist; refusing to write through it")
     if target.exists() and is_stream(target):
         try:
             handle = open(target, mode, encoding=encoding, newline=newline)
         except OSError as exc:
-            raise RunFolderError(f"{target}: cannot write: {exc.strerror or exc}") from None
+            raise RunFolderError(f"{where}: cannot write: {exc.strerror or exc}") from None
         with handle:
             yield handle
         return
@@ -351,7 +372,7 @@ def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent if str(real.parent) else ".")
     except OSError as exc:
-        raise RunFolderError(f"{target}: cannot write: {exc.strerror or exc}") from None
+        raise RunFolderError(f"{where}: cannot write: {exc.strerror or exc}") from None
     tmp = Path(tmp_name)
     try:
         with os.fdopen(fd, mode, encoding=encoding, newline=newline) as handle:
@@ -376,16 +397,68 @@ def _umask() -> int:
     return mask
 
 
-def write_bytes(path: Path | str, data: bytes) -> None:
+def write_output(path: Path | str, data: bytes | str, option: str = "", overwrite: bool = True, inside: bool = False,
+                 check: Callable[[Path], None] | None = None, create_parents: bool = False) -> Path:
+    """Write ``data`` to ``path`` by the rules of :func:`open_output`; returns the path written.
+
+    ``check(file)``: called with a complete copy of the data before it replaces anything (e.g.
+    load a profile overlay back); raising there leaves ``path`` as it was. ``create_parents``:
+    make missing folders. Any failure (a full disk too) is one :class:`RunFolderError` line naming
+    ``option`` and the path, with no temporary or partial file left behind."""
+    target = Path(path)
+    where = f"{option} {target}" if option else str(target)
+    payload = data.encode("utf-8") if isinstance(data, str) else data
+    check_output(target, option, overwrite, inside)
     try:
-        with open_output(path, "wb") as handle:
-            handle.write(data)
+        if create_parents and not target.parent.exists():
+            target.parent.mkdir(parents=True, exist_ok=True)
+        if check is not None:
+            if target.exists() and is_stream(target):  # a device: check a copy elsewhere, then write through
+                with tempfile.TemporaryDirectory() as scratch:
+                    copy = Path(scratch) / (target.name or "output")
+                    copy.write_bytes(payload)
+                    check(copy)
+            else:
+                _write_checked(target, payload, option, overwrite, inside, check)
+                return target
+        with open_output(target, "wb", option=option, overwrite=overwrite, inside=inside) as handle:
+            handle.write(payload)
     except OSError as exc:
-        raise RunFolderError(f"{path}: cannot write: {exc.strerror or exc}") from None
+        raise RunFolderError(f"{where}: cannot write: {exc.strerror or exc}") from None
+    return target
 
 
-def write_text(path: Path | str, text: str) -> None:
-    write_bytes(path, text.encode("utf-8"))
+def _write_checked(target: Path, payload: bytes, option: str, overwrite: bool, inside: bool, check: Callable[[Path], None]) -> None:
+    """The temporary file of :func:`open_output` is complete (flushed) before ``check`` sees it."""
+    real = Path(os.path.realpath(target)) if target.is_symlink() else target
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{real.name}.", suffix=real.suffix or ".tmp", dir=real.parent if str(real.parent) else ".")
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(payload)
+            handle.flush()
+            os.fsync(handle.fileno())
+        check(tmp)
+        check_output(target, option, overwrite, inside)  # again: nothing appeared there meanwhile
+        if real.exists():
+            with contextlib.suppress(OSError):
+                os.chmod(tmp, stat.S_IMODE(os.stat(real).st_mode))
+        else:
+            os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, real)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def write_bytes(path: Path | str, data: bytes, inside: bool = False) -> None:
+    """A run folder's own file (replaced: the folder was claimed empty or with --overwrite)."""
+    write_output(path, data, inside=inside)
+
+
+def write_text(path: Path | str, text: str, inside: bool = False) -> None:
+    write_bytes(path, text.encode("utf-8"), inside=inside)
 
 
 def strict_json(data: Any, indent: int | None = 2) -> str:

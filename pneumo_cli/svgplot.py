@@ -191,7 +191,7 @@ def write_figure(path: Path, panels: list[Panel], x, title: str = "", x_label: s
     """Write a figure of stacked ``panels`` over ``x`` to ``path`` (.svg), all or nothing."""
     from pneumo_cli import runfolder
 
-    runfolder.write_text(Path(path), render_figure(panels, x, title, x_label))
+    runfolder.write_text(Path(path), render_figure(panels, x, title, x_label), inside=True)
     return Path(path)
 
 

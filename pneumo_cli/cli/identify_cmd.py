@@ -18,6 +18,7 @@ import typer
 from rich.table import Table
 
 from pneumo_cli import runfolder
+from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.profiles.schema import SystemProfile
@@ -59,12 +60,13 @@ def _emit(as_json: bool, payload: dict, table: Table) -> None:
         console.print(table)
 
 
-def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = ()) -> None:
+def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = (),
+           overwrite: bool = False) -> None:
     if write is None:
         return
     from pneumo_cli import identify
 
-    path = identify.write_overlay(write, base, block, comment, inputs)
+    path = identify.write_overlay(write, base, block, comment, inputs, overwrite=overwrite)
     if not as_json:
         info(f"wrote {path} (extends {base})")
 
@@ -97,12 +99,15 @@ def _stamp_folder(kind: str) -> Path:
     return folder
 
 
-def _check_outputs(out: Path | None, write: Path | None) -> None:
-    """--out and --write are checked before any work starts."""
+def _check_outputs(out: Path | None, write: Path | None, overwrite: bool = False, plot: Path | None = None,
+                   table: Path | None = None) -> None:
+    """--out, --write, --plot (and a measured table) are checked before any work starts."""
     from pneumo_cli import runfolder
 
     runfolder.check_folder_option(out, "--out", overwrite=None)
-    runfolder.check_file_option(write, "--write", create_parents=True)
+    runfolder.check_file_option(write, "--write", overwrite=overwrite, create_parents=True)
+    runfolder.check_file_option(plot, "--plot", overwrite=overwrite, create_parents=True)
+    runfolder.check_file_option(table, "TABLE", overwrite=overwrite, create_parents=True)
 
 
 def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> list[Path]:
@@ -121,7 +126,7 @@ def _stdin_is_terminal() -> bool:
         return False
 
 
-def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int) -> Path:
+def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int, overwrite: bool = False) -> Path:
     """Prompt for reference points on stdin, average the backend's raw readings at each, write the table."""
     from pneumo_cli import identify, units
     from pneumo_cli.build import build_backend, check_system
@@ -160,7 +165,8 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
     finally:
         device.close()
     return identify.write_calibration_table(target, quantity, references, means,
-                                            f"measured with pneumo calibrate sensors --backend {backend_name}: the mean of {readings} readings per point")
+                                            f"measured with pneumo calibrate sensors --backend {backend_name}: the mean of {readings} readings per point",
+                                            overwrite=overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -176,6 +182,7 @@ def sensors(
     readings: Annotated[int, typer.Option("--readings", help="With --backend: readings averaged per point (3.2.2: 1000).")] = 1000,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
+    overwrite: opt.ReplaceOpt = False,
 ) -> None:
     """Fit sensor calibrations (3.2.2): one straight line per sensor column, by least squares.
 
@@ -185,9 +192,9 @@ def sensors(
     """
     from pneumo_cli import identify
 
-    _check_outputs(None, write)
+    _check_outputs(None, write, overwrite, table=table_path if backend is not None else None)
     if backend is not None:
-        table_path = _measure_table(table_path, profile, backend, quantity, readings)
+        table_path = _measure_table(table_path, profile, backend, quantity, readings, overwrite)
     elif table_path is None:
         raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
     system = _system(profile)
@@ -235,7 +242,8 @@ def sensors(
     if not as_json:
         console.print(points)
     _warn([f"{s.column}: {flag}" for s in cal.sensors for flag in s.flags], as_json)
-    _write(write, profile, identify.calibration_block(cal), f"pneumo identify sensors {table_path}\n3.2.1: gauge offsets, the profile adds P0", as_json, [table_path])
+    _write(write, profile, identify.calibration_block(cal), f"pneumo identify sensors {table_path}\n3.2.1: gauge offsets, the profile adds P0", as_json, [table_path],
+           overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -257,6 +265,7 @@ def valve(
     sensors_mode: SensorsOpt = None,
     skip_bad_rows: SkipOpt = False,
     plot: PlotOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
@@ -278,7 +287,7 @@ def valve(
         raise PneumoError(f"--pressure-step: {exc}") from None
     if not step > 0:
         raise PneumoError(f"--pressure-step: {pressure_step!r}; expected a positive pressure, e.g. 10 kPa")
-    _check_outputs(out, write)
+    _check_outputs(out, write, overwrite, plot)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "valve")
     if simulate or backend is not None:
         volts: tuple[float, ...] = identify.DEFAULT_VOLTAGES
@@ -333,11 +342,11 @@ def valve(
         console.print(coefficients)
     _warn(result.notes + result.warnings, as_json)
     if plot is not None:
-        identify.plot_valve(result, plot)
+        identify.plot_valve(result, plot, overwrite)
         if not as_json:
             info(f"wrote {plot}")
     _write(write, _base(profile, folders), identify.valve_block(result),
-           f"pneumo identify valve --valve {valve_index}: {len(folders)} recordings\n3.4.9: u in V, P in Pa, flow in kg/s; max_flow: the measured maximum", as_json, folders)
+           f"pneumo identify valve --valve {valve_index}: {len(folders)} recordings\n3.4.9: u in V, P in Pa, flow in kg/s; max_flow: the measured maximum", as_json, folders, overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -357,6 +366,7 @@ def friction(
     skip_bad_rows: SkipOpt = False,
     force: Annotated[bool, typer.Option("--force", help="Accept (exit 0) and write a degenerate result: vs at a bound, no Stribeck hump, Fs extrapolated.")] = False,
     plot: PlotOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
@@ -371,7 +381,7 @@ def friction(
     """
     from pneumo_cli import identify
 
-    _check_outputs(out, write)
+    _check_outputs(out, write, overwrite, plot)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "friction")
     if simulate or backend is not None:
         target = out or _stamp_folder("friction")
@@ -428,10 +438,10 @@ def friction(
     _emit(as_json, payload, table)
     _warn(notes, as_json)
     if plot is not None:
-        identify.plot_friction(result, plot)
+        identify.plot_friction(result, plot, overwrite)
         if not as_json:
             info(f"wrote {plot}")
     if result.degenerate and not force:
         raise PneumoError(f"friction fit is degenerate: {'; '.join(result.problems)} (--force accepts it)")
     _write(write, _base(profile, folders), identify.friction_block(result),
-           f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json, folders)
+           f"pneumo identify friction: {len(folders)} runs\n3.5.1: keep the profile's model and stick_velocity", as_json, folders, overwrite)

@@ -83,6 +83,8 @@ def plot(run: RunArg) -> None:
     from pneumo_cli.session import OPEN_LOOP
 
     path = runfolder.log_path(run)
+    for name in runfolder.PLOTS[1:]:  # a symlink planted among them is refused before anything is drawn
+        runfolder.check_output(path.parent / name, inside=True)
     log = read_decimated(path)
     missing = [name for name in ("t", "y", "y_ref", "pa", "pb", "u1", "u2", "u3", "u4") if name not in log]
     if missing:
@@ -96,4 +98,4 @@ def plot(run: RunArg) -> None:
     except runfolder.RunFolderError:  # the plots do not need the metrics; only the title does
         open_loop = False
     for p in plot_log(log, path.parent, title=str(run), reference=not open_loop, panels=True):
-        console.print(str(p), markup=False, highlight=False, soft_wrap=True)
+        console.print(str(p), soft_wrap=True)

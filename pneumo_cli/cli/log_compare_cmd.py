@@ -11,6 +11,8 @@ import typer
 from rich import box
 from rich.table import Table
 
+from pneumo_cli import runfolder
+from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, handled
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.units import format_number
@@ -59,7 +61,7 @@ def _load(folders: list[Path], labels) -> list[tuple[str, Run, Columns]]:
     return loaded
 
 
-def write_html(loaded, path: Path, signals, table) -> Path:
+def write_html(loaded, path: Path, signals, table, overwrite: bool = True) -> Path:
     """The overlay as one interactive, self-contained HTML page (plotly), the metrics table under it."""
     import html
 
@@ -89,27 +91,27 @@ def write_html(loaded, path: Path, signals, table) -> Path:
         f"</head><body>{fig.to_html(full_html=False, include_plotlyjs=True)}"
         "<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + f"</tr>{rows}</table></body></html>"
     )
-    from pneumo_cli.study.runner import _write_text_atomic
-
-    _write_text_atomic(path, page)
-    return path
+    return runfolder.write_output(path, page, "--html", overwrite=overwrite)
 
 
-def compare_runs(folders: list[Path], out: Path, signals=None, labels=None, html: Path | None = None) -> tuple[Path, tuple]:
+def compare_runs(folders: list[Path], out: Path, signals=None, labels=None, html: Path | None = None,
+                 overwrite: bool = True) -> tuple[Path, tuple]:
     """Overlay the runs in ``folders`` into the PNG ``out`` (and the HTML page ``html``); returns
     the PNG and the metrics table."""
     from pneumo_cli.study.plots import DEFAULT_SIGNALS, check_signals, overlay
 
     signals = check_signals(signals or DEFAULT_SIGNALS)
-    if out.suffix.lower() != ".png":
+    if out.suffix.lower() != ".png" and not runfolder.is_stream(out):
         raise PneumoError(f"--out {out}: expected a .png file")
-    if html is not None and html.suffix.lower() not in (".html", ".htm"):
+    if html is not None and html.suffix.lower() not in (".html", ".htm") and not runfolder.is_stream(html):
         raise PneumoError(f"--html {html}: expected a .html file")
+    runfolder.check_file_option(out, "--out", overwrite=overwrite, create_parents=True)
+    runfolder.check_file_option(html, "--html", overwrite=overwrite, create_parents=True)
     loaded = _load(folders, labels)
     table = metrics_table([(label, run) for label, run, _ in loaded])
     if html is not None:
-        write_html(loaded, html, signals, table)
-    path = overlay([(label, log) for label, _, log in loaded], out, f"{len(loaded)} runs compared", signals, table)
+        write_html(loaded, html, signals, table, overwrite)
+    path = overlay([(label, log) for label, _, log in loaded], out, f"{len(loaded)} runs compared", signals, table, "--out", overwrite)
     return path, table
 
 
@@ -121,6 +123,7 @@ def compare(
     label: LabelOpt = None,
     html: HtmlOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help='Print {"figure": PNG, "runs": [...]} on stdout.')] = False,
+    overwrite: opt.ReplaceOpt = False,
 ) -> None:
     """Overlay runs on shared axes (position and error by default), with their metrics in a table
     under the plot and on the terminal; writes one PNG."""
@@ -129,7 +132,7 @@ def compare(
     if len(runs) < 1:
         raise PneumoError("give at least one run folder")
     target = out or fresh_folder(Path("runs"), "compare-", ".png")
-    path, (header, body) = compare_runs(runs, target, signal, label, html)
+    path, (header, body) = compare_runs(runs, target, signal, label, html, overwrite)
     if as_json:
         print(json.dumps({"figure": str(path), "html": None if html is None else str(html),
                           "runs": [dict(zip(header, row)) for row in body]}))

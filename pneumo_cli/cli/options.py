@@ -25,6 +25,7 @@ PlotsOpt = Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the ove
 
 
 EXAMPLES = {"--gain": "--gain k1=30", "--set": "--set load.orientation=vertical", "--bound": "--bound k1=10:100"}
+ReplaceOpt = Annotated[bool, typer.Option("--overwrite", help="Replace an existing output file (--write, --plot, --out, --html); without it an existing file is refused. A device or pipe is written through, never replaced.")]
 OverwriteOpt = Annotated[bool, typer.Option("--overwrite", help="Reuse an existing run folder (--out): empty it first. Without it, a non-empty folder is refused.")]
 
 

@@ -206,6 +206,7 @@ def gains(
     as_json: JsonOpt = False,
     save: SaveOpt = None,
     write: WriteOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     plots: PlotsOpt = True,
 ) -> None:
     """Optimise a controller's gains in simulation: the lowest tracking RMSE that stays stable on every plant variant.
@@ -223,7 +224,7 @@ def gains(
     # which the tuning checks itself), and --write writable.
     if not resume and not (out is not None and (Path(out) / tuning.CHECKPOINT).is_file()):
         runfolder.check_folder_option(out, "--out", overwrite=None)
-    runfolder.check_file_option(write, "--write", create_parents=True)
+    runfolder.check_file_option(write, "--write", overwrite=overwrite, create_parents=True)
     if workers is not None:
         if executor is not None:
             raise typer.BadParameter("give --executor or --workers, not both")
@@ -238,7 +239,7 @@ def gains(
         known_payloads=list(known_payload or []), vary=list(vary or []), objective=objective,
         max_error_weight=max_error_weight, method=method, budget=budget, seed=seed, executor=executor,
         sensors=sensors, valve_model=valve_model, sets=opt.assignments(set_, "--set"), duration=duration,
-        save_name=save, write_path=write, out=out, plots=plots, resume=resume,
+        save_name=save, write_path=write, out=out, plots=plots, resume=resume, overwrite=overwrite,
     )
     with sigterm_raises():
         try:

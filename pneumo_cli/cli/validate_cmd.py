@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from pneumo_cli import runfolder
+from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, handled, info
 
 
@@ -19,6 +20,7 @@ def validate(
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Write measured and simulated position and pressures (PNG), as Fig. 3.6.2.")] = None,
     skip_bad_rows: Annotated[bool, typer.Option("--skip-bad-rows", help="Skip malformed rows (and say how many) instead of refusing the file.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON on stdout (nothing else).")] = False,
+    overwrite: opt.ReplaceOpt = False,
 ) -> None:
     """Drive the model with a recording's valve voltages and compare (3.6).
 
@@ -28,6 +30,7 @@ def validate(
     """
     from pneumo_cli.identify.validate import plot_validation, validate_model
 
+    runfolder.check_file_option(plot, "--plot", overwrite=overwrite, create_parents=True)  # before the work
     result = validate_model(recording, profile, skip_bad_rows)
     units = {"y": ("mm", 1e3), "pa": ("kPa", 1e-3), "pb": ("kPa", 1e-3)}
     table = Table(title=f"open-loop validation 3.6 · {result.source} · {result.profile}", title_justify="left")
@@ -44,6 +47,6 @@ def validate(
         for note in result.notes:
             info(f"warning: {result.source}: {note}")
     if plot is not None:
-        plot_validation(result, plot)
+        plot_validation(result, plot, overwrite)
         if not as_json:
             info(f"wrote {plot}")

@@ -296,7 +296,8 @@ def read_sensor_points(backend: Backend, references: Iterable[float], quantity: 
     return refs, means
 
 
-def write_calibration_table(path: str | Path, quantity: str, references: Sequence[float], means: Sequence[tuple[float, ...]], note: str = "") -> Path:
+def write_calibration_table(path: str | Path, quantity: str, references: Sequence[float], means: Sequence[tuple[float, ...]], note: str = "",
+                            overwrite: bool = True) -> Path:
     """A calibration table in the documented format (``gauge_pressure [MPa],pa [V],pb [V]`` or ``position [mm],y [V]``)."""
     path = Path(path)
     if quantity == "pressure":
@@ -305,9 +306,6 @@ def write_calibration_table(path: str | Path, quantity: str, references: Sequenc
         header, scale = "position [mm],y [V]", 1e3
     lines = [f"# {line}" for line in note.splitlines()] + [header]
     lines += [",".join([f"{r * scale:.6g}", *(f"{v:.6f}" for v in m)]) for r, m in zip(references, means)]  # data: full precision
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise PneumoError(f"--table {path}: cannot write: {exc.strerror or exc}") from None
-    return path
+    from pneumo_cli import runfolder
+
+    return runfolder.write_output(path, "\n".join(lines) + "\n", "TABLE", overwrite=overwrite, create_parents=True)

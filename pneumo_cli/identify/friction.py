@@ -427,7 +427,7 @@ def _sources(sources: Sequence[str]) -> str:
     return sources[0] if len(sources) == 1 else f"{sources[0]} (and {len(sources) - 1} more)"
 
 
-def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
+def plot_friction(result: FrictionIdentification, path: str | Path, overwrite: bool = True) -> Path:
     """The averaged velocity-friction map and the fitted model, as Fig. 3.5.3 (bins with their
     standard errors, breakaway points marked)."""
     from pneumo_cli.plots import _pyplot, save_figure
@@ -451,4 +451,4 @@ def plot_friction(result: FrictionIdentification, path: str | Path) -> Path:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, overwrite=overwrite)

@@ -78,7 +78,7 @@ def validate_model(recording: str | Path | Recording, profile: str | Path = "3sd
     return result
 
 
-def plot_validation(result: Validation, path: str | Path) -> Path:
+def plot_validation(result: Validation, path: str | Path, overwrite: bool = True) -> Path:
     """Measured and simulated position and pressures, as Fig. 3.6.2."""
     from pneumo_cli.plots import _pyplot, save_figure
 
@@ -96,5 +96,5 @@ def plot_validation(result: Validation, path: str | Path) -> Path:
     axes[-1].set_xlabel("t [s]")
     axes[0].set_title(f"open-loop validation (3.6) · {result.profile}")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, overwrite=overwrite)
 

@@ -504,7 +504,7 @@ def identify_valve(request: ValveRequest) -> ValveIdentification:
     return result
 
 
-def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
+def plot_valve(result: ValveIdentification, path: str | Path, overwrite: bool = True) -> Path:
     """Measured flow mesh (points) and each fitted model's surface (wireframe), as Figs. 3.4.5,
     3.4.9 and 3.4.10, one panel per model."""
     from pneumo_cli.plots import _pyplot, save_figure
@@ -528,4 +528,4 @@ def plot_valve(result: ValveIdentification, path: str | Path) -> Path:
         ax.set_zlabel("flow [1e-4 kg/s]")
         ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, overwrite=overwrite)

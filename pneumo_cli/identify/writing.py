@@ -70,28 +70,26 @@ def block_yaml(block: dict) -> str:
     return yaml.dump(block, Dumper=_Dumper, sort_keys=False, width=160, allow_unicode=True)
 
 
-def write_block(path: str | Path, block: dict, comment: str = "") -> Path:
+def write_block(path: str | Path, block: dict, comment: str = "", overwrite: bool = False) -> Path:
     """Write a profile block as YAML (a leading ``#`` comment says where it came from)."""
-    path = Path(path)
+    from pneumo_cli import runfolder
+
     text = "".join(f"# {line}\n" for line in comment.splitlines()) + block_yaml(block)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text, encoding="utf-8")
-    except OSError as exc:
-        raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
-    return path
+    return runfolder.write_output(Path(path), text, "--write", overwrite=overwrite, create_parents=True)
 
 
-def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", inputs: Sequence[str | Path] = ()) -> Path:
+def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", inputs: Sequence[str | Path] = (),
+                  overwrite: bool = False) -> Path:
     """Write ``block`` as a profile overlay, ``extends: <base>`` and the identified keys, that
     ``pneumo profiles validate`` and ``pneumo sim --profile`` load as the base with the new values.
 
     The file is checked (loaded, plugins built) before it replaces anything at ``path``, so a bad
-    result leaves nothing behind; ``path`` may not be the base profile or one of the ``inputs``.
+    result leaves nothing behind; ``path`` may not be the base profile or one of the ``inputs``. An
+    existing regular file is replaced only with ``overwrite`` (:func:`pneumo_cli.runfolder.write_output`).
     """
     import os
-    import tempfile
 
+    from pneumo_cli import runfolder
     from pneumo_cli.build import check_system
     from pneumo_cli.profiles import loader
 
@@ -105,24 +103,17 @@ def write_overlay(path: str | Path, base: str, block: dict, comment: str = "", i
         if other.exists() and path.exists() and path.resolve() == other.resolve():
             raise PneumoError(f"--write {path}: that is an input ({other}); expected a new file for the overlay")
     if base_path.exists():
-        # Relative to the overlay's own folder, which is how the loader resolves it.
-        base_ref = os.path.relpath(base_path.resolve(), path.resolve().parent)
-        if not base_ref.startswith("."):
-            base_ref = f"./{base_ref}"
+        if runfolder.is_stream(path):  # a device has no folder to be relative to
+            base_ref = str(base_path.resolve())
+        else:  # relative to the overlay's own folder, which is how the loader resolves it
+            base_ref = os.path.relpath(base_path.resolve(), path.absolute().parent.resolve())
+            if not base_ref.startswith("."):
+                base_ref = f"./{base_ref}"
     header = "".join(f"# {line}\n" for line in comment.splitlines())
     text = header + block_yaml({"extends": base_ref}) + block_yaml(block)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".yaml", dir=path.parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-    except OSError as exc:
-        raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
-    try:
-        system, source = loader.load_system(temporary)
+
+    def loads(written: Path) -> None:
+        system, source = loader.load_system(str(written))
         check_system(system, source)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+
+    return runfolder.write_output(path, text, "--write", overwrite=overwrite, check=loads, create_parents=True)

@@ -44,13 +44,14 @@ def check_signals(signals) -> list[str]:
 
 
 def overlay(runs: list[tuple[str, dict]], path: Path, title: str, signals=DEFAULT_SIGNALS,
-            table: tuple[list[str], list[list[str]]] | None = None) -> Path:
+            table: tuple[list[str], list[list[str]]] | None = None, option: str = "", overwrite: bool = True) -> Path:
     """Write one PNG overlaying ``runs`` ((label, log) pairs), one panel per signal (the desired
-    position drawn once on the position panel), and optionally a metrics table under them."""
+    position drawn once on the position panel), and optionally a metrics table under them;
+    through the one writer (:func:`pneumo_cli.plots.save_figure`)."""
+    from pneumo_cli.plots import save_figure
+
     fig = overlay_figure(runs, title, signals, table)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
+    return save_figure(fig, path, option, 110, overwrite=overwrite)
 
 
 def overlay_figure(runs: list[tuple[str, dict]], title: str, signals=DEFAULT_SIGNALS,

@@ -194,7 +194,7 @@ def _finish(plan, ev, folder, start, stopped, signal_name, start_runs, tuned_run
                       *(f"--set {k}={v}" for k, v in request.sets)]
         conditions = [c for c in conditions if c]
         note = what + (f" ({', '.join(conditions)})" if conditions else "")
-        result.profile_path = str(write_profile(plan, best.gains, plan.save_name, path, note))
+        result.profile_path = str(write_profile(plan, best.gains, plan.save_name, path, note, overwrite=request.overwrite))
         result.saved_as = plan.save_name
     output.write_cases(result)
     if not signal_name:

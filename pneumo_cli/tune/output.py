@@ -5,10 +5,9 @@ overlay profile (``extends: <base>`` plus the new gain set) — never written ov
 from __future__ import annotations
 
 import csv
-import json
 import math
+import io
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -101,25 +100,19 @@ class TuneResult:
         return data
 
 
-def _atomic_write(path: Path, text: str, what: str) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
-    except OSError as exc:
-        raise PneumoError(f"{what} {path}: cannot write: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _write_in_folder(path: Path, text: str) -> Path:
+    """A file of the tuning folder (claimed by this tuning): replaced all or nothing, a symlink
+    there never followed."""
+    from pneumo_cli import runfolder
+
+    return runfolder.write_output(path, text, "--out", inside=True)
 
 
 def write_json(result: TuneResult) -> Path:
-    path = Path(result.folder) / "tune.json"
-    _atomic_write(path, json.dumps(result.as_dict(), indent=2) + "\n", "--out")
-    return path
+    from pneumo_cli import runfolder
+
+    # strict JSON: a NaN or infinite number becomes null, never the bare word NaN
+    return _write_in_folder(Path(result.folder) / "tune.json", runfolder.strict_json(result.as_dict()) + "\n")
 
 
 # --------------------------------------------------------------------------------------------
@@ -147,12 +140,12 @@ def case_rows(result: TuneResult) -> list[dict[str, Any]]:
 def write_cases(result: TuneResult) -> Path:
     path = Path(result.folder) / CASES_CSV
     rows = case_rows(result)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(list(rows[0]) if rows else ["case"])
-        for row in rows:
-            writer.writerow([_mm(v) if isinstance(v, float) or v is None else v for v in row.values()])
-    return path
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(list(rows[0]) if rows else ["case"])
+    for row in rows:
+        writer.writerow([_mm(v) if isinstance(v, float) or v is None else v for v in row.values()])
+    return _write_in_folder(path, text.getvalue())
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,6 +246,10 @@ def _base_reference(plan: TunePlan, path: Path) -> str:
     if not (ref.endswith((".yaml", ".yml")) or "/" in ref or "\\" in ref or Path(ref).is_dir()):
         return ref
     base = Path(ref).resolve()
+    from pneumo_cli.runfolder import is_stream
+
+    if is_stream(path):  # a device has no folder to be relative to
+        return str(base)
     try:
         return os.path.relpath(base, path.resolve().parent)
     except ValueError:  # another drive (Windows)
@@ -275,29 +272,21 @@ def overlay_text(plan: TunePlan, gains: Mapping[str, float], name: str, path: Pa
     return "\n".join(header) + "\n" + yaml.safe_dump(body, sort_keys=False, allow_unicode=True)
 
 
-def write_profile(plan: TunePlan, gains: Mapping[str, float], name: str, path: Path, note: str = "") -> Path:
-    """Write the overlay atomically, after checking that it loads with ``--gains name`` to the same gains."""
-    from pneumo_cli import build
+def write_profile(plan: TunePlan, gains: Mapping[str, float], name: str, path: Path, note: str = "", overwrite: bool = False) -> Path:
+    """Write the overlay all or nothing (:func:`pneumo_cli.runfolder.write_output`), after checking
+    that it loads with ``--gains name`` to the same gains; an existing file only with ``overwrite``."""
+    from pneumo_cli import build, runfolder
     from pneumo_cli.profiles import loader
 
     path = Path(path)
     text = overlay_text(plan, gains, name, path, note)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}-", suffix=path.suffix, dir=path.parent)
-    except OSError as exc:
-        raise PneumoError(f"--write {path}: cannot write: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        system, source = loader.load_system(tmp)
+
+    def reads_back(written: Path) -> None:
+        system, source = loader.load_system(str(written))
         build.check_system(system, source)
         choice = build.choose_controller(system, plan.controller, name, None, None, source)
         loaded = {k: float(v) for k, v in choice.gains_dump.items()}
         if any(not math.isclose(loaded[k], float(v), rel_tol=1e-5) for k, v in gains.items()):
             raise PneumoError(f"--write {path}: the written gains did not read back ({loaded} vs {dict(gains)})")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+
+    return runfolder.write_output(path, text, "--write", overwrite=overwrite, check=reads_back, create_parents=True)

@@ -30,6 +30,7 @@ METHODS = ("nelder-mead", "cma")
 PLANT_SECTIONS = ("cylinder", "load", "gas", "valves", "friction", "initial")
 
 _SET_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+MAX_SET_NAME = 64  # the overlay's file name, SYSTEM-NAME.yaml, must stay within a file system's 255 bytes
 _LABEL_JUNK = re.compile(r"[^A-Za-z0-9_.=+-]")
 
 
@@ -134,6 +135,7 @@ class TuneRequest:
     out: Path | str | None = None
     plots: bool = False
     resume: bool = False
+    overwrite: bool = False  # --write may replace an existing regular file
 
 
 @dataclass
@@ -420,6 +422,8 @@ def _check_outputs(request: TuneRequest, save_name: str | None, write: Path | No
         return
     if not _SET_NAME.match(save_name):
         raise PneumoError(f"--save {save_name!r}: a gain-set name is letters, digits, '_', '-', '.'")
+    if len(save_name) > MAX_SET_NAME:
+        raise PneumoError(f"--save: a {len(save_name)}-character name; a gain-set name has at most {MAX_SET_NAME}")
     if save_name in existing:
         raise PneumoError(f"--save {save_name}: {source} already has a gain set {save_name!r} for {controller}; choose a new name")
     if write is not None:
@@ -430,6 +434,9 @@ def _check_outputs(request: TuneRequest, save_name: str | None, write: Path | No
         src_path = Path(source)
         if src_path.is_file() and write.exists() and write.resolve() == src_path.resolve():
             raise PneumoError(f"--write {write}: would overwrite the source profile; write to a new file")
+        from pneumo_cli import runfolder
+
+        runfolder.check_output(write, "--write", overwrite=request.overwrite)
 
 
 def plan_tuning(request: TuneRequest) -> TunePlan:
