@@ -149,13 +149,20 @@ class Limits:
 
 @dataclass
 class MissedTicks:
-    """The missed-tick policy of a paced run: ``warn`` keeps going, ``abort`` stops (safe state)
-    once a run of ``max_consecutive`` misses happens or the run can no longer end under
-    ``max_rate`` (missed / scheduled ticks). Either way a run over its limits exits non-zero."""
+    """The missed-tick policy of a paced run: ``abort`` stops (safe state) once a run of
+    ``max_consecutive`` misses happens, the run can no longer end under ``max_rate`` (missed /
+    scheduled ticks) or a gap between two control updates exceeds ``max_gap_s``; ``warn`` keeps
+    going. Either way a run over its limits exits non-zero."""
 
-    policy: str = "warn"
+    policy: str = "abort"
     max_rate: float = 0.01
     max_consecutive: int = 50
+    max_gap_s: float = 0.02
+
+    def gap_broken(self, gap_s: float) -> str | None:
+        if gap_s > self.max_gap_s:
+            return f"a {gap_s * 1e3:.1f} ms gap with no control update (limit {self.max_gap_s * 1e3:g} ms, loop.missed_ticks.max_gap)"
+        return None
 
     def broken(self, missed: int, longest_run: int, scheduled: int) -> str | None:
         """Why the run broke its limits, or None."""
@@ -255,6 +262,7 @@ def run_loop(
     abort_on_miss = paced and missed_policy.policy == "abort"
     stop_reason: str | None = None
     realtime_limit: str | None = None
+    gap_limit: str | None = None  # under warn: the first gap over max_gap, judged at the end
     missed = 0
     miss_run = 0
     k = 0
@@ -285,7 +293,10 @@ def run_loop(
                 stats.missed = missed
                 k += skipped
                 skip_ticks(skipped)  # a simulator lets the world move on under the held command
-                broken = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
+                broken = missed_policy.gap_broken(late + period)  # the time since the last control update
+                if broken is not None and gap_limit is None:
+                    gap_limit = broken
+                broken = broken or missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
                 if broken is not None and abort_on_miss:
                     realtime_limit = stop_reason = broken
                     break
@@ -392,7 +403,7 @@ def run_loop(
         _safe(backend)
     safe_at_tick = ticks if stop_reason is not None else None
     if stop_reason is None and paced:  # a completed run judged on its whole schedule
-        realtime_limit = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
+        realtime_limit = gap_limit or missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
     recorder.flush()
     stats.missed = missed
     return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,

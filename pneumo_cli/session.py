@@ -264,7 +264,8 @@ def execute(
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{prepared.duration_s:g} s is less than one tick; a run needs at least one tick")
     backend = prepared.backend
-    missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive)
+    missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive,
+                                loop.missed_ticks.max_gap_s)
     stats = LoopStats()
     prepared.controller.reset()
     prepared.chain.reset()
@@ -418,6 +419,8 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
         "missed_ticks": result.missed_ticks,
         "worst_lateness_us": result.worst_late_s * 1e6,
         "longest_missed_run": result.longest_miss_run,
+        # the longest time between two control updates: a period plus the worst lateness
+        "longest_gap_ms": (prepared.system.loop.period_s + result.worst_late_s) * 1e3,
         "realtime_limit": result.realtime_limit,
         "overrun_rate": (result.overruns + result.missed_ticks) / max(1, result.ticks + result.missed_ticks),
         "safe_state": None if result.safe_at_tick is None else {

@@ -241,7 +241,10 @@ def test_realtime_clock_paces_on_the_schedule_and_counts_missed_ticks():
     backend = FakeBackend()
     skipped = []
     backend.skip = skipped.append
-    result = run_loop(backend, Chain(), Stall(), Traj(), Recorder(), PERIOD, 100, Budget(0.5 * PERIOD), None, clock, wall.timer)
+    from pneumo_cli.executor import MissedTicks
+
+    result = run_loop(backend, Chain(), Stall(), Traj(), Recorder(), PERIOD, 100, Budget(0.5 * PERIOD), None, clock, wall.timer,
+                      missed_policy=MissedTicks("warn"))  # the default aborts on a rate it can no longer meet
     assert result.missed_ticks == 3 and skipped == [3]  # the backend was told, so a simulator can catch up
     assert result.ticks == 97  # the loop skipped ahead rather than drift
     log = result.recorder.as_arrays()
@@ -378,8 +381,10 @@ def test_backend_clock_counts_missed_edges_and_runs_the_edge_it_found():
             return 2 if self.waits == 11 else 0  # the 11th wait finds two edges gone by
 
     board = Board()
+    from pneumo_cli.executor import MissedTicks
+
     result = run_loop(board, Chain(), Ctrl(), Traj(), Recorder(), PERIOD, 50, Budget(0.5 * PERIOD), None,
-                      BackendClock(board), FakeTimer())
+                      BackendClock(board), FakeTimer(), missed_policy=MissedTicks("warn"))
     assert result.missed_ticks == 2 and result.ticks == 48
     assert board.waits == 48  # the edge that ended the late wait was used, not waited for again
     t = result.recorder.as_arrays()["t"]
@@ -396,8 +401,10 @@ def test_a_failing_sample_clock_wait_is_a_safe_stop():
             return 0
 
     board = Board()
+    from pneumo_cli.executor import MissedTicks
+
     result = run_loop(board, Chain(), Ctrl(), Traj(), Recorder(), PERIOD, 50, Budget(0.5 * PERIOD), None,
-                      BackendClock(board), FakeTimer())
+                      BackendClock(board), FakeTimer(), missed_policy=MissedTicks("warn"))
     assert result.stop_reason == "sample clock wait failed: OSError: DAQmx status -200474"
     assert result.ticks == 7 and board.safe_calls == 1
 

@@ -20,6 +20,14 @@ def here(tmp_path, monkeypatch):
     return tmp_path
 
 
+def error_line(err: str) -> str:
+    """The one error line of a command that also reported progress (``ran 9 runs in ...``)."""
+    assert "Traceback" not in err
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and err.rstrip().endswith(errors[0]), err
+    return errors[0]
+
+
 def _laughs(levels: int = 9) -> str:
     lines = ["name: lol", 'a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
     lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, levels + 1)]
@@ -128,3 +136,200 @@ def test_interactive_calibration_without_a_terminal_is_refused_at_once(tmp_path)
         line = one_line(err)
         assert "stdin is not one" in line and "pneumo calibrate sensors TABLE.csv" in line, line
         assert not (tmp_path / "t.csv").exists()
+
+
+# ------------------------------------------------------------------ one writer for every output
+
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory):
+    from tests.test_hostile_inputs import main  # noqa: F401  (the entry point, in this process)
+    from pneumo_cli.cli.app import main as entry
+
+    folder = tmp_path_factory.mktemp("run") / "run"
+    try:
+        entry(["sim", "--ctrl", "backstepping", "--duration", "0.3", "--no-plots", "--out", str(folder)])
+    except SystemExit as exc:
+        assert not exc.code
+    return folder
+
+
+def _outputs(run):
+    """(command line writing OUTPUT, what it writes) for each user-named output file."""
+    return [
+        (("validate", str(run), "--plot", "{}"), "png"),
+        (("log", "export", str(run), "--out", "{}"), "mat"),
+        (("log", "compare", str(run), "--out", "{}"), "png"),
+        (("identify", "valve", "--simulate", "--out", "{out}", "--write", "{}"), "yaml"),
+    ]
+
+
+def _expand(args, target, out):
+    return [a.replace("{}", str(target)).replace("{out}", str(out)) for a in args]
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_an_existing_file_is_replaced_only_with_overwrite_and_then_whole(capsys, here, a_run, case):
+    args, kind = _outputs(a_run)[case]
+    if kind == "png":
+        target = here / "mine.png"
+    else:
+        target = here / f"mine.{kind}"
+    target.write_bytes(b"mine")
+    code, _, err = pneumo(capsys, *_expand(args, target, here / "sim-out"))
+    assert code == BAD and f"{target}: exists; add --overwrite to replace it" in one_line(err)
+    assert target.read_bytes() == b"mine"
+    code, _, err = pneumo(capsys, *_expand(args, target, here / "sim-out-2"), "--overwrite")
+    assert code == 0, err
+    assert target.read_bytes() != b"mine" and target.stat().st_size > 100
+    assert not [p for p in here.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_a_device_named_as_output_is_written_through_never_replaced(capsys, here, a_run):
+    before = os.stat("/dev/null")
+    for args, _ in _outputs(a_run):
+        code, _, err = pneumo(capsys, *_expand(args, "/dev/null", here / f"sim-{len(os.listdir(here))}"))
+        assert code == 0, (args, err)
+        after = os.stat("/dev/null")
+        assert (after.st_ino, after.st_rdev) == (before.st_ino, before.st_rdev), args  # still the device
+
+
+def test_a_fifo_named_as_output_is_written_through(capsys, here, a_run):
+    import threading
+
+    fifo = here / "pipe.png"
+    os.mkfifo(fifo)
+    received = []
+    reader = threading.Thread(target=lambda: received.append(open(fifo, "rb").read()))
+    reader.start()
+    code, _, err = pneumo(capsys, "validate", str(a_run), "--plot", str(fifo))
+    reader.join(timeout=60)
+    assert code == 0, err
+    assert received and received[0][:4] == b"\x89PNG"
+    import stat
+
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
+def test_a_symlink_inside_a_folder_is_never_followed(capsys, here, a_run):
+    import shutil
+
+    run = here / "run"
+    shutil.copytree(a_run, run)
+    victim = here / "victim.txt"
+    victim.write_text("precious")
+    (run / "overview.png").symlink_to(victim)
+    code, _, err = pneumo(capsys, "log", "plot", str(run))
+    assert code == BAD
+    line = one_line(err)
+    assert "overview.png: a symbolic link" in line and "refusing to write through it" in line
+    assert victim.read_text() == "precious" and (run / "overview.png").is_symlink()
+    assert not (run / "position.png").exists()  # refused before anything was drawn
+
+
+def _disk_full(monkeypatch):
+    import errno
+
+    from pneumo_cli import runfolder
+
+    def full(_fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(runfolder.os, "fsync", full)
+
+
+@pytest.mark.parametrize("args", [
+    ("log", "plot", "{run}"),
+    ("validate", "{run}", "--plot", "{here}/v.png"),
+    ("log", "compare", "{run}", "--out", "{here}/c.png", "--html", "{here}/c.html"),
+    ("identify", "valve", "--simulate", "--out", "{here}/sim", "--write", "{here}/w.yaml"),
+])
+def test_a_full_disk_is_one_line_naming_the_path_and_leaves_nothing(capsys, here, a_run, monkeypatch, args):
+    import shutil
+
+    run = here / "run"
+    shutil.copytree(a_run, run)
+    before = {p.name for p in run.iterdir()}
+    expanded = [a.replace("{run}", str(run)).replace("{here}", str(here)) for a in args]
+    if args[0] == "identify":
+        from pneumo_cli.identify import writing
+
+        real = writing.write_overlay
+
+        def overlay_on_full_disk(*a, **k):  # the experiment's runs fit; the overlay does not
+            _disk_full(monkeypatch)
+            return real(*a, **k)
+
+        monkeypatch.setattr(writing, "write_overlay", overlay_on_full_disk)
+        from pneumo_cli import identify
+
+        monkeypatch.setattr(identify, "write_overlay", overlay_on_full_disk)
+    else:
+        _disk_full(monkeypatch)
+    code, _, err = pneumo(capsys, *expanded)
+    assert code == BAD
+    line = error_line(err)
+    assert "No space left on device" in line and str(here) in line, line
+    assert {p.name for p in run.iterdir()} == before  # no 0-byte PNG, no temporary
+    leftovers = [p for p in here.iterdir() if p.name not in ("run", "sim")]
+    assert leftovers == [], leftovers
+
+
+# ------------------------------------------------------------------ the rig's default is safe
+
+
+class GapClock:
+    """A paced clock on which tick ``at`` is ``late_s`` late and every other tick on time."""
+
+    realtime = True
+
+    def __init__(self, at: int, late_s: float):
+        self.at, self.late_s = at, late_s
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, k: int, period: float) -> float:
+        return self.late_s if k == self.at else 0.0
+
+
+def _run_with_clock(capsys, monkeypatch, clock, *extra):
+    import json
+
+    from pneumo_cli import session
+
+    monkeypatch.setattr(session, "RealTimeClock", lambda: clock)
+    code, out, err = pneumo(capsys, "run", "--backend", "sim", "--ctrl", "backstepping", "--duration", "0.5", "--json",
+                            "--out", "r", *extra)
+    return code, json.loads(out.splitlines()[-1]), err
+
+
+def test_a_control_gap_over_the_default_stops_the_run_in_the_safe_state_with_exit_4(capsys, here, monkeypatch):
+    code, metrics, err = _run_with_clock(capsys, monkeypatch, GapClock(at=200, late_s=0.05))
+    assert code == int(ExitCode.REALTIME_LIMIT), err
+    assert "a 51.0 ms gap with no control update (limit 20 ms, loop.missed_ticks.max_gap)" in one_line(err)
+    assert metrics["safe_state"]["tick"] == metrics["ticks"] == 200  # stopped at the gap, not at the end
+    assert metrics["longest_gap_ms"] == pytest.approx(51.0)
+
+
+def test_a_gap_under_warn_runs_on_by_explicit_choice_and_still_exits_4(capsys, here, monkeypatch):
+    code, metrics, err = _run_with_clock(capsys, monkeypatch, GapClock(at=200, late_s=0.05),
+                                         "--set", "loop.missed_ticks.policy=warn", "--set", "loop.missed_ticks.max_rate=0.5")
+    assert code == int(ExitCode.REALTIME_LIMIT), err
+    assert "the run broke its real-time limits: a 51.0 ms gap" in one_line(err)
+    assert metrics["ticks"] == 500 - 50 and metrics["stop_reason"] is None
+
+
+def test_a_gap_within_the_limit_is_reported_and_the_run_completes(capsys, here, monkeypatch):
+    code, metrics, err = _run_with_clock(capsys, monkeypatch, GapClock(at=200, late_s=0.0101),
+                                         "--set", "loop.missed_ticks.max_rate=0.5")
+    assert code == 0, err
+    assert metrics["longest_gap_ms"] == pytest.approx(11.1) and metrics["missed_ticks"] == 11
+
+
+def test_an_abort_on_consecutive_missed_ticks_exits_4(capsys, here, monkeypatch):
+    code, metrics, err = _run_with_clock(capsys, monkeypatch, GapClock(at=100, late_s=0.0155),
+                                         "--set", "loop.missed_ticks.max_consecutive=10")
+    assert code == int(ExitCode.REALTIME_LIMIT), err
+    assert "16 consecutive missed ticks (limit 10)" in one_line(err)
+    assert metrics["safe_state"]["tick"] == 100

@@ -69,6 +69,7 @@ def print_summary(outcome: RunOutcome) -> None:
         table.add_row("timing", _timing(m))
         table.add_row("missed ticks", f"{m['missed_ticks']}  (longest run {m.get('longest_missed_run', 0)}, "
                                       f"worst lateness {m.get('worst_lateness_us', 0.0) / 1e3:.2f} ms)")
+        table.add_row("longest gap", f"{m.get('longest_gap_ms', 0.0):.2f} ms without a control update")
         table.add_row("overrun rate", f"{100 * m['overrun_rate']:.2f} %")
         policy = m.get("realtime_policy") or {}
         table.add_row("scheduling", f"{policy.get('scheduler', 'normal')}, CPU {policy.get('cpu', '—')}, "

@@ -254,10 +254,15 @@ class OverrunProfile(Strict):
 
 
 class MissedTicksProfile(Strict):
-    """A paced run's missed ticks (sample clocks it could not keep): warn, or abort; over the
-    limits the run exits non-zero either way."""
+    """A paced run's missed ticks (sample clocks it could not keep): abort (the default: safe state
+    at once), or warn (an explicit choice: the run goes on); over the limits the run exits 4 either way.
+    ``max_gap``: the longest time between two control updates (a period plus the lateness of a
+    late tick); on a cylinder a longer blackout with the valves holding a driving command can end
+    in the end stop."""
 
-    policy: Literal["warn", "abort"] = Field("warn", alias="policy")
+    policy: Literal["warn", "abort"] = Field("abort", alias="policy")
+    max_gap_s: Annotated[Time, plausible(1e-4, 10.0, "s", "a control gap")] = Field(
+        0.02, alias="max_gap", gt=0, description="longest time without a control update")
     max_rate: float = Field(0.01, alias="max_rate", ge=0, le=1, description="largest fraction of ticks missed")
     max_consecutive: int = Field(50, alias="max_consecutive", ge=1, description="longest run of missed ticks")
 
