@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Protocol
 
 from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory, ValveCommand
-from pneumo_cli.recorder import NAN, Recorder
+from pneumo_cli.recorder import NAN, LogWriteError, Recorder
 
 if TYPE_CHECKING:  # annotations only: the loop does not depend on how estimates are made
     from pneumo_cli.signals import SensorChain
@@ -270,6 +270,8 @@ def run_loop(
     interrupted = None
     last_warning = -math.inf
     last_miss_warning = -math.inf
+    first_row = recorder.count  # the ticks of this run are the rows it adds (a signal between an
+    # append and ``ticks += 1`` cannot make the count and the log disagree)
     clock.start()
     wall_start = time.perf_counter()
     last_flush = timer()
@@ -396,15 +398,24 @@ def run_loop(
         interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
     except Terminated:
         interrupted, stop_reason = "SIGTERM", "terminated (SIGTERM)"
+    except LogWriteError as exc:  # a full disk: the log cannot keep what the loop would do next
+        stop_reason = str(exc)
     wall_s = time.perf_counter() - wall_start
     # On a paced run the safe state follows every end, a normal one too, while the loop's SIGTERM
     # handling is still in force: a signal before the backend's close cannot leave a driving command.
     if stop_reason is not None or paced:
         _safe(backend)
-    safe_at_tick = ticks if stop_reason is not None else None
     if stop_reason is None and paced:  # a completed run judged on its whole schedule
         realtime_limit = gap_limit or missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
-    recorder.flush()
+    try:
+        recorder.flush()
+    except LogWriteError as exc:
+        if stop_reason is None:
+            stop_reason = str(exc)
+            if not paced:
+                _safe(backend)
+    ticks = recorder.count - first_row
+    safe_at_tick = ticks if stop_reason is not None else None
     stats.missed = missed
     return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,
                       interrupted, safe_at_tick, wall_s, worst_late_s=stats.worst_late_s,

@@ -14,6 +14,7 @@ end) is dropped.
 from __future__ import annotations
 
 import math
+import os
 from array import array
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Callable, Iterator
@@ -54,13 +55,38 @@ class LogError(PneumoError):
     callers that wrap a reader's ValueError in "cannot read" would name the file twice."""
 
 
+class _Rows:
+    """The rows not yet flushed, with what the flush of them has done so far; replaced whole (one
+    assignment) when the flush completes."""
+
+    __slots__ = ("chunk", "pending", "base", "committed", "written", "kept", "fed")
+
+    def __init__(self, base: int, committed: int):
+        self.chunk = array("d")
+        self.pending: list[str] = []
+        self.base = base  # bytes in log.csv before these rows
+        self.committed = committed  # rows flushed before these
+        self.written = False
+        self.kept = False
+        self.fed = 0  # listeners that have these rows
+
+
+class LogWriteError(PneumoError):
+    """The tick log could not be written (a full disk): raised once, by the flush that failed."""
+
+
 class Recorder:
     """Per-tick rows in a flat ``array('d')`` buffer; ``append`` is the only call in the loop.
 
     With a ``path``, every ``flush_every`` ticks (and on :meth:`flush` / :meth:`close`) the buffered
     rows go to the CSV in one write and to each ``on_chunk(table)`` listener as an (n, columns)
-    numpy array. A write that fails (a full disk) is remembered in :attr:`error`; later rows are
-    dropped rather than raising inside the loop, and the caller reports it after the run.
+    numpy array. A write that fails (a full disk) is remembered in :attr:`error` and raised once
+    as :class:`LogWriteError` (the loop stops in the safe state); later rows are dropped.
+
+    Signals: an exception (Ctrl-C, SIGTERM) may arrive between any two bytecodes. A row is counted
+    once it is in both buffers (a row caught half-appended is dropped by the next flush), and a
+    flush clears its buffers only after the file holds them: an interrupted flush is simply done
+    again, continuing from the bytes the file already has (so every counted row is on disk, once).
     """
 
     def __init__(
@@ -74,26 +100,26 @@ class Recorder:
         self._index = {name: i for i, name in enumerate(COLUMNS)}
         self.path = path
         self.flush_every = max(1, flush_every)
-        self._chunk = array("d")
         self._chunk_limit = self.flush_every * self._width
         self._data = array("d")  # the exact copy, while it is kept
         self._keep_ticks = None if path is None else keep_ticks
         self._keeping = True
-        self._pending: list = []
         self._listeners = [on_chunk] if callable(on_chunk) else list(on_chunk or [])
         # 12 significant digits: exact enough for every column, and 3x cheaper than repr().
         self._row_format = ",".join(["%.12g"] * len(COLUMNS)) + "\n"
-        self._file: IO[str] | None = None
+        self._file: int | None = None  # an O_APPEND descriptor: one os.write per flush, no Python-side buffer
         self._last: tuple | None = None
-        self.count = 0
+        self._rows = _Rows(0, 0)
         self.written = 0
         self.error: OSError | None = None
         if path is not None:
             from pneumo_cli.runfolder import write_text
 
             # The file appears with its header already in it (a reader never sees it empty).
-            write_text(path, ",".join(COLUMNS) + "\n")
-            self._file = open(path, "a", encoding="utf-8", newline="")
+            header = ",".join(COLUMNS) + "\n"
+            write_text(path, header)
+            self._file = os.open(path, os.O_WRONLY | os.O_APPEND)
+            self._rows = _Rows(len(header.encode()), 0)
             self.append = self._append_streaming
         else:
             self.append = self._append_memory
@@ -101,22 +127,35 @@ class Recorder:
     def add_listener(self, on_chunk: Callable) -> None:
         self._listeners.append(on_chunk)
 
+    @property
+    def _chunk(self) -> array:
+        return self._rows.chunk
+
+    @property
+    def count(self) -> int:
+        """Rows recorded so far (a row caught half-appended by a signal is not one)."""
+        rows = self._rows
+        buffered = len(rows.chunk) // self._width
+        return rows.committed + (min(buffered, len(rows.pending)) if self._file is not None else buffered)
+
     def _append_streaming(self, row) -> None:
         """**real-time** ``row`` is a tuple of floats in :data:`COLUMNS` order."""
-        self._chunk.extend(row)
+        # Formatting one row per tick keeps the periodic flush down to one write call. The two
+        # buffers grow by one call each (atomic under signals); flush drops a row caught between.
+        line = self._row_format % row
+        rows = self._rows
+        rows.chunk.extend(row)
+        rows.pending.append(line)
         self._last = row
-        self.count += 1
-        # Formatting one row per tick keeps the periodic flush down to one write call.
-        self._pending.append(self._row_format % row)
-        if len(self._pending) >= self.flush_every:
+        if len(rows.pending) >= self.flush_every:
             self.flush()
 
     def _append_memory(self, row) -> None:
         """**real-time** ``row`` is a tuple of floats in :data:`COLUMNS` order."""
-        self._chunk.extend(row)
+        chunk = self._rows.chunk
+        chunk.extend(row)
         self._last = row
-        self.count += 1
-        if len(self._chunk) >= self._chunk_limit:
+        if len(chunk) >= self._chunk_limit:
             self.flush()
 
     def latest(self, name: str) -> float:
@@ -125,39 +164,72 @@ class Recorder:
         return math.nan if last is None else last[self._index[name]]
 
     def flush(self) -> None:
-        chunk = self._chunk
-        if not chunk:
+        """Write the buffered rows, then hand them to the listeners, then start new buffers, in
+        that order, each step safe to repeat: a flush interrupted anywhere (a signal) is completed
+        by the next one with every row on disk once and fed to the listeners once."""
+        rows = self._rows
+        chunk, pending = rows.chunk, rows.pending
+        n = len(chunk) // self._width
+        if self._file is not None:
+            n = min(n, len(pending))
+            del pending[n:]
+            if len(chunk) > n * self._width:  # a row caught half-appended: not counted, dropped
+                del chunk[n * self._width:]
+        if not n:
             return
-        self._chunk = array("d")
-        pending = self._pending
-        if self._file is not None and pending:
-            text = "".join(pending)
-            pending.clear()
-            if self.error is None:
-                try:
-                    self._file.write(text)
-                    self._file.flush()
-                    self.written += len(chunk) // self._width
-                except OSError as exc:
-                    self.error = exc
-        if self._keeping:
-            if self._keep_ticks is None or self.count <= self._keep_ticks:
-                self._data.extend(chunk)
-            else:
-                self._keeping = False
-                self._data = array("d")
+        ended = rows.base
+        if self._file is not None and self.error is None:
+            data = "".join(pending).encode("utf-8")
+            ended = rows.base + len(data)
+            try:
+                self._write_from(rows.base, data)
+            except OSError as exc:
+                self.error = exc
+                self._feed(rows, chunk, n)
+                self._rows = _Rows(ended, rows.committed + n)
+                raise LogWriteError(f"{self.path}: cannot write the tick log: {exc.strerror or exc} after {self.written} ticks") from exc
+            rows.written = True
+        self._feed(rows, chunk, n)
+        if rows.written:
+            self.written = rows.committed + n
+        self._rows = _Rows(ended, rows.committed + n)  # the commit: one assignment
+
+    def _write_from(self, base: int, data: bytes) -> None:
+        """Append ``data`` to the log, which held ``base`` bytes before it; the file's own size says
+        how much an interrupted earlier attempt wrote already."""
+        fd = self._file
+        assert fd is not None
+        done = os.fstat(fd).st_size - base
+        while done < len(data):
+            os.write(fd, data[done:] if done else data)
+            done = os.fstat(fd).st_size - base
+
+    def _feed(self, rows: "_Rows", chunk: array, n: int) -> None:
+        if not rows.kept:
+            if self._keeping:
+                if self._keep_ticks is None or rows.committed + n <= self._keep_ticks:
+                    self._data.extend(chunk)
+                else:
+                    self._keeping = False
+                    self._data = array("d")
+            rows.kept = True
         if self._listeners:
             import numpy as np
 
             table = np.frombuffer(chunk, dtype=float).reshape(-1, self._width)
-            for listener in self._listeners:
+            while rows.fed < len(self._listeners):
+                listener = self._listeners[rows.fed]
                 listener(table)
+                rows.fed += 1
 
     def close(self) -> None:
-        self.flush()
+        try:
+            self.flush()
+        except LogWriteError:
+            pass  # remembered in self.error, which the caller reports
         if self._file is not None:
             try:
-                self._file.close()
+                os.close(self._file)
             except OSError as exc:
                 self.error = self.error or exc
             self._file = None
@@ -174,8 +246,6 @@ class Recorder:
 
         if not self._keeping and self.path is not None:  # only a log on disk stops keeping
             self.flush()
-            if self._file is not None:
-                self._file.flush()
             return read_csv(self.path)
         data = self._data + self._chunk if self._chunk else self._data
         table = np.frombuffer(data, dtype=float)[: self.count * self._width].reshape(-1, self._width)

@@ -338,10 +338,20 @@ def execute(
             metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
             if recorder.error is not None:
                 metrics["log_error"] = f"{folder / runfolder.LOG}: {recorder.error.strerror or recorder.error} after {recorder.written} ticks"
-            runfolder.write_text(folder / runfolder.METRICS, runfolder.strict_json(metrics) + "\n")
+            try:
+                runfolder.write_text(folder / runfolder.METRICS, runfolder.strict_json(metrics) + "\n")
+            except runfolder.RunFolderError as exc:
+                if recorder.error is None:
+                    raise
+                metrics["metrics_error"] = str(exc)
             if recorder.error is not None:
-                raise runfolder.RunFolderError(
-                    f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
+                # A full disk is a safe stop (the loop stopped at the failed flush): the outcome goes
+                # back with its metrics, for the command to print; no log.mat or plots to fill it further.
+                if result.stop_reason is None:
+                    result.stop_reason = metrics["log_error"]
+                if "metrics_error" in metrics:
+                    result.stop_reason += f"; {metrics['metrics_error']}"
+                return RunOutcome(folder, metrics, result, prepared)
             from pneumo_cli import svgplot
 
             if tick_log:

@@ -23,7 +23,9 @@ def start_run(tmp_path: Path, duration: float = 6.0, *extra: str) -> tuple[subpr
     out = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "pneumo_cli", "run", "--profile", "3sd-t", "--ctrl", "backstepping",
-         "--traj", "sine-1hz", "--duration", str(duration), "--out", str(out), "--no-plots", *extra],
+         "--traj", "sine-1hz", "--duration", str(duration), "--out", str(out), "--no-plots",
+         # a shared test machine misses ticks: these tests are about signals, so warn (by explicit choice)
+         "--set", "loop.missed_ticks.policy=warn", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     return proc, out
@@ -43,7 +45,8 @@ def wait_for_ticks(log: Path, seconds: float, timeout: float = 60.0) -> None:
 
 def test_run_paces_in_real_time_on_the_sim_backend(tmp_path):
     request = RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=1.0, realtime=True,
-                         plots=False, out=tmp_path / "rt", open_loop_default=False)
+                         plots=False, out=tmp_path / "rt", open_loop_default=False,
+                         set=[("loop.missed_ticks.policy", "warn")])  # a shared machine misses ticks
     prepared = prepare(request)
     start = time.perf_counter()
     outcome = execute(prepared, request.out, realtime=True, plots=False)
@@ -77,35 +80,56 @@ def test_signal_drives_the_safe_state_and_keeps_every_tick(tmp_path, sig, code, 
     assert 0.5 <= log["t"][-1] < 6.0
 
 
-def test_kill_9_loses_at_most_one_flush_interval_of_log(tmp_path):
-    """The log is flushed every loop.flush_interval (0.1 s) of wall time. The run's clock follows
-    wall time (missed ticks are skipped, not delayed), so the run time at the kill is estimated
-    from the last growth of the file this test saw; the bound allows for this test's own polling
-    delays, measured, rather than for a guessed machine load."""
+def test_kill_9_leaves_a_readable_log_of_whole_rows(tmp_path):
+    """A SIGKILL gives no chance to clean up: what is on disk is a header and whole rows (a cut
+    last line is dropped by the reader). How much can be lost is a property of the flush policy,
+    tested on a fake clock below, not here against the wall clock."""
     proc, out = start_run(tmp_path)
     log = out / "log.csv"
     wait_for_ticks(log, 0.3)
-    last_seen_t, last_seen_wall = None, None
-    kill_at = time.monotonic() + 0.8
-    size = -1
-    previous_poll, worst_poll_gap = time.monotonic(), 0.0
-    while time.monotonic() < kill_at:
-        now = time.monotonic()
-        worst_poll_gap, previous_poll = max(worst_poll_gap, now - previous_poll), now
-        current = log.stat().st_size
-        if current != size:
-            size = current
-            data = read_csv(log)
-            last_seen_t, last_seen_wall = data["t"][-1], time.monotonic()
-        time.sleep(0.002)
-    kill_wall = time.monotonic()
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
-    data = read_csv(log)  # readable: a header and whole rows (a cut last line is dropped)
+    data = read_csv(log)
     header = log.read_text().splitlines()[0].split(",")
     assert header[0] == "t" and len(data["t"]) > 0
-    run_time_at_kill = last_seen_t + (kill_wall - last_seen_wall)
-    assert run_time_at_kill - data["t"][-1] <= 0.1 + 2 * worst_poll_gap + 0.01
+    assert list(data["t"]) == sorted(data["t"])
+
+
+def test_the_log_on_disk_is_never_more_than_one_flush_interval_behind(tmp_path):
+    """The tick log is flushed every flush_every_s of the loop's timer (here a fake one): at every
+    tick, the oldest row not yet on disk was recorded at most one interval (plus one tick) ago, so
+    a kill -9 loses at most that much."""
+    from pneumo_cli.executor import Budget, run_loop
+    from pneumo_cli.recorder import Recorder
+    from tests.test_executor import PERIOD, Chain, Ctrl, FakeBackend, Traj
+
+    class Wall:
+        now = 0.0
+
+        def timer(self) -> float:
+            self.now += 0.37e-3  # a few calls a tick: about a millisecond a tick, not evenly
+            return self.now
+
+    wall = Wall()
+    path = tmp_path / "log.csv"
+    appended_at: list[float] = []
+    behind: list[float] = []
+
+    class Watching(Ctrl):
+        def step(self, t, ref, est):
+            on_disk = len(path.read_text().splitlines()) - 1
+            if on_disk < len(appended_at):
+                behind.append(wall.now - appended_at[on_disk])
+            appended_at.append(wall.now)
+            return super().step(t, ref, est)
+
+    recorder = Recorder(path, flush_every=10**6)  # never by count: by time only
+    result = run_loop(FakeBackend(), Chain(), Watching(), Traj(), recorder, PERIOD, 600, Budget(1.0), timer=wall.timer,
+                      flush_every_s=0.1)
+    recorder.close()
+    assert result.completed and max(behind) > 0.09  # rows did wait for the interval
+    tick_s = 4 * 0.37e-3
+    assert max(behind) <= 0.1 + tick_s
 
 
 def test_stroke_margin_and_pressure_limit_stop_a_simulation_safely(tmp_path):

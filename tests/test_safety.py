@@ -350,7 +350,8 @@ def test_a_real_signal_drives_the_backend_to_the_safe_state(tmp_path, command, s
     duration = "100" if command == "sim" else "20"  # long enough never to finish before the signal
     proc = subprocess.Popen(
         [sys.executable, str(driver), command, "--ctrl", "backstepping", "--traj", "sine-1hz", "--duration", duration,
-         "--set", f"loop.safe_state={mode}", "--out", str(out), "--no-plots", "--json"],
+         "--set", f"loop.safe_state={mode}", "--out", str(out), "--no-plots", "--json",
+         "--set", "loop.missed_ticks.policy=warn"],  # a shared machine misses ticks; this test is about signals
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         # The plain loop: it is the one that writes each tick's command to the backend, which this test
         # observes (the compiled kernel's signal handling is pinned by tests/test_fast.py).
