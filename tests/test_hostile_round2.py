@@ -333,3 +333,178 @@ def test_an_abort_on_consecutive_missed_ticks_exits_4(capsys, here, monkeypatch)
     assert code == int(ExitCode.REALTIME_LIMIT), err
     assert "16 consecutive missed ticks (limit 10)" in one_line(err)
     assert metrics["safe_state"]["tick"] == 100
+
+
+# ------------------------------------------------------------------ log and metrics always agree
+
+
+def _interrupt_after(opcodes: int, exc_type=KeyboardInterrupt):
+    """A trace function that raises ``exc_type`` at the ``opcodes``-th bytecode executed in the
+    loop or the recorder: a signal handler's exception, at a moment chosen by the test (Python
+    runs a signal's handler between two bytecodes, and only there)."""
+    from pneumo_cli import executor, recorder
+
+    files = {executor.__file__, recorder.__file__}
+    left = [opcodes]
+
+    def local(frame, event, arg):
+        if event == "opcode":
+            left[0] -= 1
+            if left[0] == 0:
+                raise exc_type()
+        return local
+
+    def calls(frame, event, arg):
+        if frame.f_code.co_filename in files:
+            frame.f_trace_opcodes = True
+            frame.f_trace_lines = False
+            return local
+        return None
+
+    return calls, left
+
+
+def _lines(path) -> list[str]:
+    text = path.read_text()
+    assert text.endswith("\n")
+    lines = text.splitlines()[1:]
+    assert all(len(line.split(",")) == 24 for line in lines)  # every row whole
+    return lines
+
+
+def test_a_signal_at_any_moment_leaves_the_log_the_metrics_and_the_count_agreeing(tmp_path):
+    import random
+    import sys
+
+    from pneumo_cli.executor import Budget, Terminated, run_loop
+    from pneumo_cli.recorder import Recorder
+    from tests.test_executor import PERIOD, Chain, Ctrl, FakeBackend, Traj
+
+    def one_run(path, opcodes, exc_type=KeyboardInterrupt):
+        fed = []
+        rec = Recorder(path, flush_every=7, on_chunk=lambda table: fed.append(len(table)))
+        trace, left = _interrupt_after(opcodes, exc_type)
+        sys.settrace(trace)
+        escaped = False
+        try:
+            result = run_loop(FakeBackend(), Chain(), Ctrl(), Traj(), rec, PERIOD, 40, Budget(1.0))
+        except (KeyboardInterrupt, Terminated):  # raised outside the loop's own handlers
+            escaped, result = True, None
+        finally:
+            sys.settrace(None)
+        rec.close()
+        return rec, result, fed, escaped, opcodes - left[0]
+
+    rec, result, fed, escaped, total = one_run(tmp_path / "whole.csv", 10**9)
+    assert result.ticks == 40 and len(_lines(tmp_path / "whole.csv")) == 40 and not escaped
+    rng = random.Random(21)
+    interrupted = 0
+    for trial in range(400):
+        path = tmp_path / f"log-{trial}.csv"
+        at = rng.randint(1, total)
+        rec, result, fed, escaped, _ = one_run(path, at, rng.choice([KeyboardInterrupt, Terminated]))
+        lines = _lines(path)
+        assert len(lines) == rec.count, (trial, at)  # every counted row on disk, once
+        # The streaming metrics get each flushed chunk; a signal in the few bytecodes between a
+        # listener's return and its mark may feed it one chunk twice (the tick count is not theirs).
+        assert rec.count <= sum(fed) <= rec.count + 7, (trial, at)
+        assert [float(line.split(",")[0]) for line in lines] == [pytest.approx(i * PERIOD) for i in range(len(lines))]
+        if not escaped:
+            assert result.ticks == len(lines), (trial, at)  # what metrics.json would count
+            if result.interrupted:
+                interrupted += 1
+                assert result.safe_at_tick == result.ticks
+    assert interrupted > 300  # most moments are inside the loop
+
+
+def test_a_disk_that_fills_mid_run_is_a_safe_stop_with_the_metrics_printed(capsys, here, monkeypatch):
+    import errno
+    import json
+
+    from pneumo_cli import recorder
+
+    real_write = os.write
+    writes, full = [0], [False]
+
+    def filling(fd, data):
+        writes[0] += 1
+        if writes[0] > 3:  # the first flushes of the log fit; then the disk is full
+            full[0] = True
+        if full[0]:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(recorder.os, "write", filling)
+    from pneumo_cli import runfolder
+
+    real_fsync = os.fsync
+
+    def fsync(fd):  # once full, nothing else fits either (metrics.json)
+        if full[0]:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real_fsync(fd)
+
+    monkeypatch.setattr(runfolder.os, "fsync", fsync)
+    from pneumo_cli import session
+
+    monkeypatch.setattr(session, "RealTimeClock", lambda: GapClock(at=-1, late_s=0.0))
+    code, out, err = pneumo(capsys, "run", "--backend", "sim", "--ctrl", "backstepping", "--duration", "2", "--json",
+                            "--out", "r")
+    assert code == int(ExitCode.SAFE_STOP), err
+    metrics = json.loads(out.splitlines()[-1])  # printed although metrics.json could not be written
+    line = error_line(err)
+    assert "log.csv: cannot write the tick log: No space left on device" in line and "metrics.json" in line, line
+    assert metrics["ticks"] < 2000 and metrics["safe_state"]["tick"] == metrics["ticks"]
+    import re
+
+    on_disk = int(re.search(r"after (\d+) ticks", metrics["log_error"]).group(1))
+    assert len(_lines(here / "r" / "log.csv")) == on_disk > 0  # the flushes that fit, whole
+    assert not (here / "r" / "metrics.json").exists()
+
+
+def test_log_show_says_when_the_metrics_belong_to_another_run(capsys, here, a_run):
+    import json
+    import shutil
+
+    run = here / "run"
+    shutil.copytree(a_run, run)
+    code, out, err = pneumo(capsys, "log", "show", str(run))
+    assert code == 0 and "another run" not in err
+    metrics = json.loads((run / "metrics.json").read_text())
+    (run / "metrics.json").write_text(json.dumps({**metrics, "ticks": metrics["ticks"] * 3}))
+    code, out, err = pneumo(capsys, "log", "show", str(run))
+    assert code == 0
+    assert f"counts {metrics['ticks'] * 3} ticks but {run / 'log.csv'} holds {metrics['ticks']}: these metrics belong to another run" in err
+
+
+# ------------------------------------------------------------------ values mean what they say; sizes up front
+
+
+@pytest.mark.parametrize("flag,needle", [
+    (("--grid-plant", "controllers.backstepping.gains.experiment.k1=10,20"), "grid: controllers.backstepping.gains.experiment.k1 is not a plant value"),
+    (("--grid-plant", "loop.rate=500,2000"), "grid: loop.rate is not a plant value"),
+    (("--plant", "loop.rate=500"), "plant: loop.rate is not a plant value"),
+])
+def test_a_plant_only_flag_on_a_value_the_plant_does_not_use_is_refused(capsys, here, flag, needle):
+    (here / "s.yaml").write_text("name: s\nprofile: 3sd-t\ncontrollers: [backstepping]\n")
+    code, _, err = pneumo(capsys, "study", "s.yaml", *flag, "--out", "st")
+    assert code == BAD and needle in one_line(err)
+    assert not (here / "st").exists()
+
+
+@pytest.mark.parametrize("extra,runs", [
+    ("grid:\n  load.moving_mass: {values: [%s], applies: plant}\n  gas.temperature: {values: [%s]}\n"
+     % (", ".join(f"{1 + i / 1000:.4f} kg" for i in range(1000)), ", ".join(f"{290 + i / 100:.2f} K" for i in range(1000))), "1e+06 runs"),
+    ("random: {samples: 1000000000, parameters: {load.moving_mass: {uniform: [1, 2], unit: kg, applies: plant}}}\n", "1e+09 runs"),
+])
+def test_a_study_too_big_to_run_is_refused_up_front_with_its_size(capsys, here, monkeypatch, extra, runs):
+    from pneumo_cli.study import plan
+
+    def planned(*_a, **_k):
+        raise AssertionError("the study was planned before it was refused")
+
+    monkeypatch.setattr(plan, "scenarios", planned)
+    (here / "s.yaml").write_text("name: s\nprofile: 3sd-t\ncontrollers: [backstepping]\n" + extra)
+    code, _, err = pneumo(capsys, "study", "s.yaml", "--out", "st")
+    line = one_line(err)
+    assert code == BAD and f"{runs} planned" in line and "at most 100000" in line, line

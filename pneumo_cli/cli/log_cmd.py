@@ -49,6 +49,12 @@ def show(run: RunArg) -> None:
     for key, value in metrics.items():
         shown.add_row(str(key), json.dumps(value) if isinstance(value, (dict, list)) else str(value))
     console.print(shown)
+    counted = metrics.get("ticks")
+    if metrics and counted != ticks:
+        from pneumo_cli.cli.context import warn
+
+        warn(f"{path.parent / runfolder.METRICS} counts {counted} ticks but {path} holds {ticks}: "
+             "these metrics belong to another run (or to a log cut short)")
 
 
 @app.command("export")

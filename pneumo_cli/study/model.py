@@ -29,6 +29,8 @@ was expected. The keys, with their meaning:
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -137,6 +139,10 @@ def _observer_sensors() -> list[SensorMode]:
     return ["observer"]
 
 
+#: The most runs one study may plan: a 10^6-cell grid or 10^9 draws is refused with its size, up front.
+MAX_RUNS = 100_000
+
+
 class StudyDefinition(_Strict):
     name: str
     description: str = ""
@@ -175,7 +181,35 @@ class StudyDefinition(_Strict):
                 raise ValueError(f"thesis.rmse_mm: {', '.join(map(repr, unknown))} is not one of the scenarios: {', '.join(names)}")
         if self.average_trajectories is not None and any(i < 1 for i in self.average_trajectories):
             raise ValueError("average_trajectories: positions start at 1")
+        self._plant_keys_are_plant_values()
+        runs = self.planned_runs()
+        if runs > MAX_RUNS:
+            raise ValueError(f"{runs:.4g} runs planned (scenarios × grid × draws × controllers × gain sets × trajectories × "
+                             f"sensors × repetitions); a study may plan at most {MAX_RUNS}: make the grid coarser or the samples fewer")
         return self
+
+    def _plant_keys_are_plant_values(self) -> None:
+        """A plant-only value must be one the simulated plant is built from: a controller's gains
+        or the loop rate given as plant-only would be silently ignored (identical "different" runs)."""
+        from pneumo_cli.tune.plan import PLANT_SECTIONS  # the one list, shared with tune --vary
+
+        keys = [("plant", k) for k in self.plant]
+        keys += [(f"scenarios.{s.name}.plant", k) for s in self.scenarios for k in s.plant]
+        keys += [("grid", k) for k, axis in self.grid.items() if axis.applies == "plant"]
+        if self.random is not None:
+            keys += [("random.parameters", k) for k, p in self.random.parameters.items() if p.applies == "plant"]
+        for where, key in keys:
+            if key.split(".")[0] not in PLANT_SECTIONS:
+                raise ValueError(f"{where}: {key} is not a plant value (applies: plant); expected a key under "
+                                 f"{', '.join(PLANT_SECTIONS)}, or applies: both")
+
+    def planned_runs(self) -> int:
+        """How many runs the study plans, counted without planning them."""
+        grid = math.prod(len(axis.values) for axis in self.grid.values())
+        draws = self.random.samples if self.random is not None else 1
+        per_scenario = sum(len(s.controllers or self.controllers) * len(s.gain_sets or self.gain_sets)
+                           * max(1, len(s.trajectories or self.trajectories or [])) for s in self.scenarios)
+        return per_scenario * grid * draws * len(self.sensors) * self.repetitions
 
 
 def parse(data: Any, source: str) -> StudyDefinition:
