@@ -216,6 +216,29 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def max_workers() -> int:
+    """The most worker processes one executor may start: simulations are CPU-bound, so more than
+    a few per core only cost memory (each worker holds a Python with numpy) and process slots."""
+    limit = max(8, 4 * default_workers())
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
+        if soft != resource.RLIM_INFINITY:
+            limit = min(limit, max(1, soft // 2))
+    except (ImportError, OSError, ValueError, AttributeError):
+        pass
+    return limit
+
+
+def check_workers(workers: int, option: str = "--workers") -> None:
+    """Refuse, before any process starts, more workers than :func:`max_workers`."""
+    limit = max_workers()
+    if workers > limit:
+        raise PneumoError(f"{option}: {workers} worker processes; this machine may run at most {limit} "
+                          f"({default_workers()} cores, up to 4 workers each)")
+
+
 class LocalExecutor:
     """Worker processes on this machine (every core by default).
 
@@ -225,6 +248,7 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None):
         self.workers = max(1, int(workers)) if workers else default_workers()
+        check_workers(self.workers, "--executor local:N / --workers")
         methods = multiprocessing.get_all_start_methods()
         context = multiprocessing.get_context("fork" if "fork" in methods else None)
         self._pool: futures.ProcessPoolExecutor | None = futures.ProcessPoolExecutor(
@@ -288,6 +312,7 @@ def make_executor(text: str | None = None, workers: int | None = None) -> Execut
                 workers = 0
             if workers < 1:
                 raise PneumoError(f"--executor {text}: expected local:N with N a whole number ≥ 1")
+            check_workers(workers, f"--executor {text}")
         if (workers or default_workers()) == 1:
             return SerialExecutor()
         return LocalExecutor(workers)

@@ -122,6 +122,9 @@ def test_the_cases_reach_sticking_and_both_end_stops(tmp_path):
     ([("loop.pressure_limit", "0.651 MPa"), ("sensors.mode", "full")], "chamber pressure above the limit"),
     ([("loop.plausibility.position_tolerance", "0 mm"), ("sensors.mode", "full")], "sensor fault: position"),
     ([("loop.plausibility.pressure_tolerance", "0 Pa")], "sensor fault: chamber pressure"),
+    # chamber B alone over the limit (A well below it): the guard must look at both chambers
+    ([("loop.pressure_limit", "0.651 MPa"), ("initial.pressure_b", "0.66 MPa"), ("initial.pressure_a", "0.2 MPa")],
+     "chamber pressure above the limit"),
 ])
 def test_safe_stops_happen_at_the_same_tick_for_the_same_reason(tmp_path, sets, reason):
     request = dict(profile="3sd-t", ctrl="open-loop", duration=3.0, set=sets)
@@ -135,11 +138,11 @@ def test_safe_stops_happen_at_the_same_tick_for_the_same_reason(tmp_path, sets, 
     assert (held.u1, held.u2, held.u3, held.u4) == (0.0, 5.0, 0.0, 5.0)  # vented, as the plain path leaves it
 
 
-def _poisoned(compiled: bool):
+def _poisoned(compiled: bool, ctrl: str = "backstepping", state: str = "pa"):
     """A run whose plant starts with a NaN chamber pressure: the guards must stop it at once."""
-    prepared = prepare(RunRequest(profile="3sd-t", ctrl="backstepping", traj="step-20mm", duration=0.2, plots=False))
+    prepared = prepare(RunRequest(profile="3sd-t", ctrl=ctrl, traj="step-20mm", duration=0.2, plots=False))
     prepared.backend.open()
-    prepared.backend.plant.pa = math.nan
+    setattr(prepared.backend.plant, state, math.nan)
     limits = Limits(pressure_max=0.7e6)
     budget = Budget(0.5e-3)
     n = 200
@@ -149,6 +152,15 @@ def _poisoned(compiled: bool):
         return fast.run(prepared, twin, None, budget, limits)
     return run_loop(prepared.backend, prepared.chain, prepared.controller, prepared.trajectory, Recorder(), 1e-3, n,
                     budget, limits)
+
+
+@pytest.mark.parametrize("state", ["pa", "pb"])
+def test_a_non_finite_estimate_under_open_loop_reaches_the_estimate_guard_on_both_paths(state):
+    """Open loop's commands stay finite whatever it reads, so the command check cannot stop the
+    run first: the estimate guard must catch a NaN pressure (not only a NaN position)."""
+    plain, compiled = _poisoned(False, "open-loop", state), _poisoned(True, "open-loop", state)
+    assert plain.stop_reason == "non-finite sensor estimate"
+    assert compiled.stop_reason == plain.stop_reason and compiled.ticks == plain.ticks
 
 
 def test_a_non_finite_state_stops_both_paths_alike():

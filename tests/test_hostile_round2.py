@@ -508,3 +508,43 @@ def test_a_study_too_big_to_run_is_refused_up_front_with_its_size(capsys, here, 
     code, _, err = pneumo(capsys, "study", "s.yaml", "--out", "st")
     line = one_line(err)
     assert code == BAD and f"{runs} planned" in line and "at most 100000" in line, line
+
+
+@pytest.mark.parametrize("args,option", [
+    (("study", "s.yaml", "--workers", "99999", "--out", "st"), "--workers"),
+    (("study", "s.yaml", "--executor", "local:99999", "--out", "st"), "--executor local:99999"),
+    (("tune", "gains", "--ctrl", "backstepping", "--workers", "99999", "--out", "t"), "--workers"),
+    (("tune", "gains", "--ctrl", "backstepping", "--executor", "local:99999", "--out", "t"), "--executor local:99999"),
+])
+def test_more_workers_than_the_machine_can_run_are_refused_at_once(capsys, here, monkeypatch, args, option):
+    from pneumo_cli import batch
+
+    def started(*_a, **_k):
+        raise AssertionError("a process pool was started")
+
+    monkeypatch.setattr(batch.futures, "ProcessPoolExecutor", started)
+    (here / "s.yaml").write_text("name: s\nprofile: 3sd-t\ncontrollers: [backstepping]\n")
+    code, _, err = pneumo(capsys, *args)
+    line = one_line(err)
+    assert code == BAD and f"{option}: 99999 worker processes; this machine may run at most {batch.max_workers()}" in line
+    assert sorted(p.name for p in here.iterdir()) == ["s.yaml"]
+
+
+# ------------------------------------------------------------------ each guard on each path
+
+
+def test_the_position_error_is_reference_minus_position_everywhere():
+    import numpy as np
+
+    from pneumo_cli import metrics, svgplot
+    from pneumo_cli.recorder import COLUMNS
+    from pneumo_cli.study.plots import SIGNALS
+
+    t = np.linspace(0.0, 1.0, 11)
+    log = {name: np.zeros_like(t) for name in COLUMNS}
+    log["t"], log["y_ref"], log["y"] = t, np.full_like(t, 0.011), np.full_like(t, 0.010)
+    log["y_true"] = log["y"].copy()
+    assert np.allclose(metrics.position_error(log), 0.001)  # behind the reference: positive
+    error_panel = svgplot.overview_panels(log)[1]
+    assert np.allclose(error_panel.traces[0].values, 1.0)  # mm
+    assert np.allclose(SIGNALS["e"][1](log), 1.0)

@@ -202,6 +202,10 @@ def study(
     )
     if executor and workers and not executor.startswith("local"):
         fail(f"--workers applies to the local executor, not to --executor {executor}", ExitCode.USAGE)
+    if workers:
+        from pneumo_cli.batch import check_workers
+
+        check_workers(workers)
     folder = out
     if resume and folder is None:
         folder = runner.latest_folder(definition)

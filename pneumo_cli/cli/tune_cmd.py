@@ -232,6 +232,9 @@ def gains(
             from pneumo_cli.errors import PneumoError
 
             raise PneumoError(f"--workers {workers}: must be a whole number ≥ 1")
+        from pneumo_cli.batch import check_workers
+
+        check_workers(workers)
         executor = f"local:{workers}"
     request = tuning.TuneRequest(
         profile=profile, ctrl=ctrl, trajectories=list(traj or []), start_gain_set=gains_set,

@@ -413,6 +413,10 @@ def _check_executor(text: str | None) -> None:
         return
     scheme, _, arg = text.strip().partition(":")
     if (scheme == "serial" and not arg) or (scheme == "local" and (not arg or (arg.isdigit() and int(arg) >= 1))):
+        if scheme == "local" and arg:
+            from pneumo_cli.batch import check_workers
+
+            check_workers(int(arg), f"--executor {text}")
         return
     make_executor(text).close()  # raises the engine's own message for anything else
 
