@@ -58,7 +58,10 @@ def run_rig(tmp_path, *sets, ctrl="open-loop", traj=None, duration=0.3, name="ru
     """``pneumo run --backend nidaqmx`` as a library call (real-time scheduling off: a test process)."""
     request = RunRequest(profile="3sd-t", ctrl=ctrl, traj=traj, backend="nidaqmx", duration=duration, plots=False,
                          out=tmp_path / name, realtime=True, open_loop_default=False,
-                         set=[("sensors.mode", "observer"), ("loop.realtime.enabled", False), *sets])
+                         # a test process on a shared machine misses ticks: warn, by explicit choice
+                         set=[("sensors.mode", "observer"), ("loop.realtime.enabled", False),
+                              # these tests are about the rate and run limits (max_gap: test_hostile_round2.py)
+                              ("loop.missed_ticks.policy", "warn"), ("loop.missed_ticks.max_gap", "1 s"), *sets])
     prepared = prepare(request)
     if controller is not None:
         prepared.controller = controller(prepared.controller)
@@ -283,6 +286,20 @@ def test_auto_falls_back_to_software_timing_only_where_the_device_cannot(daq, tm
     started = {name for name, what, _ in daq.rig.calls if what == "start"}
     assert started and not any(t.hwtsp for t in daq.rig.tasks.values() if t.name in started)
     assert daq.rig.all_safe(VENT)
+
+
+@pytest.mark.parametrize("step", ["ai.commit_hwtsp", "ao.commit_hwtsp"])
+def test_auto_does_not_fall_back_on_a_set_up_error_it_does_not_list(daq, step):
+    """Only the listed statuses (the device cannot do hardware timing) fall back to software
+    timing; any other set-up failure of the probe is an error naming its status."""
+    daq.rig.reset(fail={step})
+    with pytest.raises(PneumoError) as err:
+        backend()
+    message = str(err.value)
+    assert "hardware-timed single point set-up failed" in message and "(DAQmx status -200999)" in message
+    assert "\n" not in message and daq.rig.open_tasks() == []
+    daq.rig.reset(fail={step})  # the same failure with software timing asked for: never probed, runs
+    assert backend(("backend.nidaqmx.timing", "software")).timing_mode == "software"
 
 
 def test_a_rate_too_fast_for_hwtsp_stops_with_its_status_code(daq):
@@ -766,7 +783,8 @@ def stand_in_command(tmp_path, bench: dict, duration: float = 0.3, *args):
     out = tmp_path / "cli"
     command = [sys.executable, "-m", "pneumo_cli", "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration",
                str(duration), "--out", str(out), "--no-plots", "--set", "loop.realtime.enabled=false",
-               "--set", "sensors.mode=observer", *args]
+               "--set", "sensors.mode=observer", "--set", "loop.missed_ticks.policy=warn",
+               "--set", "loop.missed_ticks.max_gap=1 s", *args]
     if "--summary" in command:
         command.remove("--summary")
     else:
@@ -863,7 +881,7 @@ def test_real_package_through_the_cli(real, tmp_path, timing):
     result = CliRunner().invoke(app, [
         "run", "--backend", "nidaqmx", "--ctrl", "open-loop", "--duration", "0.3", "--out", str(out), "--no-plots",
         "--json", "--set", "loop.realtime.enabled=false", "--set", "sensors.mode=observer",
-        "--set", f"backend.nidaqmx.timing={timing}"])
+        "--set", "loop.missed_ticks.policy=warn", "--set", f"backend.nidaqmx.timing={timing}"])
     assert result.exit_code == 3, result.output
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["backend"]["timing"] == timing and "DAQmx status -200999" in metrics["stop_reason"]

@@ -236,6 +236,7 @@ class Bench:
     def commit(self, tid: int) -> None:
         task = self.task(tid)
         self.log(task, "control", action="commit")
+        self._maybe_fail(task, "commit_hwtsp" if task.hwtsp else "commit")
         self._verify(task)
         if task.state != "running":
             task.state = "committed"
