@@ -548,3 +548,104 @@ def test_the_position_error_is_reference_minus_position_everywhere():
     error_panel = svgplot.overview_panels(log)[1]
     assert np.allclose(error_panel.traces[0].values, 1.0)  # mm
     assert np.allclose(SIGNALS["e"][1](log), 1.0)
+
+
+# ------------------------------------------------------------------ a tuning's checkpoint is checked line by line
+
+
+def _checkpoint_plan():
+    from pneumo_cli import tune
+
+    return tune.plan_tuning(tune.TuneRequest(profile="3sd-t", ctrl="backstepping", trajectories=["step-20mm"],
+                                             start_gain_set="simulation", sensors="observer", duration=0.3))
+
+
+def _good_row(plan) -> dict:
+    gains = [plan.start_gains[r.name] for r in plan.ranges]
+    score = {"key": plan.cases[0].key, "status": "ok", "reason": "", "rmse_mm": 0.05, "max_error_mm": 0.1,
+             "completed": 1.0, "stop_reason": None, "seconds": 0.1, "folder": None}
+    return {"gains": gains, "score": score}
+
+
+def _resume(tmp_path, plan, lines: list[str]):
+    import json
+
+    from pneumo_cli.tune.evaluation import CHECKPOINT, Evaluator, fingerprint
+
+    folder = tmp_path / "t"
+    folder.mkdir(exist_ok=True)
+    (folder / CHECKPOINT).write_text("\n".join([json.dumps({"plan": fingerprint(plan)}), *lines]) + "\n")
+    evaluator = Evaluator(plan, folder=folder)
+    try:
+        evaluator.open(resume=True)
+    finally:
+        evaluator.close()
+    return evaluator
+
+
+def test_a_well_formed_checkpoint_resumes_and_a_cut_last_line_is_dropped(tmp_path):
+    import json
+
+    plan = _checkpoint_plan()
+    row = json.dumps(_good_row(plan))
+    assert _resume(tmp_path, plan, [row]).resumed_runs == 1
+    from pneumo_cli.tune.evaluation import CHECKPOINT
+
+    evaluator = _resume(tmp_path, plan, [row])
+    path = tmp_path / "t" / CHECKPOINT
+    path.write_text(path.read_text() + row[:20])  # killed mid-line: no newline at the end
+    from pneumo_cli.tune.evaluation import Evaluator
+
+    evaluator = Evaluator(plan, folder=tmp_path / "t")
+    evaluator.open(resume=True)
+    evaluator.close()
+    assert evaluator.resumed_runs == 1
+
+
+@pytest.mark.parametrize("damage,needle", [
+    (lambda row: '{"gains": [1, 2', "line 2: not a JSON record"),                     # truncated, not the last line
+    (lambda row: row.replace('"rmse_mm": 0.05', '"rmse_mm": NaN'), "line 2: not a JSON record (NaN is not a number JSON allows)"),
+    (lambda row: row.replace('"status": "ok"', '"status": "great"'), "line 2: score: 'great' is not a valid RunStatus"),
+    (lambda row: row.replace('"rmse_mm": 0.05', '"rmse_mm": -3'), "line 2: score: rmse_mm = -3; expected a number ≥ 0"),
+    (lambda row: row.replace('"completed": 1.0', '"completed": 7'), "line 2: score: completed = 7"),
+    (lambda row: row.replace('"key": "', '"key": "forged-'), "is not one of this tuning's cases"),
+    (lambda row: row.replace('"gains": [', '"gains": [1e9, '), "line 2: gains: expected 4 numbers"),
+    (lambda row: '[1, 2, 3]', "line 2: expected {\"gains\": [...], \"score\": {...}}"),
+])
+def test_a_damaged_or_forged_checkpoint_is_refused_naming_file_and_line(tmp_path, damage, needle):
+    import json
+
+    from pneumo_cli.errors import PneumoError
+
+    plan = _checkpoint_plan()
+    good = json.dumps(_good_row(plan))
+    with pytest.raises(PneumoError) as err:
+        _resume(tmp_path, plan, [damage(good), good])
+    message = str(err.value)
+    assert "checkpoint.jsonl: line 2" in message and needle in message and "\n" not in message, message
+
+
+def test_a_checkpoint_gain_outside_its_range_is_refused(tmp_path):
+    import json
+
+    from pneumo_cli.errors import PneumoError
+
+    plan = _checkpoint_plan()
+    row = _good_row(plan)
+    row["gains"][0] = plan.ranges[0].hi * 10
+    with pytest.raises(PneumoError, match=f"line 2: gains: {plan.ranges[0].name} = .* is outside its range"):
+        _resume(tmp_path, plan, [json.dumps(row)])
+
+
+def test_tune_json_never_holds_a_bare_nan(tmp_path):
+    from pneumo_cli.tune import output
+
+    class Result:
+        folder = tmp_path
+
+        def as_dict(self):
+            return {"cost": float("nan"), "nested": [float("inf"), 1.0]}
+
+    path = output.write_json(Result())  # type: ignore[arg-type]
+    text = path.read_text()
+    assert "NaN" not in text and "Infinity" not in text and '"cost": null' in text

@@ -17,7 +17,9 @@ from typing import Any, Callable, Mapping, Sequence, TextIO
 
 from pneumo_cli.batch import Outcome, RunSpec, run_batch
 from pneumo_cli.errors import PneumoError
+from pneumo_cli.runfolder import strict_json
 from pneumo_cli.fast.batch import PreparedCache
+from pneumo_cli.metrics import RunStatus
 from pneumo_cli.tune.objective import ERROR, OK, CaseScore, case_cost, probe_size, total_cost
 from pneumo_cli.tune.plan import TuneCase, TunePlan
 
@@ -88,6 +90,15 @@ def score_outcome(case: TuneCase, outcome: Outcome) -> CaseScore:
     )
 
 
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _strict_json(text: str):
+    """``json.loads`` refusing the bare words NaN and Infinity."""
+    return json.loads(text, parse_constant=_refuse_constant)
+
+
 def _finite(x):
     return None if x is None or not math.isfinite(x) else float(x)
 
@@ -149,27 +160,66 @@ class Evaluator:
 
     def _load_checkpoint(self, path: Path, stamp: dict) -> None:
         try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except OSError:
-            raise PneumoError(f"--resume: {path} not found; nothing to resume in that folder") from None
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            raise PneumoError(f"--resume: {path} not found or unreadable; nothing to resume in that folder") from None
+        lines = text.splitlines()
         try:
-            head = json.loads(lines[0])["plan"]
+            head = _strict_json(lines[0])["plan"]
         except (IndexError, ValueError, KeyError, TypeError):
-            raise PneumoError(f"--resume: {path}: not a tuning checkpoint") from None
+            raise PneumoError(f"--resume: {path}: line 1: not a tuning checkpoint") from None
         if head != stamp:
             differs = sorted(k for k in stamp if head.get(k) != stamp[k])
             raise PneumoError(f"--resume: {path} was written for a different tuning run ({', '.join(differs)} differ)")
         keys = {c.key for c in self.plan.cases}
-        for line in lines[1:]:
+        cut_short = not text.endswith("\n")  # only the last line may be cut short, by a kill
+        for number, line in enumerate(lines[1:], start=2):
             try:
-                row = json.loads(line)
-                score = CaseScore(**row["score"])
-                gains = tuple(float(x) for x in row["gains"])
-            except (ValueError, KeyError, TypeError):
-                continue  # a line cut short when the run was killed
-            if score.key in keys and len(gains) == len(self._names):
-                self.run_cache[(gains, score.key)] = score
+                gains, score = self._checkpoint_row(line, keys)
+            except ValueError as exc:
+                if cut_short and number == len(lines):
+                    break  # the line being written when the run was killed
+                raise PneumoError(f"--resume: {path}: line {number}: {exc}; the checkpoint is damaged or was edited "
+                                  "(start a new tuning with another --out)") from None
+            self.run_cache[(gains, score.key)] = score
         self.resumed_runs = len(self.run_cache)
+
+    def _checkpoint_row(self, line: str, keys: set[str]) -> tuple[tuple[float, ...], CaseScore]:
+        """One finished run of the checkpoint, checked: strict JSON, the plan's cases, gains within
+        their bounds, finite numbers; a ValueError says what is wrong."""
+        try:
+            row = _strict_json(line)
+        except ValueError as exc:
+            raise ValueError(f"not a JSON record ({exc})") from None
+        if not isinstance(row, dict) or set(row) != {"gains", "score"} or not isinstance(row["score"], dict):
+            raise ValueError("expected {\"gains\": [...], \"score\": {...}}")
+        raw_gains = row["gains"]
+        if not isinstance(raw_gains, list) or len(raw_gains) != len(self._names) or not all(
+                isinstance(g, (int, float)) and not isinstance(g, bool) for g in raw_gains):
+            raise ValueError(f"gains: expected {len(self._names)} numbers ({', '.join(self._names)})")
+        gains = tuple(float(g) for g in raw_gains)
+        for name, value, bounds in zip(self._names, gains, self.plan.ranges):
+            start = self.plan.start_gains.get(name)
+            if not (bounds.lo * (1 - 1e-9) <= value <= bounds.hi * (1 + 1e-9)) and not (
+                    start is not None and math.isclose(value, float(start), rel_tol=1e-9)):
+                raise ValueError(f"gains: {name} = {value:g} is outside its range {bounds.lo:g} to {bounds.hi:g}")
+        try:
+            score = CaseScore(**row["score"])
+            status = RunStatus(score.status)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"score: {exc}") from None
+        if score.key not in keys:
+            raise ValueError(f"score: case {score.key!r} is not one of this tuning's cases")
+        for name in ("rmse_mm", "max_error_mm"):
+            value = getattr(score, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0):
+                raise ValueError(f"score: {name} = {value!r}; expected a number ≥ 0 or null")
+        if isinstance(score.completed, bool) or not isinstance(score.completed, (int, float)) or not 0.0 <= score.completed <= 1.0:
+            raise ValueError(f"score: completed = {score.completed!r}; expected a share from 0 to 1")
+        if status == RunStatus.OK and score.rmse_mm is None:
+            raise ValueError("score: an ok run without an RMSE")
+        score.status = status
+        return gains, score
 
     def close(self) -> None:
         for f in (self._checkpoint, self._history_file):
@@ -251,7 +301,8 @@ class Evaluator:
             if gains_key is not None:
                 self.run_cache[(gains_key, score.key)] = score
                 if self._checkpoint is not None:
-                    self._checkpoint.write(json.dumps({"gains": list(gains_key), "score": score.as_dict()}) + "\n")
+                    # strict JSON (a NaN is null): the resume reads it back strictly
+                    self._checkpoint.write(strict_json({"gains": list(gains_key), "score": score.as_dict()}, indent=None) + "\n")
                     self._checkpoint.flush()
             self._ran()
 
