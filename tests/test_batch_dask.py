@@ -46,3 +46,26 @@ def test_addresses():
 def test_no_scheduler_is_a_one_line_error():
     with pytest.raises(PneumoError, match="no Dask scheduler answered at tcp://127.0.0.1:9"):
         DaskExecutor("dask://127.0.0.1:9", timeout_s=1.0)
+
+
+@pytest.mark.slow
+def test_run_batch_on_dask_returns_outcomes_in_spec_order_whatever_order_they_finish(tmp_path):
+    """Runs of very unequal lengths (the longest first) finish out of order on two workers; the
+    outcomes come back in spec order, each with its own run's tick count."""
+    import functools
+
+    from pneumo_cli.batch import RunSpec, run_batch, run_spec
+
+    durations = [2.0, 0.05, 1.0, 0.1, 0.5, 0.2]
+    specs = [RunSpec(key=f"run-{i}", ctrl="backstepping", traj="sine-1hz", duration=d) for i, d in enumerate(durations)]
+    plain = functools.partial(run_spec)  # not run_spec itself: every run goes to the cluster, none to the local kernel
+    finished = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        executor = DaskExecutor(cluster.scheduler_address.replace("tcp://", "dask://"))
+        try:
+            outcomes = run_batch(specs, executor, on_outcome=lambda o: finished.append(o.key), fn=plain)
+        finally:
+            executor.close()
+    assert [o.key for o in outcomes] == [s.key for s in specs]
+    assert [o.metrics["ticks"] for o in outcomes] == [round(d * 1000) for d in durations]
+    assert sorted(finished) == sorted(s.key for s in specs)
