@@ -68,6 +68,20 @@ def test_average_change_against_nominal_is_the_thesiss_reading_of_tables_5_2_2_a
     assert "unstable" in tables.format_text(result)
 
 
+def test_each_cells_own_change_against_nominal_has_its_sign_and_size():
+    """Cell by cell (not only the average): 2.326 kg, inverse dynamics, trajectory 1 is 0.0595
+    against 0.0611 (−2.6 %), trajectory 3 is 0.1612 against 0.1241 (+29.9 %): one better, one worse."""
+    means = {
+        ("horizontal", ID, 1): [0.0611], ("horizontal", ID, 3): [0.1241],
+        ("2.326 kg", ID, 1): [0.0595], ("2.326 kg", ID, 3): [0.1612],
+    }
+    result = tables.build(_definition("horizontal", ["horizontal", "2.326 kg"]), _rows(means))
+    cells = {c["trajectory_index"]: c for c in result["change"] if c["scenario"] == "2.326 kg"}
+    assert cells[1]["change_pct"] == pytest.approx(100 * (0.0595 / 0.0611 - 1)) and cells[1]["change_pct"] < 0
+    assert cells[3]["change_pct"] == pytest.approx(100 * (0.1612 / 0.1241 - 1)) and cells[3]["change_pct"] > 0
+    assert cells[1]["nominal_mm"] == pytest.approx(0.0611) and cells[1]["mean_mm"] == pytest.approx(0.0595)
+
+
 def test_normalised_average_reproduces_table_5_3_6():
     means = {  # Tables 4.5.3, 5.3.4, 5.3.5 (trajectory 4 left out of the average, as in the thesis)
         ("3sd-t", ID, 1): [0.0611], ("3sd-t", ID, 2): [0.0716], ("3sd-t", ID, 3): [0.1241],
