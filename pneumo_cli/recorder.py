@@ -48,6 +48,7 @@ KEEP_TICKS = 10_000  # 10 s at 1 kHz, 1.9 MB: the exact in-memory copy of a shor
 # Disk bytes per tick, for a space check before a run: ~270 in log.csv, ~90 in log.mat, and 192
 # in the per-column scratch files while log.mat is built.
 ROW_BYTES_ESTIMATE = 600
+MAX_LOG_COLUMNS = 1000  # a tick log has 24 columns; an absurd header is refused before any row is read
 
 
 class LogError(PneumoError):
@@ -274,6 +275,8 @@ def _header(handle: IO[str], path: Path) -> list[str]:
     names = [name.strip() for name in line.rstrip("\r\n").split(",")]
     if not line.endswith("\n") and len(line) >= 1 << 16:
         raise LogError(f"{path}: line 1: a header longer than 64 kB; expected CSV column names")
+    if len(names) > MAX_LOG_COLUMNS:
+        raise LogError(f"{path}: line 1: {len(names)} columns; a tick log has {len(COLUMNS)}, at most {MAX_LOG_COLUMNS} are read")
     if "t" not in names:
         raise LogError(f"{path}: line 1: not a tick log header (no column 't'); expected column names such as {','.join(COLUMNS[:4])},...")
     for name in names:

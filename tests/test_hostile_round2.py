@@ -649,3 +649,25 @@ def test_tune_json_never_holds_a_bare_nan(tmp_path):
     path = output.write_json(Result())  # type: ignore[arg-type]
     text = path.read_text()
     assert "NaN" not in text and "Infinity" not in text and '"cost": null' in text
+
+
+@pytest.mark.parametrize("columns,needle", [(5000, "line 1: 5000 columns"), (10**6, "a header longer than 64 kB")])
+def test_an_absurd_header_is_refused_before_the_file_is_read(capsys, here, monkeypatch, columns, needle):
+    from pathlib import Path
+
+    header = ",".join(["t", *(f"c{i}" for i in range(columns - 1))]) + "\n"
+    (here / "wide.csv").write_text(header + ",".join(["1"] * columns) + "\n")
+    (here / "run").mkdir()
+    (here / "run" / "log.csv").write_text(header + ",".join(["1"] * columns) + "\n")
+
+    read_text = Path.read_text
+
+    def whole(self, *a, **k):
+        if self.suffix == ".csv":
+            raise AssertionError("the whole recording was read before its header was checked")
+        return read_text(self, *a, **k)
+
+    monkeypatch.setattr(Path, "read_text", whole)
+    for args in (("validate", "wide.csv"), ("log", "show", "run"), ("identify", "valve", "run")):
+        code, _, err = pneumo(capsys, *args)
+        assert code == BAD and needle in one_line(err), (args, err)

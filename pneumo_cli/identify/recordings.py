@@ -88,6 +88,7 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
     """
     path = Path(path)
     source = str(path)
+    _check_header_size(path, source)
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
@@ -135,6 +136,32 @@ def read_table(path: str | Path, skip_bad_rows: bool = False, tolerate_cut_last_
         first_bad = first_bad or n
     notes = [f"skipped {skipped} malformed rows (the first at line {first_bad})"] if skipped else []
     return _table(source, header, rows, lines, notes)
+
+
+#: A recording has a dozen columns; a header of more is refused before the file is read.
+MAX_COLUMNS = 1000
+MAX_HEADER_BYTES = 1 << 16
+
+
+def _check_header_size(path: Path, source: str) -> None:
+    """Read up to the header line alone (bounded) and refuse an absurd one at once."""
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as handle:
+            for number in range(1, 10_001):
+                line = handle.readline(MAX_HEADER_BYTES)
+                if not line:
+                    return
+                if not line.strip() or line.lstrip().startswith("#"):
+                    continue
+                if len(line) >= MAX_HEADER_BYTES and not line.endswith("\n"):
+                    raise PneumoError(f"{source}: line {number}: a header longer than {MAX_HEADER_BYTES // 1024} kB; "
+                                      f"expected at most {MAX_COLUMNS} column names")
+                columns = max(line.count(","), line.count("\t"), line.count(";")) + 1
+                if columns > MAX_COLUMNS:
+                    raise PneumoError(f"{source}: line {number}: {columns} columns; a recording has at most {MAX_COLUMNS}")
+                return
+    except (OSError, UnicodeDecodeError):
+        return  # the read that follows names the problem
 
 
 def _table(source: str, header: list[str], rows: list[list[float]], lines: list[int], notes: list[str]) -> Table:
