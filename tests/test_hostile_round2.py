@@ -481,12 +481,17 @@ def test_log_show_says_when_the_metrics_belong_to_another_run(capsys, here, a_ru
 
 
 @pytest.mark.parametrize("flag,needle", [
-    (("--grid-plant", "controllers.backstepping.gains.experiment.k1=10,20"), "grid: controllers.backstepping.gains.experiment.k1 is not a plant value"),
-    (("--grid-plant", "loop.rate=500,2000"), "grid: loop.rate is not a plant value"),
-    (("--plant", "loop.rate=500"), "plant: loop.rate is not a plant value"),
+    (("--grid-plant", "controllers.backstepping.gains.experiment.k1=10,20"),
+     "--grid-plant controllers.backstepping.gains.experiment.k1=10,20: controllers.backstepping.gains.experiment.k1 is not a plant value"),
+    (("--grid-plant", "loop.rate=500,2000"), "--grid-plant loop.rate=500,2000: loop.rate is not a plant value"),
+    (("--plant", "loop.rate=500"), "--plant loop.rate=500: loop.rate is not a plant value"),
+    (("--uniform-plant", "loop.rate=500,2000,Hz", "--samples", "2"), "--uniform-plant loop.rate=500,2000,Hz: loop.rate is not a plant value"),
 ])
 def test_a_plant_only_flag_on_a_value_the_plant_does_not_use_is_refused(capsys, here, flag, needle):
     (here / "s.yaml").write_text("name: s\nprofile: 3sd-t\ncontrollers: [backstepping]\n")
+    (here / "g.yaml").write_text("name: g\nprofile: 3sd-t\ngrid: {loop.rate: {values: [500, 2000], applies: plant}}\n")
+    code, _, err = pneumo(capsys, "study", "g.yaml", "--out", "st")
+    assert code == BAD and "g.yaml: grid: loop.rate is not a plant value (applies: plant)" in one_line(err)
     code, _, err = pneumo(capsys, "study", "s.yaml", *flag, "--out", "st")
     assert code == BAD and needle in one_line(err)
     assert not (here / "st").exists()

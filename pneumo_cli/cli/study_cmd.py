@@ -92,16 +92,23 @@ def definition_from(name: str | None, **o) -> tuple[Any, str]:
     if o.get("set_"):
         data["set"] = {**data.get("set", {}), **dict(opt.assignments(o["set_"], "--set"))}
     if o.get("plant"):
-        data["plant"] = {**data.get("plant", {}), **dict(opt.assignments(o["plant"], "--plant"))}
+        assigned = opt.assignments(o["plant"], "--plant")
+        for (key, _), text in zip(assigned, o["plant"]):
+            _plant_value(key, f"--plant {text}")
+        data["plant"] = {**data.get("plant", {}), **dict(assigned)}
     grid = dict(data.get("grid", {}))
     for option, applies in (("grid", "both"), ("grid_plant", "plant")):
         for text in o.get(option) or []:
             key, values = _split_values(text, f"--{option.replace('_', '-')}")
+            if applies == "plant":
+                _plant_value(key, f"--grid-plant {text}")
             grid[key] = {"values": values, "applies": applies}
     if grid:
         data["grid"] = grid
     uniforms = [_uniform(t, "--uniform", "both") for t in o.get("uniform") or []]
     uniforms += [_uniform(t, "--uniform-plant", "plant") for t in o.get("uniform_plant") or []]
+    for text, (key, _) in zip(o.get("uniform_plant") or [], uniforms[len(o.get("uniform") or []):]):
+        _plant_value(key, f"--uniform-plant {text}")
     if uniforms or o.get("samples"):
         if not uniforms and "random" not in data:
             raise PneumoError("--samples: give the values to draw with --uniform or --uniform-plant")
@@ -115,6 +122,15 @@ def definition_from(name: str | None, **o) -> tuple[Any, str]:
     if o.get("seed") is not None:
         data["seed"] = o["seed"]
     return parse(data, source), source
+
+
+def _plant_value(key: str, where: str) -> None:
+    """A plant-only option names a value the simulated plant is built from (as tune --vary)."""
+    from pneumo_cli.tune.plan import PLANT_SECTIONS
+
+    if key.split(".")[0] not in PLANT_SECTIONS:
+        raise PneumoError(f"{where}: {key} is not a plant value; expected a key under {', '.join(PLANT_SECTIONS)} "
+                          "(--grid/--set/--uniform change a value for the controller and the plant alike)")
 
 
 #: Rows per printed table; a 200-draw study's per-scenario tables are in tables.txt and rows.csv.
