@@ -19,7 +19,6 @@ an unstable run reads "oscillating/diverged" and not just as a big number.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -269,7 +268,10 @@ def thesis_report(
             ex.close()
     sensors = ", ".join(sorted({c.sensors for c in todo}))
     report = Report(str(folder), profile, sensors, [results[c.key] for c in todo], FLAG_FACTOR, CRITERION)
-    (folder / "report.json").write_text(json.dumps(report.as_dict(), indent=2) + "\n", encoding="utf-8")
+    from pneumo_cli import runfolder
+
+    # through the one writer: all or nothing, strict JSON, a symlink planted in the folder not followed
+    runfolder.write_output(folder / "report.json", runfolder.strict_json(report.as_dict()) + "\n", "--out", inside=True)
     return report
 
 
