@@ -16,11 +16,25 @@ DIVERGED_FRACTION = 0.25
 #: reference stays further inside, means it hit the stop.
 END_STOP_MARGIN_M = 0.05e-3
 
+#: Stability criterion: a limit cycle is the position error's fast part (the error minus its
+#: moving average over this window, i.e. what is faster than about 20 Hz) swinging beyond
+#: ±LIMIT_CYCLE_AMPLITUDE_M (or LIMIT_CYCLE_FRACTION of the amplitude, if larger) on alternate sides
+#: LIMIT_CYCLE_SWINGS times in a row, each swing within LIMIT_CYCLE_MAX_HALF_PERIOD_S of the last:
+#: a sustained oscillation (what a rig's operator calls unstable), not the one or two swings of a
+#: velocity reversal.
+LIMIT_CYCLE_WINDOW_S = 0.051
+LIMIT_CYCLE_AMPLITUDE_M = 0.1e-3
+LIMIT_CYCLE_FRACTION = 0.005
+LIMIT_CYCLE_SWINGS = 8
+LIMIT_CYCLE_MAX_HALF_PERIOD_S = 0.1
+
 CRITERION = (
     f"'oscillating/diverged' when the run ended in a safe stop, or after the initial rise the "
     f"maximum |error| exceeds {DIVERGED_FRACTION:.0%} of the reference's amplitude (half its "
     f"peak-to-peak range), or the piston reached an end stop (within {END_STOP_MARGIN_M * 1e3:g} mm) "
-    f"that the reference stays clear of; else 'ok'"
+    f"that the reference stays clear of, or the error's part faster than about 20 Hz swings beyond "
+    f"±{LIMIT_CYCLE_AMPLITUDE_M * 1e3:g} mm (or {LIMIT_CYCLE_FRACTION:.1%} of the amplitude) "
+    f"{LIMIT_CYCLE_SWINGS} times in a row (a limit cycle); else 'ok'"
 )
 
 
@@ -53,14 +67,28 @@ def position_error(log: dict) -> np.ndarray:
     return log["y_ref"] - y
 
 
-def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_window_s: float = SSE_WINDOW_S) -> dict:
-    """RMSE over every sample (the rise included), max |e| after the rise, and the steady-state
-    error (max |e| over the last ``sse_window_s`` of a trajectory that ends at rest), in mm."""
-    t = log["t"]
-    e = position_error(log)
+def measured_error(log: dict) -> np.ndarray:
+    """Reference minus the *measured* position: the sensor chain's estimate ``y`` that the loop fed
+    to the controller and logged, which is all a rig records (noise and filter lag included)."""
+    return log["y_ref"] - log["y"]
+
+
+#: The tracking metrics' keys, in mm: against the truth where the backend knows it (a simulator;
+#: else the measurement), and against the measurement (what a rig's RMSE is taken against).
+TRACKING_KEYS = ("rmse_mm", "max_error_mm", "sse_mm", "rmse_measured_mm", "max_error_measured_mm", "sse_measured_mm")
+
+
+def no_tracking() -> dict:
+    """Every tracking metric, none defined (an open-loop run, an empty log)."""
+    return dict.fromkeys(TRACKING_KEYS)
+
+
+def _error_metrics(t: np.ndarray, e: np.ndarray, rise_end_s: float, ends_at_rest: bool,
+                   sse_window_s: float) -> tuple[float | None, float | None, float | None]:
+    """(RMSE, max |e| after the rise, steady-state error) of one error signal, in m."""
     finite = np.isfinite(e)
     if not finite.any():
-        return {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+        return None, None, None
     rmse = float(np.sqrt(np.mean(e[finite] ** 2)))
     after = finite & (t >= rise_end_s)
     max_error = float(np.max(np.abs(e[after]))) if after.any() else None
@@ -69,8 +97,21 @@ def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_windo
         window = finite & (t >= max(rise_end_s, t[-1] - sse_window_s))
         if window.any():
             sse = float(np.max(np.abs(e[window])))
-    mm = lambda x: None if x is None else x * 1e3  # noqa: E731
-    return {"rmse_mm": mm(rmse), "max_error_mm": mm(max_error), "sse_mm": mm(sse)}
+    return rmse, max_error, sse
+
+
+def _mm(values) -> list[float | None]:
+    return [None if x is None else x * 1e3 for x in values]
+
+
+def tracking_metrics(log: dict, rise_end_s: float, ends_at_rest: bool, sse_window_s: float = SSE_WINDOW_S) -> dict:
+    """RMSE over every sample (the rise included), max |e| after the rise, and the steady-state
+    error (max |e| over the last ``sse_window_s`` of a trajectory that ends at rest), in mm; each
+    against the truth (:func:`position_error`) and against the measurement (:func:`measured_error`)."""
+    t = log["t"]
+    truth = _error_metrics(t, position_error(log), rise_end_s, ends_at_rest, sse_window_s)
+    measured = _error_metrics(t, measured_error(log), rise_end_s, ends_at_rest, sse_window_s)
+    return dict(zip(TRACKING_KEYS, _mm(truth) + _mm(measured)))
 
 
 def timing_metrics(log: dict) -> dict:
@@ -108,7 +149,41 @@ def classify(log: dict, rise_end_s: float, stroke_m: float, stop_reason: str | N
     high = (ya >= stroke_m - END_STOP_MARGIN_M) & (ra < stroke_m - 2 * END_STOP_MARGIN_M)
     if low.any() or high.any():
         return RunStatus.UNSTABLE, "the piston hit an end stop the reference stays clear of"
+    cycle = limit_cycle(t, y_ref - y, amplitude)
+    if cycle is not None:
+        frequency, size = cycle
+        return RunStatus.UNSTABLE, f"limit cycle: ±{size * 1e3:.3g} mm at {frequency:.3g} Hz"
     return RunStatus.OK, f"max |e| after the rise {worst * 1e3:.3g} mm"
+
+
+def limit_cycle(t: np.ndarray, error: np.ndarray, amplitude: float) -> tuple[float, float] | None:
+    """(frequency Hz, swing m) of the first sustained oscillation of the error's fast part by
+    :data:`CRITERION`, or None."""
+    if t.size < 3:
+        return None
+    dt = float(t[1] - t[0])
+    width = max(3, int(round(LIMIT_CYCLE_WINDOW_S / dt)) | 1)
+    if error.size <= 2 * width:
+        return None
+    fast = (error - np.convolve(error, np.ones(width) / width, mode="same"))[width:-width]
+    threshold = max(LIMIT_CYCLE_AMPLITUDE_M, LIMIT_CYCLE_FRACTION * amplitude)
+    beyond = np.flatnonzero(np.abs(fast) > threshold)
+    if beyond.size < LIMIT_CYCLE_SWINGS:
+        return None
+    sides = np.sign(fast[beyond])
+    # one swing per run of samples beyond the threshold on one side
+    starts = np.concatenate(([0], np.flatnonzero(sides[1:] != sides[:-1]) + 1))
+    at = beyond[starts]
+    max_gap = LIMIT_CYCLE_MAX_HALF_PERIOD_S / dt
+    run = 1
+    for i in range(1, at.size):
+        run = run + 1 if at[i] - at[i - 1] <= max_gap else 1
+        if run >= LIMIT_CYCLE_SWINGS:
+            swings = at[i - run + 1:i + 1]
+            half_period = float(np.mean(np.diff(swings))) * dt
+            size = float(np.max(np.abs(fast[swings[0]:swings[-1] + 1])))
+            return 0.5 / half_period, size
+    return None
 
 
 class RunningMetrics:
@@ -191,10 +266,10 @@ class RunningMetrics:
         index = int(np.searchsorted(np.cumsum(counts), math.floor(rank) + 1))
         return min(self._value(index), self._max[key])
 
-    def tracking(self, ends_at_rest: bool) -> dict:
-        i = 0 if (self.true_all_finite and self.rows) else 1
+    def _variant(self, i: int, ends_at_rest: bool) -> tuple[float | None, float | None, float | None]:
+        """(RMSE, max |e| after the rise, steady-state error) in m of error variant ``i``."""
         if not self._n[i]:
-            return {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+            return None, None, None
         rmse = math.sqrt(self._sq[i] / self._n[i])
         max_error = self._max_after[i] if self._max_after[i] > -math.inf else None
         sse = None
@@ -207,8 +282,11 @@ class RunningMetrics:
                 if sel.any():
                     worst = max(worst, float(np.max(np.abs(e[sel]))))
             sse = worst if worst > -math.inf else None
-        mm = lambda x: None if x is None else x * 1e3  # noqa: E731
-        return {"rmse_mm": mm(rmse), "max_error_mm": mm(max_error), "sse_mm": mm(sse)}
+        return rmse, max_error, sse
+
+    def tracking(self, ends_at_rest: bool) -> dict:
+        truth = 0 if (self.true_all_finite and self.rows) else 1
+        return dict(zip(TRACKING_KEYS, _mm(self._variant(truth, ends_at_rest)) + _mm(self._variant(1, ends_at_rest))))
 
     def timing(self) -> dict:
         out = {}

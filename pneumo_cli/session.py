@@ -22,7 +22,7 @@ from pneumo_cli.errors import ProfileError
 from pneumo_cli.executor import (BackendClock, Budget, Clock, Limits, LoopResult, LoopStats, MissedTicks, RealTimeClock,
                                  Terminated, VirtualClock, run_loop, sigterm_raises)
 from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory
-from pneumo_cli.metrics import RunningMetrics, timing_metrics, tracking_metrics
+from pneumo_cli.metrics import RunningMetrics, no_tracking, timing_metrics, tracking_metrics
 from pneumo_cli.profiles import loader
 from pneumo_cli.profiles.schema import SystemProfile, TrajectoryProfile
 from pneumo_cli.realtime import realtime_policy
@@ -236,6 +236,16 @@ def loop_setup(prepared: Prepared) -> tuple[int, Budget, Limits]:
     return n_ticks, budget, _limits(prepared.system, prepared.backend)
 
 
+def settle(prepared: Prepared) -> None:
+    """After the backend has opened: the sensor chain's pre-roll of ``sensors.settle`` on a backend
+    whose plant rests before t = 0 (a simulator: the valves shut and the piston stuck keep its
+    state exactly, so the plant is not integrated; the pre-roll's samples are not logged)."""
+    system = prepared.system
+    ticks = int(round(system.sensors.settle_s / system.loop.period_s))
+    if ticks > 0 and BackendBase.member(prepared.backend, "settles_at_rest"):
+        prepared.chain.settle(prepared.backend.read, ticks)
+
+
 def execute(
     prepared: Prepared,
     out: Path | None = None,
@@ -290,6 +300,7 @@ def execute(
                 with contextlib.suppress(OSError):
                     folder.rmdir()
             raise
+        settle(prepared)
         from pneumo_cli import fast  # the compiled twin when every plugin has one (pneumo_cli/fast)
 
         recorder = None
@@ -408,7 +419,7 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
     """The run's metrics, from the whole log in memory or from the metrics streamed with it."""
     trajectory = prepared.trajectory
     if prepared.choice.name == OPEN_LOOP:
-        tracking = {"rmse_mm": None, "max_error_mm": None, "sse_mm": None}
+        tracking = no_tracking()
     elif running is not None:
         tracking = running.tracking(trajectory.ends_at_rest)
     elif log is not None:

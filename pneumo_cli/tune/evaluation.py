@@ -59,7 +59,7 @@ def spec_for(plan: TunePlan, case: TuneCase, gains: Mapping[str, Any], key: str,
         key=key, profile=request.profile, ctrl=plan.controller, traj=case.trajectory, gains=plan.start_set,
         gain=tuple((k, v) for k, v in gains.items()), set=tuple(request.sets) + case.variant.known,
         plant=case.variant.plant, sensors=request.sensors, valve_model=request.valve_model,
-        duration=request.duration, out=out, plots=plots,
+        duration=request.duration, out=out, plots=plots, seed=case.seed,
     )
 
 
@@ -133,6 +133,7 @@ class Evaluator:
         self.resumed_runs = 0
         self.runs_done = 0
         self.excluded: list[str] = []
+        self._margins = {c.key for c in plan.cases if c.margin}
         self.decided = False
         self.epoch = 0
         self._names = [r.name for r in plan.ranges]
@@ -275,7 +276,8 @@ class Evaluator:
         r = self.plan.request
         if self._scales is None:  # the first evaluation is the start set: the ratio objectives' reference
             self._scales = [self._scale(c, bound) for c, bound in zip(cases, self._bounds)]
-        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded, self._scales)
+        return total_cost(cases, self._bounds, r.objective, r.max_error_weight, self.excluded, self._scales,
+                          self._margins)
 
     def _scale(self, score: CaseScore, bound_mm: float) -> float:
         """A case's reference value for the ratio objectives: the start's, or (unstable start) the
@@ -366,6 +368,22 @@ class Evaluator:
             self.on_evaluation(ev, self.best)
         if not self.decided and len(self.history) >= probe_size(self.plan.budget, len(self.plan.free)):
             self.decide_infeasible()
+        elif self.excluded:
+            self._readmit(ev)
+
+    def _readmit(self, ev: Evaluation) -> None:
+        """A case set aside as infeasible that this candidate made stable is feasible after all: it
+        rejoins the cost (every evaluation rescored), so the best must hold it too."""
+        keys = [c.key for c in self.plan.cases]
+        stable = {keys[i] for i, score in enumerate(ev.cases) if score.status == OK}
+        if not stable & set(self.excluded):
+            return
+        self.excluded = [k for k in self.excluded if k not in stable]
+        for old in self.history:
+            old.cost, old.penalised = self.cost_of(old.cases)
+        self.best = min(self.history, key=lambda e: (e.cost, e.index))
+        self.epoch += 1
+        self._rewrite_history()
 
     def never_stable(self) -> list[str]:
         """The cases that no evaluated candidate made stable."""
