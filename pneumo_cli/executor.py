@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Protocol
 
 from pneumo_cli.interfaces import Backend, BackendBase, Controller, Trajectory, ValveCommand
-from pneumo_cli.recorder import NAN, Recorder
+from pneumo_cli.recorder import NAN, LogWriteError, Recorder
 
 if TYPE_CHECKING:  # annotations only: the loop does not depend on how estimates are made
     from pneumo_cli.signals import SensorChain
@@ -149,13 +149,20 @@ class Limits:
 
 @dataclass
 class MissedTicks:
-    """The missed-tick policy of a paced run: ``warn`` keeps going, ``abort`` stops (safe state)
-    once a run of ``max_consecutive`` misses happens or the run can no longer end under
-    ``max_rate`` (missed / scheduled ticks). Either way a run over its limits exits non-zero."""
+    """The missed-tick policy of a paced run: ``abort`` stops (safe state) once a run of
+    ``max_consecutive`` misses happens, the run can no longer end under ``max_rate`` (missed /
+    scheduled ticks) or a gap between two control updates exceeds ``max_gap_s``; ``warn`` keeps
+    going. Either way a run over its limits exits non-zero."""
 
-    policy: str = "warn"
+    policy: str = "abort"
     max_rate: float = 0.01
     max_consecutive: int = 50
+    max_gap_s: float = 0.02
+
+    def gap_broken(self, gap_s: float) -> str | None:
+        if gap_s > self.max_gap_s:
+            return f"a {gap_s * 1e3:.1f} ms gap with no control update (limit {self.max_gap_s * 1e3:g} ms, loop.missed_ticks.max_gap)"
+        return None
 
     def broken(self, missed: int, longest_run: int, scheduled: int) -> str | None:
         """Why the run broke its limits, or None."""
@@ -255,6 +262,7 @@ def run_loop(
     abort_on_miss = paced and missed_policy.policy == "abort"
     stop_reason: str | None = None
     realtime_limit: str | None = None
+    gap_limit: str | None = None  # under warn: the first gap over max_gap, judged at the end
     missed = 0
     miss_run = 0
     k = 0
@@ -262,6 +270,8 @@ def run_loop(
     interrupted = None
     last_warning = -math.inf
     last_miss_warning = -math.inf
+    first_row = recorder.count  # the ticks of this run are the rows it adds (a signal between an
+    # append and ``ticks += 1`` cannot make the count and the log disagree)
     clock.start()
     wall_start = time.perf_counter()
     last_flush = timer()
@@ -285,7 +295,10 @@ def run_loop(
                 stats.missed = missed
                 k += skipped
                 skip_ticks(skipped)  # a simulator lets the world move on under the held command
-                broken = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
+                broken = missed_policy.gap_broken(late + period)  # the time since the last control update
+                if broken is not None and gap_limit is None:
+                    gap_limit = broken
+                broken = broken or missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
                 if broken is not None and abort_on_miss:
                     realtime_limit = stop_reason = broken
                     break
@@ -387,15 +400,24 @@ def run_loop(
         interrupted, stop_reason = "SIGINT", "interrupted (Ctrl-C)"
     except Terminated:
         interrupted, stop_reason = "SIGTERM", "terminated (SIGTERM)"
+    except LogWriteError as exc:  # a full disk: the log cannot keep what the loop would do next
+        stop_reason = str(exc)
     wall_s = time.perf_counter() - wall_start
     # On a paced run the safe state follows every end, a normal one too, while the loop's SIGTERM
     # handling is still in force: a signal before the backend's close cannot leave a driving command.
     if stop_reason is not None or paced:
         _safe(backend)
-    safe_at_tick = ticks if stop_reason is not None else None
     if stop_reason is None and paced:  # a completed run judged on its whole schedule
-        realtime_limit = missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
-    recorder.flush()
+        realtime_limit = gap_limit or missed_policy.broken(missed, stats.longest_miss_run, n_ticks)
+    try:
+        recorder.flush()
+    except LogWriteError as exc:
+        if stop_reason is None:
+            stop_reason = str(exc)
+            if not paced:
+                _safe(backend)
+    ticks = recorder.count - first_row
+    safe_at_tick = ticks if stop_reason is not None else None
     stats.missed = missed
     return LoopResult(ticks, stop_reason, budget.overruns, missed, budget.limit_s, recorder, budget.worst_streak,
                       interrupted, safe_at_tick, wall_s, worst_late_s=stats.worst_late_s,

@@ -680,7 +680,8 @@ def thesis_report(
                     experiment_changes(done), experiment_summary(done) if done else {})
     from pneumo_cli import runfolder
 
-    (folder / "report.json").write_text(runfolder.strict_json(report.as_dict(), indent=2) + "\n", encoding="utf-8")
+    # through the one writer: all or nothing, a symlink planted in the folder not followed
+    runfolder.write_output(folder / "report.json", runfolder.strict_json(report.as_dict(), indent=2) + "\n", "--out", inside=True)
     return report
 
 

@@ -33,6 +33,8 @@ from pneumo_cli.signals import SensorChain
 from pneumo_cli.units import format_number
 
 OPEN_LOOP = "open-loop"
+#: The most ticks one run may plan (about 30 years at 1 kHz): a bound that keeps tick counts exact integers.
+MAX_TICKS = 1e12
 
 
 @dataclass
@@ -155,7 +157,11 @@ def prepare(request: RunRequest) -> Prepared:
     duration = request.duration if request.duration is not None else previous.get("duration", trajectory.duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ProfileError("--duration", "", f"must be a positive number of seconds, got {duration!r}")
-    n_ticks = int(round(duration / system.loop.period_s))
+    ticks = duration / system.loop.period_s
+    if not ticks <= MAX_TICKS:  # inf too: an overflowing duration is refused, never converted
+        raise ProfileError("--duration", "", f"{duration:g} s is {ticks:.3g} ticks of the {system.loop.rate_Hz:g} Hz loop, "
+                           f"more than the {MAX_TICKS:.0e} a run may hold")
+    n_ticks = int(round(ticks))
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{duration:g} s is less than one tick of the {system.loop.rate_Hz:g} Hz loop; a run needs at least one tick")
     out = runfolder.check_folder_option(request.out, "--out", request.overwrite)
@@ -282,7 +288,8 @@ def execute(
     if n_ticks < 1:
         raise ProfileError("--duration", "", f"{prepared.duration_s:g} s is less than one tick; a run needs at least one tick")
     backend = prepared.backend
-    missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive)
+    missed_policy = MissedTicks(loop.missed_ticks.policy, loop.missed_ticks.max_rate, loop.missed_ticks.max_consecutive,
+                                loop.missed_ticks.max_gap_s)
     stats = LoopStats()
     prepared.controller.reset()
     prepared.chain.reset()
@@ -357,10 +364,20 @@ def execute(
             metrics["realtime_policy"] = granted.as_dict() if granted is not None else None
             if recorder.error is not None:
                 metrics["log_error"] = f"{folder / runfolder.LOG}: {recorder.error.strerror or recorder.error} after {recorder.written} ticks"
-            runfolder.write_text(folder / runfolder.METRICS, runfolder.strict_json(metrics) + "\n")
+            try:
+                runfolder.write_text(folder / runfolder.METRICS, runfolder.strict_json(metrics) + "\n")
+            except runfolder.RunFolderError as exc:
+                if recorder.error is None:
+                    raise
+                metrics["metrics_error"] = str(exc)
             if recorder.error is not None:
-                raise runfolder.RunFolderError(
-                    f"{metrics['log_error']}; the log keeps those ticks, the run's metrics are in {folder / runfolder.METRICS}")
+                # A full disk is a safe stop (the loop stopped at the failed flush): the outcome goes
+                # back with its metrics, for the command to print; no log.mat or plots to fill it further.
+                if result.stop_reason is None:
+                    result.stop_reason = metrics["log_error"]
+                if "metrics_error" in metrics:
+                    result.stop_reason += f"; {metrics['metrics_error']}"
+                return RunOutcome(folder, metrics, result, prepared)
             from pneumo_cli import svgplot
 
             if tick_log:
@@ -442,6 +459,8 @@ def summarize(prepared: Prepared, result: LoopResult, log: dict | None = None, r
         "missed_ticks": result.missed_ticks,
         "worst_lateness_us": result.worst_late_s * 1e6,
         "longest_missed_run": result.longest_miss_run,
+        # the longest time between two control updates: a period plus the worst lateness
+        "longest_gap_ms": (prepared.system.loop.period_s + result.worst_late_s) * 1e3,
         "realtime_limit": result.realtime_limit,
         "overrun_rate": (result.overruns + result.missed_ticks) / max(1, result.ticks + result.missed_ticks),
         "safe_state": None if result.safe_at_tick is None else {

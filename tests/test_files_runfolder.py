@@ -229,24 +229,27 @@ def test_a_long_log_is_not_kept_in_memory_and_reads_back_from_the_file(tmp_path)
     assert short.in_memory and np.array_equal(short.as_arrays()["late_us"], [r[-1] for r in rows])
 
 
-def test_a_failed_log_write_is_kept_for_the_caller_not_raised_in_the_loop(tmp_path):
-    recorder = Recorder(tmp_path / "log.csv", flush_every=2)
+def test_a_failed_log_write_is_raised_once_and_kept_for_the_caller(tmp_path, monkeypatch):
+    """A full disk: the flush that fails raises LogWriteError once (the loop stops in the safe
+    state); later rows are dropped without raising, and the error stays for the caller."""
+    import errno
 
-    class Full:
-        def write(self, text):
-            raise OSError(28, "No space left on device")
+    from pneumo_cli import recorder as recording
+    from pneumo_cli.recorder import LogWriteError
 
-        def flush(self):
-            pass
+    rec = Recorder(tmp_path / "log.csv", flush_every=2)
 
-        def close(self):
-            pass
+    def full(_fd, _data):
+        raise OSError(errno.ENOSPC, "No space left on device")
 
-    recorder._file = Full()
-    for k in range(5):
-        recorder.append(tuple(float(k) for _ in COLUMNS))  # does not raise
-    recorder.close()
-    assert recorder.error is not None and recorder.error.errno == 28 and recorder.count == 5
+    monkeypatch.setattr(recording.os, "write", full)
+    rec.append(tuple(0.0 for _ in COLUMNS))
+    with pytest.raises(LogWriteError, match="log.csv: cannot write the tick log: No space left on device after 0 ticks"):
+        rec.append(tuple(1.0 for _ in COLUMNS))
+    for k in range(2, 5):
+        rec.append(tuple(float(k) for _ in COLUMNS))  # does not raise again
+    rec.close()
+    assert rec.error is not None and rec.error.errno == errno.ENOSPC and rec.count == 5 and rec.written == 0
 
 
 # -------------------------------------------------------------------------- strict reading

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import sys
 from pathlib import Path
 from typing import Annotated, Any, Iterable, Iterator, Optional, Sequence
 
@@ -17,6 +18,7 @@ import typer
 from rich.table import Table
 
 from pneumo_cli import runfolder
+from pneumo_cli.cli import options as opt
 from pneumo_cli.cli.context import console, handled, info
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.profiles.schema import SystemProfile
@@ -58,12 +60,13 @@ def _emit(as_json: bool, payload: dict, table: Table) -> None:
         console.print(table)
 
 
-def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = ()) -> None:
+def _write(write: Path | None, base: str, block: dict, comment: str, as_json: bool, inputs: Sequence[str | Path] = (),
+           overwrite: bool = False) -> None:
     if write is None:
         return
     from pneumo_cli import identify
 
-    path, name = identify.write_overlay(write, base, block, comment, inputs)
+    path, name = identify.write_overlay(write, base, block, comment, inputs, overwrite=overwrite)
     if not as_json:
         info(f"wrote {path} (extends {base}; named {name})")
 
@@ -96,12 +99,15 @@ def _stamp_folder(kind: str) -> Path:
     return folder
 
 
-def _check_outputs(out: Path | None, write: Path | None) -> None:
-    """--out and --write are checked before any work starts."""
+def _check_outputs(out: Path | None, write: Path | None, overwrite: bool = False, plot: Path | None = None,
+                   table: Path | None = None) -> None:
+    """--out, --write, --plot (and a measured table) are checked before any work starts."""
     from pneumo_cli import runfolder
 
     runfolder.check_folder_option(out, "--out", overwrite=None)
-    runfolder.check_file_option(write, "--write", create_parents=True)
+    runfolder.check_file_option(write, "--write", overwrite=overwrite, create_parents=True)
+    runfolder.check_file_option(plot, "--plot", overwrite=overwrite, create_parents=True)
+    runfolder.check_file_option(table, "TABLE", overwrite=overwrite, create_parents=True)
 
 
 def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> list[Path]:
@@ -112,7 +118,15 @@ def _runs_or_simulate(runs: list[Path] | None, simulate: bool, what: str) -> lis
     return list(runs or [])
 
 
-def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int) -> Path:
+def _stdin_is_terminal() -> bool:
+    stdin = sys.stdin
+    try:
+        return stdin is not None and not stdin.closed and stdin.isatty()
+    except (OSError, ValueError):
+        return False
+
+
+def _measure_table(table_path: Path | None, profile: str, backend_name: str, quantity: str, readings: int, overwrite: bool = False) -> Path:
     """Prompt for reference points on stdin, average the backend's raw readings at each, write the table."""
     from pneumo_cli import identify, units
     from pneumo_cli.build import build_backend, check_system
@@ -120,6 +134,10 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
 
     if quantity not in ("pressure", "position"):
         raise PneumoError(f"--quantity: {quantity!r}; expected pressure or position")
+    if not _stdin_is_terminal():  # each reading waits for someone to set the reference: no script can
+        raise PneumoError(f"calibrate sensors --backend {backend_name}: asks for each reference on a terminal, and stdin is "
+                          "not one (closed, a file or a pipe); run it in a terminal, or write the table yourself "
+                          "and give it: pneumo calibrate sensors TABLE.csv")
     dim, example = (units.PRESSURE, "0.2 MPa") if quantity == "pressure" else (units.LENGTH, "5 mm")
     system, source = loader.load_system(profile, [("backend.name", backend_name)])
     check_system(system, source)
@@ -147,7 +165,8 @@ def _measure_table(table_path: Path | None, profile: str, backend_name: str, qua
     finally:
         device.close()
     return identify.write_calibration_table(target, quantity, references, means,
-                                            f"measured with pneumo calibrate sensors --backend {backend_name}: the mean of {readings} readings per point")
+                                            f"measured with pneumo calibrate sensors --backend {backend_name}: the mean of {readings} readings per point",
+                                            overwrite=overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -163,6 +182,7 @@ def sensors(
     readings: Annotated[int, typer.Option("--readings", help="With --backend: readings averaged per point (3.2.2: 1000).")] = 1000,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
+    overwrite: opt.ReplaceOpt = False,
 ) -> None:
     """Fit sensor calibrations (3.2.2): one straight line per sensor column, by least squares.
 
@@ -172,9 +192,9 @@ def sensors(
     """
     from pneumo_cli import identify
 
-    _check_outputs(None, write)
+    _check_outputs(None, write, overwrite, table=table_path if backend is not None else None)
     if backend is not None:
-        table_path = _measure_table(table_path, profile, backend, quantity, readings)
+        table_path = _measure_table(table_path, profile, backend, quantity, readings, overwrite)
     elif table_path is None:
         raise PneumoError("calibrate sensors: no table given; expected a calibration table (CSV), or --backend to measure one")
     system = _system(profile)
@@ -224,7 +244,8 @@ def sensors(
     _warn([f"{s.column}: {flag}" for s in cal.sensors for flag in s.flags], as_json)
     what = ("3.2.1: pressure lines, gauge offsets (the sensor chain adds P0)" if cal.quantity == "pressure"
             else "3.2.2: position lines, offsets in metres")
-    _write(write, profile, identify.calibration_block(cal), f"pneumo calibrate sensors {table_path}\n{what}", as_json, [table_path])
+    _write(write, profile, identify.calibration_block(cal), f"pneumo calibrate sensors {table_path}\n{what}", as_json, [table_path],
+           overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -246,6 +267,7 @@ def valve(
     sensors_mode: SensorsOpt = None,
     skip_bad_rows: SkipOpt = False,
     plot: PlotOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
@@ -267,7 +289,7 @@ def valve(
         raise PneumoError(f"--pressure-step: {exc}") from None
     if not step > 0:
         raise PneumoError(f"--pressure-step: {pressure_step!r}; expected a positive pressure, e.g. 10 kPa")
-    _check_outputs(out, write)
+    _check_outputs(out, write, overwrite, plot)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "valve")
     if simulate or backend is not None:
         volts: tuple[float, ...] = identify.DEFAULT_VOLTAGES
@@ -322,11 +344,11 @@ def valve(
         console.print(coefficients)
     _warn(result.notes + result.warnings, as_json)
     if plot is not None:
-        identify.plot_valve(result, plot)
+        identify.plot_valve(result, plot, overwrite)
         if not as_json:
             info(f"wrote {plot}")
     _write(write, _base(profile, folders), identify.valve_block(result),
-           f"pneumo identify valve --valve {valve_index}: {len(folders)} recordings\n3.4.9: u in V, P in Pa, flow in kg/s; max_flow: the measured maximum", as_json, folders)
+           f"pneumo identify valve --valve {valve_index}: {len(folders)} recordings\n3.4.9: u in V, P in Pa, flow in kg/s; max_flow: the measured maximum", as_json, folders, overwrite)
 
 
 # --------------------------------------------------------------------------------------------
@@ -346,6 +368,7 @@ def friction(
     skip_bad_rows: SkipOpt = False,
     force: Annotated[bool, typer.Option("--force", help="Accept (exit 0) and write a degenerate result: vs at a bound, no Stribeck hump, Fs extrapolated.")] = False,
     plot: PlotOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     as_json: JsonOpt = False,
     write: WriteOpt = None,
 ) -> None:
@@ -360,7 +383,7 @@ def friction(
     """
     from pneumo_cli import identify
 
-    _check_outputs(out, write)
+    _check_outputs(out, write, overwrite, plot)
     folders = _runs_or_simulate(runs, simulate or backend is not None, "friction")
     if simulate or backend is not None:
         target = out or _stamp_folder("friction")
@@ -417,13 +440,13 @@ def friction(
     _emit(as_json, payload, table)
     _warn(notes, as_json)
     if plot is not None:
-        identify.plot_friction(result, plot)
+        identify.plot_friction(result, plot, overwrite)
         if not as_json:
             info(f"wrote {plot}")
     if result.degenerate and not force:
         raise PneumoError(f"friction fit is degenerate: {'; '.join(result.problems)} (--force accepts it)")
     _write(write, _base(profile, folders), identify.friction_block(result),
-           f"pneumo identify friction: {len(folders)} runs\n3.5.1 Stribeck parameters (Fc, Fs, Fv, vs); friction.model and stick_velocity stay the base's", as_json, folders)
+           f"pneumo identify friction: {len(folders)} runs\n3.5.1 Stribeck parameters (Fc, Fs, Fv, vs); friction.model and stick_velocity stay the base's", as_json, folders, overwrite)
 
 
 #: The rig facts `identify twin` sets on every cell unless told otherwise (the I/O, not fitted):
@@ -444,6 +467,7 @@ def twin(
     budget: Annotated[int, typer.Option("--budget", min=1, max=10000, help="Most evaluations of the fit's search.")] = 40,
     executor: Annotated[Optional[str], typer.Option("--executor", "-e", help="Where the runs go: local (every core, the default), local:N, serial, or dask://HOST:PORT.")] = None,
     write: WriteOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Fit the rig-grade twin's plant-only effects to a rig's closed-loop experiment statistics, and predict the rest."""
@@ -456,7 +480,8 @@ def twin(
     table, source = twins.load_experiments(experiments)
     parameters = tuple(twins.parse_parameter(p) for p in param) if param else twins.DEFAULT_PARAMETERS
     fixed_values = dict(parse_assignment(text) for text in (fixed if fixed is not None else TWIN_FIXED))
-    runfolder.check_file_option(write, "--write", create_parents=True)
+    if write is not None:
+        runfolder.check_output(write, "--write", overwrite)
     systems = sorted({c.system or table.system or "" for c in table.experiments
                       if c.table in fit_on or c.id in fit_on})
     base = profile or (systems[0] if len(systems) == 1 else None)
@@ -489,7 +514,7 @@ def twin(
         if base is None:
             raise PneumoError("--write: the fitted experiments span several systems; give --profile for the overlay to extend")
         command = "pneumo identify twin " + " ".join(sys.argv[3:]) if len(sys.argv) > 3 else "pneumo identify twin"
-        path = twins.write_overlay(write, result, Path(write).stem, source, command, fixed_values, table.sensors)
+        path = twins.write_overlay(write, result, Path(write).stem, source, command, fixed_values, table.sensors, overwrite)
         if not as_json:
             info(f"wrote {path} (extends {base})")
 

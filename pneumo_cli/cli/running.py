@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.table import Table
 
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import handled, console, err_console, fail
+from pneumo_cli.cli.context import handled, console, err_console, fail, styled
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.session import RunOutcome, RunRequest, execute, prepare
 from pneumo_cli.units import describe_pressure, format_number
@@ -44,7 +44,7 @@ def run_with_progress(request: RunRequest, as_json: bool, realtime: bool = False
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn  # a bar only on a terminal
 
     with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
+        TextColumn("{task.description}", style="bold", markup=False), BarColumn(), TextColumn("{task.completed}/{task.total} ticks"),
         TimeRemainingColumn(), console=err_console, transient=True,
     ) as progress:
         task = progress.add_task(f"{prepared.choice.name} · {prepared.trajectory_profile.name}", total=total)
@@ -72,6 +72,7 @@ def print_summary(outcome: RunOutcome) -> None:
         table.add_row("timing", _timing(m))
         table.add_row("missed ticks", f"{m['missed_ticks']}  (longest run {m.get('longest_missed_run', 0)}, "
                                       f"worst lateness {m.get('worst_lateness_us', 0.0) / 1e3:.2f} ms)")
+        table.add_row("longest gap", f"{m.get('longest_gap_ms', 0.0):.2f} ms without a control update")
         table.add_row("late or over-budget ticks", f"{100 * m['overrun_rate']:.2f} %  (overruns and missed ticks, of all)")
         policy = m.get("realtime_policy") or {}
         table.add_row("scheduling", f"{policy.get('scheduler', 'normal')}, CPU {policy.get('cpu', '—')}, "
@@ -159,9 +160,9 @@ def print_timing(outcome: RunOutcome) -> None:
 
         assert recorder.path is not None  # a recorder not in memory writes a file
         log = read_columns(recorder.path, ("compute_us", "late_us"))
-    console.print("[bold]compute time per tick[/] (estimate + control)")
+    console.print(styled("compute time per tick", "bold"), "(estimate + control)")
     console.print(histogram(log["compute_us"]))
-    console.print("[bold]lateness of each tick[/] against the 1/rate schedule")
+    console.print(styled("lateness of each tick", "bold"), "against the 1/rate schedule")
     console.print(histogram(log["late_us"]))
     m = outcome.metrics
     console.print(f"{'missed (a period or more late)':<26} {m['missed_ticks']} ticks, longest run "

@@ -11,7 +11,7 @@ from rich import box
 from rich.table import Table
 
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import console, err_console, fail, handled
+from pneumo_cli.cli.context import console, err_console, fail, handled, styled
 from pneumo_cli.errors import PneumoError
 from pneumo_cli.executor import Terminated
 from pneumo_cli.exitcodes import ExitCode
@@ -40,7 +40,7 @@ GridPlantOpt = Annotated[Optional[list[str]], typer.Option("--grid-plant", help=
 SamplesOpt = Annotated[Optional[int], typer.Option("--samples", min=1, help="With --uniform-plant/--uniform: this many seeded random draws.")]
 UniformOpt = Annotated[Optional[list[str]], typer.Option("--uniform", help="A random value for plant and controller: KEY=LOW,HIGH[,UNIT]; repeatable.")]
 UniformPlantOpt = Annotated[Optional[list[str]], typer.Option("--uniform-plant", help="A random plant-only value: KEY=LOW,HIGH[,UNIT]; repeatable.")]
-SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="First noise seed (and the random draws' seed).")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", min=0, help="First noise seed (and the random draws' seed).")]
 RunFoldersOpt = Annotated[Optional[str], typer.Option(
     "--run-folders", help="A folder per run (all), none (the rows only, each with the command that repeats its run), "
                           "or auto: all for a study of at most 100 runs (default: the study's, auto).")]
@@ -95,16 +95,23 @@ def definition_from(name: str | None, **o) -> tuple[Any, str]:
     if o.get("set_"):
         data["set"] = {**data.get("set", {}), **dict(opt.assignments(o["set_"], "--set"))}
     if o.get("plant"):
-        data["plant"] = {**data.get("plant", {}), **dict(opt.assignments(o["plant"], "--plant"))}
+        assigned = opt.assignments(o["plant"], "--plant")
+        for (key, _), text in zip(assigned, o["plant"]):
+            _plant_value(key, f"--plant {text}")
+        data["plant"] = {**data.get("plant", {}), **dict(assigned)}
     grid = dict(data.get("grid", {}))
     for option, applies in (("grid", "both"), ("grid_plant", "plant")):
         for text in o.get(option) or []:
             key, values = _split_values(text, f"--{option.replace('_', '-')}")
+            if applies == "plant":
+                _plant_value(key, f"--grid-plant {text}")
             grid[key] = {"values": values, "applies": applies}
     if grid:
         data["grid"] = grid
     uniforms = [_uniform(t, "--uniform", "both") for t in o.get("uniform") or []]
     uniforms += [_uniform(t, "--uniform-plant", "plant") for t in o.get("uniform_plant") or []]
+    for text, (key, _) in zip(o.get("uniform_plant") or [], uniforms[len(o.get("uniform") or []):]):
+        _plant_value(key, f"--uniform-plant {text}")
     if uniforms or o.get("samples"):
         if not uniforms and "random" not in data:
             raise PneumoError("--samples: give the values to draw with --uniform or --uniform-plant")
@@ -118,6 +125,15 @@ def definition_from(name: str | None, **o) -> tuple[Any, str]:
     if o.get("seed") is not None:
         data["seed"] = o["seed"]
     return parse(data, source), source
+
+
+def _plant_value(key: str, where: str) -> None:
+    """A plant-only option names a value the simulated plant is built from (as tune --vary)."""
+    from pneumo_cli.tune.plan import PLANT_SECTIONS
+
+    if key.split(".")[0] not in PLANT_SECTIONS:
+        raise PneumoError(f"{where}: {key} is not a plant value; expected a key under {', '.join(PLANT_SECTIONS)} "
+                          "(--grid/--set/--uniform change a value for the controller and the plant alike)")
 
 
 #: Rows per printed table; a 200-draw study's per-scenario tables are in tables.txt and rows.csv.
@@ -146,7 +162,7 @@ def print_tables(result) -> None:
         print(tabling.format_text(t, limit=PRINT_LIMIT))
         print(f"{len(result.rows)} runs; rows.csv, rows.json, tables and plots in {result.folder}")
         return
-    console.print(f"[bold]study {t['study']}[/]: {t['description']}", soft_wrap=True)
+    console.print(styled(f"study {t['study']}", "bold"), f": {t['description']}", sep="", soft_wrap=True)
     for title, header, body in tabling.blocks(t, limit=PRINT_LIMIT):
         table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
         for h in header:
@@ -207,6 +223,10 @@ def study(
     )
     if executor and workers and not executor.startswith("local"):
         fail(f"--workers applies to the local executor, not to --executor {executor}", ExitCode.USAGE)
+    if workers:
+        from pneumo_cli.batch import check_workers
+
+        check_workers(workers)
     folder = out
     if resume and folder is None:
         folder = runner.latest_folder(definition)

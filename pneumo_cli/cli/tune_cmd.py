@@ -14,7 +14,7 @@ from rich.table import Table
 from pneumo_cli import runfolder
 from pneumo_cli import tune as tuning
 from pneumo_cli.cli import options as opt
-from pneumo_cli.cli.context import console, err_console, handled
+from pneumo_cli.cli.context import console, err_console, handled, styled
 from pneumo_cli.executor import Terminated, sigterm_raises
 from pneumo_cli.exitcodes import ExitCode
 from pneumo_cli.units import format_number
@@ -71,8 +71,8 @@ ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue the stopped 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout (nothing else).")]
 
 
-def _cost(x: float, penalised: bool) -> str:
-    return f"[red]{format_number(x)} (penalised)[/]" if penalised else format_number(x)
+def _cost(x: float, penalised: bool):
+    return styled(f"{format_number(x)} (penalised)", "red") if penalised else format_number(x)
 
 
 def _short(status: str) -> str:
@@ -121,7 +121,7 @@ def _print(result: tuning.TuneResult) -> None:
         cases.add_row(row["case"], format_number(row["start_rmse_mm"]), format_number(row["tuned_rmse_mm"]), change,
                       format_number(row["start_max_error_mm"]), format_number(row["tuned_max_error_mm"]), status)
     change = "—" if not start.cost else f"{100 * (best.cost / start.cost - 1):+.1f} %"
-    cases.add_row("[bold]cost[/]", _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
+    cases.add_row(styled("cost", "bold"), _cost(start.cost, start.penalised), _cost(best.cost, best.penalised), change, "", "", "")
     console.print(cases)
     console.print(
         f"{result.evaluations} of {result.budget} evaluations ({result.simulations} simulations"
@@ -217,6 +217,7 @@ def gains(
     as_json: JsonOpt = False,
     save: SaveOpt = None,
     write: WriteOpt = None,
+    overwrite: opt.ReplaceOpt = False,
     plots: PlotsOpt = True,
     plant: Annotated[str, typer.Option("--plant", help="twin: run the candidates on the profile's rig-grade twin (PROFILE-rig, or PROFILE itself when it has rig effects; docs/rig-twin.md), the default; model: on the profile as it stands.")] = "twin",
     margin: Annotated[str, typer.Option("--margin", help="On a twin, every case also runs with this many more ticks of latency and the valves this many times slower, TICKS,FACTOR; a candidate unstable there is penalised. 0,0: none.")] = "1,1.5",
@@ -236,7 +237,7 @@ def gains(
     # which the tuning checks itself), and --write writable.
     if not resume and not (out is not None and (Path(out) / tuning.CHECKPOINT).is_file()):
         runfolder.check_folder_option(out, "--out", overwrite=None)
-    runfolder.check_file_option(write, "--write", create_parents=True)
+    runfolder.check_file_option(write, "--write", overwrite=overwrite, create_parents=True)
     if workers is not None:
         if executor is not None:
             raise typer.BadParameter("give --executor or --workers, not both")
@@ -244,6 +245,9 @@ def gains(
             from pneumo_cli.errors import PneumoError
 
             raise PneumoError(f"--workers {workers}: must be a whole number ≥ 1")
+        from pneumo_cli.batch import check_workers
+
+        check_workers(workers)
         executor = f"local:{workers}"
     margin_ticks, margin_factor = _margin(margin)
     request = tuning.TuneRequest(
@@ -252,7 +256,7 @@ def gains(
         known_payloads=list(known_payload or []), vary=list(vary or []), objective=objective,
         max_error_weight=max_error_weight, method=method, budget=budget, seed=seed, executor=executor,
         sensors=sensors, valve_model=valve_model, sets=opt.assignments(set_, "--set"), duration=duration,
-        save_name=save, write_path=write, out=out, plots=plots, resume=resume, plant=plant,
+        save_name=save, write_path=write, out=out, plots=plots, resume=resume, overwrite=overwrite, plant=plant,
         margin_latency_ticks=margin_ticks, margin_lag_factor=margin_factor,
     )
     with sigterm_raises():

@@ -389,7 +389,7 @@ def standard_errors(cells, experiments, profiles, parameters, values, seeds, run
 
 
 def write_overlay(path: Path, result: TwinFit, name: str, experiments_source: str, command: str,
-                  fixed: dict[str, Any], sensors: str) -> Path:
+                  fixed: dict[str, Any], sensors: str, overwrite: bool = False) -> Path:
     """``extends: <base>`` plus the fitted values, the fit's command and numbers as comments."""
     from pneumo_cli.identify.writing import block_yaml
     from pneumo_cli import runfolder
@@ -405,7 +405,11 @@ def write_overlay(path: Path, result: TwinFit, name: str, experiments_source: st
     block["sensors"] = {"mode": sensors}
     body = f"extends: {result.base}\nname: {name}\n" + block_yaml(block)
     text = "\n".join(lines) + "\n" + body
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    runfolder.write_text(target, text)
-    return target
+    def loads(written: Path) -> None:
+        from pneumo_cli.build import check_system
+        from pneumo_cli.profiles import loader
+
+        system, source = loader.load_system(str(written))
+        check_system(system, source)
+
+    return runfolder.write_output(Path(path), text, "--write", overwrite=overwrite, check=loads, create_parents=True)

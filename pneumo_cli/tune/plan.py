@@ -31,6 +31,7 @@ METHODS = ("nelder-mead", "cma")
 PLANT_SECTIONS = ("cylinder", "load", "gas", "valves", "friction", "initial")
 
 _SET_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+MAX_SET_NAME = 64  # the overlay's file name, SYSTEM-NAME.yaml, must stay within a file system's 255 bytes
 _LABEL_JUNK = re.compile(r"[^A-Za-z0-9_.=+-]")
 
 
@@ -137,6 +138,7 @@ class TuneRequest:
     out: Path | str | None = None
     plots: bool = False
     resume: bool = False
+    overwrite: bool = False  # --write may replace an existing regular file
     #: "twin": tune on the profile's rig-grade twin (``<profile>-rig``, or the profile itself when it
     #: has rig effects), "model": on the model profile, as it stands.
     plant: str = "twin"
@@ -226,6 +228,8 @@ def parse_vary(item: Any) -> tuple[str, list[Any]]:
     """``KEY=V1,V2,…`` (or a ``(KEY, values)`` pair) → (key, values), each value YAML-typed as in ``--set``."""
     import yaml
 
+    from pneumo_cli.profiles.loader import load_value
+
     if isinstance(item, str):
         key, sep, raw = item.partition("=")
         key = key.strip()
@@ -235,7 +239,7 @@ def parse_vary(item: Any) -> tuple[str, list[Any]]:
         values = []
         for text in texts:
             try:
-                values.append(yaml.safe_load(text))
+                values.append(load_value(text, f"--vary {item}"))
             except yaml.YAMLError:
                 values.append(text)
     else:
@@ -421,6 +425,10 @@ def _check_executor(text: str | None) -> None:
         return
     scheme, _, arg = text.strip().partition(":")
     if (scheme == "serial" and not arg) or (scheme == "local" and (not arg or (arg.isdigit() and int(arg) >= 1))):
+        if scheme == "local" and arg:
+            from pneumo_cli.batch import check_workers
+
+            check_workers(int(arg), f"--executor {text}")
         return
     make_executor(text).close()  # raises the engine's own message for anything else
 
@@ -430,6 +438,8 @@ def _check_outputs(request: TuneRequest, save_name: str | None, write: Path | No
         return
     if not _SET_NAME.match(save_name):
         raise PneumoError(f"--save {save_name!r}: a gain-set name is letters, digits, '_', '-', '.'")
+    if len(save_name) > MAX_SET_NAME:
+        raise PneumoError(f"--save: a {len(save_name)}-character name; a gain-set name has at most {MAX_SET_NAME}")
     if save_name in existing:
         raise PneumoError(f"--save {save_name}: {source} already has a gain set {save_name!r} for {controller}; choose a new name")
     if write is not None:
@@ -440,6 +450,9 @@ def _check_outputs(request: TuneRequest, save_name: str | None, write: Path | No
         src_path = Path(source)
         if src_path.is_file() and write.exists() and write.resolve() == src_path.resolve():
             raise PneumoError(f"--write {write}: would overwrite the source profile; write to a new file")
+        from pneumo_cli import runfolder
+
+        runfolder.check_output(write, "--write", overwrite=request.overwrite)
 
 
 def rig_effects(system) -> dict[str, Any]:
