@@ -123,7 +123,7 @@ def test_the_cases_reach_sticking_and_both_end_stops(tmp_path):
     ([("loop.plausibility.position_tolerance", "0 mm"), ("sensors.mode", "full")], "sensor fault: position"),
     ([("loop.plausibility.pressure_tolerance", "0 Pa")], "sensor fault: chamber pressure"),
     # chamber B alone over the limit (A well below it): the guard must look at both chambers
-    ([("loop.pressure_limit", "0.651 MPa"), ("initial.pressure_b", "0.66 MPa"), ("initial.pressure_a", "0.2 MPa")],
+    ([("loop.pressure_limit", "0.651 MPaa"), ("initial.pressure_b", "0.66 MPa"), ("initial.pressure_a", "0.2 MPa")],
      "chamber pressure above the limit"),
 ])
 def test_safe_stops_happen_at_the_same_tick_for_the_same_reason(tmp_path, sets, reason):

@@ -109,7 +109,10 @@ def test_write_never_overwrites_the_input(valve_recordings, tmp_path):
     _, files = valve_recordings
     target = files[1][0]
     before = target.read_text()
-    one_line_error(runner.invoke(app, ["identify", "valve", *map(str, files[1]), "--write", str(target)]), "is an input")
+    one_line_error(runner.invoke(app, ["identify", "valve", *map(str, files[1]), "--write", str(target)]), "exists")
+    # --overwrite replaces an existing file, never an input
+    one_line_error(runner.invoke(app, ["identify", "valve", *map(str, files[1]), "--write", str(target), "--overwrite"]),
+                   "is an input")
     assert target.read_text() == before
 
 
