@@ -20,7 +20,7 @@ def test_the_default_plant_is_the_profiles_twin_with_margin_cases():
     nominal, margin = plan.cases
     assert not nominal.margin and margin.margin and margin.key == "step-20mm@margin"
     assert dict(margin.variant.known) == {"backend.sim.rig.latency_ticks": 2,
-                                          "backend.sim.rig.valve_dynamics.time_constant": pytest.approx(1.5 * 1.689e-3)}
+                                          "backend.sim.rig.valve_dynamics.time_constant": pytest.approx(1.5 * 1.912e-3)}
     assert nominal.seed == margin.seed  # the same noise and friction draw
     assert any("stability margin" in note for note in plan.notes)
 
@@ -54,8 +54,8 @@ def test_a_stable_margin_case_costs_nothing_and_an_unstable_one_the_penalty():
 
 
 def test_a_candidate_unstable_only_with_one_more_tick_is_penalised():
-    """The thesis's experiment gains on the 3SD-T twin (1 tick of latency, 2 ms valves) track the
-    1 Hz sine, but limit-cycle with 2 ticks and 3 ms valves: the margin case makes the candidate
+    """The thesis's experiment gains on the 3SD-T twin (1 tick of latency, 1.9 ms valves) track the
+    1 Hz sine, but limit-cycle with 2 ticks and 2.9 ms valves: the margin case makes the candidate
     unstable, so it pays the penalty although every nominal case is stable."""
     request = tune.TuneRequest(**{**BASE, "trajectories": ["sine-1hz"], "duration": 2.0})
     plan = tune.plan_tuning(request)

@@ -10,7 +10,7 @@ sensors:
 backend:
   sim:
     rig:
-      valve_dynamics: {order: 1, time_constant: 1.689 ms}  # fitted on Table 4.5.2: 1.689 ± 0.2 ms
+      valve_dynamics: {order: 1, time_constant: 1.912 ms}  # fitted on Table 4.5.2: 1.912 ± 0.24 ms
       latency_ticks: 1            # the command acts from the next sample (the I/O, not fitted)
       dac: {bits: 12, range: 10 V}                     # the I/O board's 12-bit D/A, +-5 V
-      friction: {scale: 0.9887, spread: 0.09353}       # fitted on Table 4.5.2: scale 0.99 ± 0.16, spread 0.094 ± 0.082
+      friction: {scale: 0.9839, spread: 0.07337}       # fitted on Table 4.5.2: scale 0.98 ± 0.16, spread 0.073 ± 0.11
