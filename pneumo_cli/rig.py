@@ -50,9 +50,13 @@ class RigParameters(NamedTuple):
     substep_s: float
 
     @property
+    def leaky(self) -> bool:
+        return self.leak_a > 0.0 or self.leak_b > 0.0 or self.leak_ab > 0.0
+
+    @property
     def per_substep(self) -> bool:
         """Whether the valves' voltages or the leaks change within a loop period."""
-        return self.lag_order != 0 or self.leak_a > 0.0 or self.leak_b > 0.0 or self.leak_ab > 0.0
+        return self.lag_order != 0 or self.leaky
 
 
 @dataclass

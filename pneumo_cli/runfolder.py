@@ -379,16 +379,22 @@ def open_output(path: Path | str, mode: str = "w", encoding: str | None = "utf-8
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        if real.exists():
-            with contextlib.suppress(OSError):
-                os.chmod(tmp, stat.S_IMODE(os.stat(real).st_mode))
-        else:
-            os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, real)
+        _replace(tmp, real)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _replace(tmp: Path, real: Path) -> None:
+    """Put the finished temporary in place of ``real``, with ``real``'s permissions if it exists
+    (else a new file's, under the umask)."""
+    if real.exists():
+        with contextlib.suppress(OSError):
+            os.chmod(tmp, stat.S_IMODE(os.stat(real).st_mode))
+    else:
+        os.chmod(tmp, 0o666 & ~_umask())
+    os.replace(tmp, real)
 
 
 def _umask() -> int:
@@ -440,12 +446,7 @@ def _write_checked(target: Path, payload: bytes, option: str, overwrite: bool, i
             os.fsync(handle.fileno())
         check(tmp)
         check_output(target, option, overwrite, inside)  # again: nothing appeared there meanwhile
-        if real.exists():
-            with contextlib.suppress(OSError):
-                os.chmod(tmp, stat.S_IMODE(os.stat(real).st_mode))
-        else:
-            os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, real)
+        _replace(tmp, real)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()

@@ -185,7 +185,7 @@ class SimBackend:
             return
         ue, ued = state.ue, state.ued
         order, k, rate_step, h = p.lag_order, p.lag, p.rate_step, p.substep_s
-        leaky = p.leak_a > 0.0 or p.leak_b > 0.0 or p.leak_ab > 0.0
+        leaky = p.leaky
         c = self.constants
         for _ in range(p.substeps):
             if order:

@@ -491,7 +491,8 @@ def twin_profile(request: TuneRequest) -> tuple[str, str | None]:
     if rig_effects(system):
         return request.profile, None
     candidate = f"{request.profile}-rig"
-    if not loader._looks_like_path(request.profile) and candidate in loader.available(loader.SYSTEMS):
+    names = loader.available(loader.SYSTEMS)  # a path is no name: its twin is not looked up
+    if request.profile in names and candidate in names:
         return candidate, None
     return request.profile, (f"{request.profile} has no rig-grade twin ({candidate} is not a profile): tuned on the model; "
                              f"fit one with `pneumo identify twin` (docs/rig-twin.md)")
